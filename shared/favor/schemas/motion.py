@@ -1,0 +1,115 @@
+"""``favor.motion/v1``: the motion contract of DESIGN §5.
+
+Per-frame arrays are columns (one list per channel, one entry per frame), in
+SMPL-X axis-angle layout expressed in the z-up world frame.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, model_validator
+from pydantic_core import PydanticCustomError
+
+from favor.schemas.common import Betas, FiniteFloat, Pose, QuatWXYZ, StrictModel, Vec3
+
+MOTION_SCHEMA = "favor.motion/v1"
+
+RELATIONS = ("on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at")
+Relation = Literal["on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at"]
+
+
+def _fixed(n: int) -> Any:
+    return Annotated[list[FiniteFloat], Field(min_length=n, max_length=n)]
+
+
+class BodyInfo(StrictModel):
+    model: Literal["smplx", "mannequin"] = "smplx"
+    gender: Literal["neutral", "male", "female"] = "neutral"
+    betas: Betas = Field(default_factory=lambda: [0.0] * 10)
+    flat_hand_mean: bool = False
+
+
+class Frames(StrictModel):
+    transl: list[_fixed(3)]
+    global_orient: list[_fixed(3)]
+    body_pose: list[_fixed(63)]
+    left_hand_pose: list[_fixed(45)]
+    right_hand_pose: list[_fixed(45)]
+    jaw_pose: list[_fixed(3)]
+    leye_pose: list[_fixed(3)]
+    reye_pose: list[_fixed(3)]
+
+    def lengths(self) -> dict[str, int]:
+        return {name: len(getattr(self, name)) for name in type(self).model_fields}
+
+
+class ObjectTrack(StrictModel):
+    position: list[Vec3]
+    rotation: list[QuatWXYZ]
+
+
+class Event(StrictModel):
+    frame: int = Field(ge=0)
+    type: Literal["grasp", "release"]
+    object: str
+    hand: Literal["right", "left"]
+
+
+class GroundingStep(StrictModel):
+    object: str
+    relation: Relation
+    reference: str | None = None
+    region: str | None = None
+    start_pose: Pose
+    target_pose: Pose
+
+
+class Grounding(StrictModel):
+    program: str
+    steps: list[GroundingStep] = Field(min_length=1)
+
+
+class Motion(StrictModel):
+    schema_: Literal["favor.motion/v1"] = Field(MOTION_SCHEMA, alias="schema")
+    job_id: str | None = None
+    fps: int = Field(ge=1, le=240)
+    num_frames: int = Field(ge=1)
+    body: BodyInfo = Field(default_factory=BodyInfo)
+    frames: Frames
+    objects: dict[str, ObjectTrack] = Field(default_factory=dict)
+    events: list[Event] = Field(default_factory=list)
+    grounding: Grounding | None = None
+    metrics: dict[str, float | int | None] = Field(default_factory=dict)
+
+    model_config = StrictModel.model_config | {"populate_by_name": True}
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> Motion:
+        for name, n in self.frames.lengths().items():
+            if n != self.num_frames:
+                raise PydanticCustomError(
+                    "frame_count",
+                    "frames.{name} has {n} entries, num_frames is {num}",
+                    {"name": name, "n": n, "num": self.num_frames, "loc": f"frames.{name}"},
+                )
+        for oid, track in self.objects.items():
+            for col in ("position", "rotation"):
+                n = len(getattr(track, col))
+                if n != self.num_frames:
+                    raise PydanticCustomError(
+                        "frame_count",
+                        "objects.{oid}.{col} has {n} entries, num_frames is {num}",
+                        {"oid": oid, "col": col, "n": n, "num": self.num_frames, "loc": f"objects.{oid}.{col}"},
+                    )
+        for i, ev in enumerate(self.events):
+            if ev.frame >= self.num_frames:
+                raise PydanticCustomError(
+                    "event_frame",
+                    "events.{i}.frame is {f}, beyond the last frame {last}",
+                    {"i": i, "f": ev.frame, "last": self.num_frames - 1, "loc": f"events.{i}.frame"},
+                )
+        return self
+
+    def dump(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", by_alias=True)
