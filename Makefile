@@ -1,0 +1,61 @@
+# FAVORITE as a service — run `make help` for the targets.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+STAMP := $(VENV)/.installed
+EXTRAS := grounding,render,gateway,worker,ingest,dev
+PYTEST_ARGS ?=
+SCALE ?=
+
+.PHONY: help setup setup-system test test-all test-unit lint format bench demo schemas clean
+
+help: ## list the targets
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+
+setup: setup-system $(STAMP) ## install Debian packages and the pinned virtual environment (.venv)
+
+setup-system: ## Debian packages only (EGL/OSMesa, redis-server); idempotent
+	@bash scripts/setup_system.sh
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "$(PYTHON) not found (Python 3.11 is required)"; exit 1; }
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade "pip==25.3"
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e ".[$(EXTRAS)]"
+	# pyrender 0.1.45's metadata pins PyOpenGL 3.1.0, which has no working EGL on
+	# current Mesa: install it without deps (its real deps are in the extras).
+	$(PIP) install -q --no-deps pyrender==0.1.45
+	@touch $(STAMP)
+	@echo "setup: $(VENV) ready; the favor command is $(VENV)/bin/favor"
+
+test: setup ## run the test suite (unit + integration + e2e; Redis on 127.0.0.1:6379)
+	$(VENV)/bin/pytest $(PYTEST_ARGS)
+
+test-unit: setup ## unit tests only (no Redis, no processes)
+	$(VENV)/bin/pytest -m unit $(PYTEST_ARGS)
+
+lint: setup ## ruff (lint + format check) and mypy on the library and API layers
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy shared/favor
+
+format: setup ## apply ruff's formatter and autofixes
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: setup ## benchmarks: medians and ratios, printed as JSON lines
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+demo: setup ## run an example rearrangement on the embedded default and print where the outputs are
+	$(PY) scripts/demo.py
+
+schemas: setup ## regenerate docs/schemas from the pydantic models
+	$(VENV)/bin/favor schemas --out docs/schemas
+
+clean: ## remove caches and outputs (keeps .venv)
+	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run

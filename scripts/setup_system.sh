@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Debian packages the product needs: Mesa EGL/OSMesa for off-screen rendering,
+# redis-server for local runs and tests.  Idempotent: installs only what is
+# missing, and runs `apt-get update` once, only when something is missing.
+set -euo pipefail
+
+PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server)
+
+missing=()
+for pkg in "${PACKAGES[@]}"; do
+    if ! dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed"; then
+        missing+=("$pkg")
+    fi
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+    echo "setup-system: all Debian packages present (${PACKAGES[*]})"
+    exit 0
+fi
+
+if ! command -v apt-get >/dev/null 2>&1; then
+    echo "setup-system: missing ${missing[*]} and this is not a Debian system; install them by hand" >&2
+    exit 1
+fi
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1; then SUDO="sudo"; else
+        echo "setup-system: missing ${missing[*]}; run as root (or with sudo)" >&2
+        exit 1
+    fi
+fi
+echo "setup-system: installing ${missing[*]}"
+$SUDO apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"

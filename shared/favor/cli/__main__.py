@@ -1,0 +1,3 @@
+from favor.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,53 @@
+"""Sub-commands of ``favor``.  Each is a thin call into the library."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from favor.cli import EXIT_OK, EXIT_PROBLEM, emit, progress
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("validate", help="check a favor.scene/v1 file", description="Exit 0 when valid; "
+                       "otherwise exit 2 with the RFC 9457 problem JSON on stdout.")
+    p.add_argument("scene", type=Path, help="scene JSON file")
+    p.set_defaults(handler=cmd_validate)
+
+    p = sub.add_parser("schemas", help="write or check the JSON Schema files of the contracts")
+    p.add_argument("--out", type=Path, default=Path("docs/schemas"), help="folder (default docs/schemas)")
+    p.add_argument("--check", action="store_true", help="exit 2 when the files are not current")
+    p.set_defaults(handler=cmd_schemas)
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from favor.schemas.validate import load_scene
+
+    scene = load_scene(args.scene)
+    kinds: dict[str, int] = {}
+    for obj in scene.objects:
+        kinds[obj.shape.type] = kinds.get(obj.shape.type, 0) + 1
+    emit({
+        "valid": True,
+        "schema": "favor.scene/v1",
+        "name": scene.name,
+        "objects": len(scene.objects),
+        "static": sum(o.static for o in scene.objects),
+        "shapes": kinds,
+    })
+    return EXIT_OK
+
+
+def cmd_schemas(args: argparse.Namespace) -> int:
+    from favor.schemas.export import stale_schemas, write_schemas
+
+    if args.check:
+        stale = stale_schemas(args.out)
+        if stale:
+            progress(f"stale JSON Schema files in {args.out}: {', '.join(stale)} (run `favor schemas`)")
+            return EXIT_PROBLEM
+        progress(f"{args.out}: JSON Schema files are current")
+        return EXIT_OK
+    for path in write_schemas(args.out):
+        progress(f"wrote {path}")
+    return EXIT_OK
