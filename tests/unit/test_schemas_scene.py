@@ -89,13 +89,23 @@ def test_at_least_six_examples():
         (lambda d: d.update(objects=[]), "objects"),
         (lambda d: d["human"].update(betas=[0] * 9), "human.betas"),
         (lambda d: d["objects"][1].update(color=[2, 0, 0]), "objects.1.color.0"),
-        (lambda d: d["objects"][1]["shape"].update(type="asset", name="no-such-asset"), "objects.1.shape"),
+        (lambda d: d["objects"][1]["shape"].update(type="asset", name="bottle"), "objects.1.shape.radius"),
+        (lambda d: d["objects"][1].update(shape={"type": "asset", "name": "no-such-asset"}), "objects.1.shape.name"),
+        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "/etc/passwd", "format": "obj"}),
+         "objects.1.shape.uri"),
+        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "../x.obj", "format": "obj"}),
+         "objects.1.shape.uri"),
+        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "data:;base64,@@@", "format": "obj"}),
+         "objects.1.shape.uri"),
+        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "http://x/y.obj", "format": "obj"}),
+         "objects.1.shape.uri"),
     ],
     ids=[
         "negative-radius", "zero-radius", "zero-size", "short-size", "unknown-shape", "duplicate-id",
         "bad-id", "non-unit-quat", "zero-quat", "nan", "inf", "nan-yaw", "schema-v2", "no-schema",
         "unknown-field", "unknown-top-field", "string-number", "no-support", "no-objects", "betas-9",
-        "color-range", "asset-missing-fields",
+        "color-range", "asset-extra-fields", "asset-unknown", "mesh-absolute", "mesh-escape", "mesh-bad-base64",
+        "mesh-url",
     ],
 )
 def test_bad_scene_names_the_field(fn, loc):
@@ -154,3 +164,41 @@ def test_all_errors_are_reported_at_once():
     locs = problem_locs(doc)
     assert "objects.1.shape.radius" in locs
     assert "objects.0.position" in locs
+
+
+def test_mesh_data_uri_and_relative_path(tmp_path):
+    import trimesh
+
+    from favor.geometry.meshio import mesh_data_uri
+
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    uri = mesh_data_uri(box, "stl")
+    scene = scene_from_obj(mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": uri, "format": "stl"})))
+    assert scene.objects[1].shape.type == "mesh"
+    (tmp_path / "meshes").mkdir()
+    box.export(tmp_path / "meshes" / "box.ply")
+    doc = mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "meshes/box.ply", "format": "ply"}))
+    (tmp_path / "scene.json").write_text(json.dumps(doc))
+    assert load_scene(tmp_path / "scene.json").objects[1].shape.uri == "meshes/box.ply"
+    (tmp_path / "meshes" / "broken.ply").write_bytes(b"ply\nformat nonsense\n")
+    doc = mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "meshes/broken.ply", "format": "ply"}))
+    (tmp_path / "scene.json").write_text(json.dumps(doc))
+    with pytest.raises(FavorError) as info:
+        load_scene(tmp_path / "scene.json")
+    assert "objects.1.shape.uri" in [e.loc for e in info.value.errors]
+
+
+def test_mesh_limits(tmp_path):
+    import trimesh
+
+    from favor.geometry.meshio import mesh_data_uri
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)  # 5120 faces
+    uri = mesh_data_uri(sphere, "stl")
+    doc = mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": uri, "format": "stl"}))
+    with pytest.raises(FavorError) as info:
+        scene_from_obj(doc, limits=Limits(max_mesh_faces=1000))
+    assert "objects.1.shape.uri" in [e.loc for e in info.value.errors]
+    with pytest.raises(FavorError):
+        scene_from_obj(doc, limits=Limits(max_mesh_bytes=10_000))
+    assert scene_from_obj(doc).objects[1].shape.type == "mesh"
