@@ -32,10 +32,16 @@ def test_valid_example(capsys):
     ("content", "loc"),
     [
         ("not json at all", "(root)"),
-        ('{"schema": "favor.scene/v1", "objects": [{"id": "t", "category": "table", "static": true, '
-         '"shape": {"type": "box", "size": [1, 1, -1]}, "position": [0, 0, 0]}]}', "objects.0.shape.size"),
-        ('{"schema": "favor.scene/v1", "objects": [{"id": "t", "category": "table", "static": true, '
-         '"shape": {"type": "box", "size": [1, 1, 1]}, "position": [0, 0, NaN]}]}', "objects.0.position.2"),
+        (
+            '{"schema": "favor.scene/v1", "objects": [{"id": "t", "category": "table", "static": true, '
+            '"shape": {"type": "box", "size": [1, 1, -1]}, "position": [0, 0, 0]}]}',
+            "objects.0.shape.size",
+        ),
+        (
+            '{"schema": "favor.scene/v1", "objects": [{"id": "t", "category": "table", "static": true, '
+            '"shape": {"type": "box", "size": [1, 1, 1]}, "position": [0, 0, NaN]}]}',
+            "objects.0.position.2",
+        ),
     ],
 )
 def test_invalid_scene_exit_2_with_problem(tmp_path, capsys, content, loc):

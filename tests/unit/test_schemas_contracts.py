@@ -35,10 +35,19 @@ def motion_doc(n: int = 3) -> dict:
         },
         "objects": {"bottle_1": {"position": [[0, 0, 0.75]] * n, "rotation": [[1, 0, 0, 0]] * n}},
         "events": [{"frame": 1, "type": "grasp", "object": "bottle_1", "hand": "right"}],
-        "grounding": {"program": 'b = locate("bottle")', "steps": [{
-            "object": "bottle_1", "relation": "on", "reference": "rack", "region": None,
-            "start_pose": {"position": [0, 0, 0.75], "rotation": [1, 0, 0, 0]},
-            "target_pose": {"position": [0.3, 0, 0.9], "rotation": [1, 0, 0, 0]}}]},
+        "grounding": {
+            "program": 'b = locate("bottle")',
+            "steps": [
+                {
+                    "object": "bottle_1",
+                    "relation": "on",
+                    "reference": "rack",
+                    "region": None,
+                    "start_pose": {"position": [0, 0, 0.75], "rotation": [1, 0, 0, 0]},
+                    "target_pose": {"position": [0.3, 0, 0.9], "rotation": [1, 0, 0, 0]},
+                }
+            ],
+        },
         "metrics": {"contact_ratio": 1.0},
     }
 
@@ -80,7 +89,7 @@ def test_request_defaults_and_errors():
     locs = {e.loc for e in info.value.errors}
     assert {"instruction", "options.fps", "options.hand"} <= locs
     assert info.value.type == "invalid-request"
-    bad_scene = {**GOOD, "objects": GOOD["objects"][:1] + [{**GOOD["objects"][1], "rotation": [2, 0, 0, 0]}]}
+    bad_scene = {**GOOD, "objects": [*GOOD["objects"][:1], {**GOOD["objects"][1], "rotation": [2, 0, 0, 0]}]}
     with pytest.raises(FavorError) as info:
         request_from_obj({"scene": bad_scene, "instruction": "x"})
     assert "scene.objects.1.rotation" in {e.loc for e in info.value.errors}
@@ -89,9 +98,18 @@ def test_request_defaults_and_errors():
 def test_mesh_path_refused_over_http():
     from tests.unit.test_schemas_scene import GOOD
 
-    scene = {**GOOD, "objects": [*GOOD["objects"], {
-        "id": "m", "category": "thing", "shape": {"type": "mesh", "uri": "thing.obj", "format": "obj"},
-        "position": [0, 0, 0.75]}]}
+    scene = {
+        **GOOD,
+        "objects": [
+            *GOOD["objects"],
+            {
+                "id": "m",
+                "category": "thing",
+                "shape": {"type": "mesh", "uri": "thing.obj", "format": "obj"},
+                "position": [0, 0, 0.75],
+            },
+        ],
+    }
     with pytest.raises(FavorError) as info:
         request_from_obj({"scene": scene, "instruction": "x"})
     assert "scene.objects.2.shape.uri" in {e.loc for e in info.value.errors}

@@ -21,11 +21,23 @@ GOOD = {
     "name": "kitchen-01",
     "human": {"position": [0.0, -0.9], "yaw": 1.5708, "betas": [0] * 10},
     "objects": [
-        {"id": "table", "category": "table", "static": True, "shape": {"type": "box", "size": [1.4, 0.8, 0.75]},
-         "position": [0, 0, 0], "rotation": [1, 0, 0, 0]},
-        {"id": "bottle_1", "category": "wine bottle", "description": "green glass", "color": [0.1, 0.5, 0.2],
-         "shape": {"type": "cylinder", "radius": 0.04, "height": 0.3},
-         "position": [0.2, 0.1, 0.75], "rotation": [1, 0, 0, 0]},
+        {
+            "id": "table",
+            "category": "table",
+            "static": True,
+            "shape": {"type": "box", "size": [1.4, 0.8, 0.75]},
+            "position": [0, 0, 0],
+            "rotation": [1, 0, 0, 0],
+        },
+        {
+            "id": "bottle_1",
+            "category": "wine bottle",
+            "description": "green glass",
+            "color": [0.1, 0.5, 0.2],
+            "shape": {"type": "cylinder", "radius": 0.04, "height": 0.3},
+            "position": [0.2, 0.1, 0.75],
+            "rotation": [1, 0, 0, 0],
+        },
     ],
 }
 
@@ -91,20 +103,50 @@ def test_at_least_six_examples():
         (lambda d: d["objects"][1].update(color=[2, 0, 0]), "objects.1.color.0"),
         (lambda d: d["objects"][1]["shape"].update(type="asset", name="bottle"), "objects.1.shape.radius"),
         (lambda d: d["objects"][1].update(shape={"type": "asset", "name": "no-such-asset"}), "objects.1.shape.name"),
-        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "/etc/passwd", "format": "obj"}),
-         "objects.1.shape.uri"),
-        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "../x.obj", "format": "obj"}),
-         "objects.1.shape.uri"),
-        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "data:;base64,@@@", "format": "obj"}),
-         "objects.1.shape.uri"),
-        (lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "http://x/y.obj", "format": "obj"}),
-         "objects.1.shape.uri"),
+        (
+            lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "/etc/passwd", "format": "obj"}),
+            "objects.1.shape.uri",
+        ),
+        (
+            lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "../x.obj", "format": "obj"}),
+            "objects.1.shape.uri",
+        ),
+        (
+            lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "data:;base64,@@@", "format": "obj"}),
+            "objects.1.shape.uri",
+        ),
+        (
+            lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": "http://x/y.obj", "format": "obj"}),
+            "objects.1.shape.uri",
+        ),
     ],
     ids=[
-        "negative-radius", "zero-radius", "zero-size", "short-size", "unknown-shape", "duplicate-id",
-        "bad-id", "non-unit-quat", "zero-quat", "nan", "inf", "nan-yaw", "schema-v2", "no-schema",
-        "unknown-field", "unknown-top-field", "string-number", "no-support", "no-objects", "betas-9",
-        "color-range", "asset-extra-fields", "asset-unknown", "mesh-absolute", "mesh-escape", "mesh-bad-base64",
+        "negative-radius",
+        "zero-radius",
+        "zero-size",
+        "short-size",
+        "unknown-shape",
+        "duplicate-id",
+        "bad-id",
+        "non-unit-quat",
+        "zero-quat",
+        "nan",
+        "inf",
+        "nan-yaw",
+        "schema-v2",
+        "no-schema",
+        "unknown-field",
+        "unknown-top-field",
+        "string-number",
+        "no-support",
+        "no-objects",
+        "betas-9",
+        "color-range",
+        "asset-extra-fields",
+        "asset-unknown",
+        "mesh-absolute",
+        "mesh-escape",
+        "mesh-bad-base64",
         "mesh-url",
     ],
 )
@@ -119,8 +161,7 @@ def test_near_unit_quaternion_is_normalized():
 
 def test_too_many_objects():
     extra = [
-        {"id": f"o{i}", "category": "cup", "shape": {"type": "sphere", "radius": 0.02},
-         "position": [0, 0, 0.75]}
+        {"id": f"o{i}", "category": "cup", "shape": {"type": "sphere", "radius": 0.02}, "position": [0, 0, 0.75]}
         for i in range(64)
     ]
     assert "objects" in problem_locs(mutate(lambda d: d["objects"].extend(extra)))
@@ -173,7 +214,9 @@ def test_mesh_data_uri_and_relative_path(tmp_path):
 
     box = trimesh.creation.box((0.1, 0.1, 0.1))
     uri = mesh_data_uri(box, "stl")
-    scene = scene_from_obj(mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": uri, "format": "stl"})))
+    scene = scene_from_obj(
+        mutate(lambda d: d["objects"][1].update(shape={"type": "mesh", "uri": uri, "format": "stl"}))
+    )
     assert scene.objects[1].shape.type == "mesh"
     (tmp_path / "meshes").mkdir()
     box.export(tmp_path / "meshes" / "box.ply")

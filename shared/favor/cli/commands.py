@@ -9,8 +9,11 @@ from favor.cli import EXIT_OK, EXIT_PROBLEM, emit, progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("validate", help="check a favor.scene/v1 file", description="Exit 0 when valid; "
-                       "otherwise exit 2 with the RFC 9457 problem JSON on stdout.")
+    p = sub.add_parser(
+        "validate",
+        help="check a favor.scene/v1 file",
+        description="Exit 0 when valid; otherwise exit 2 with the RFC 9457 problem JSON on stdout.",
+    )
     p.add_argument("scene", type=Path, help="scene JSON file")
     p.set_defaults(handler=cmd_validate)
 
@@ -27,14 +30,16 @@ def cmd_validate(args: argparse.Namespace) -> int:
     kinds: dict[str, int] = {}
     for obj in scene.objects:
         kinds[obj.shape.type] = kinds.get(obj.shape.type, 0) + 1
-    emit({
-        "valid": True,
-        "schema": "favor.scene/v1",
-        "name": scene.name,
-        "objects": len(scene.objects),
-        "static": sum(o.static for o in scene.objects),
-        "shapes": kinds,
-    })
+    emit(
+        {
+            "valid": True,
+            "schema": "favor.scene/v1",
+            "name": scene.name,
+            "objects": len(scene.objects),
+            "static": sum(o.static for o in scene.objects),
+            "shapes": kinds,
+        }
+    )
     return EXIT_OK
 
 

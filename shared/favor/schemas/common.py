@@ -21,8 +21,7 @@ def _unit_quaternion(q: list[float]) -> list[float]:
     norm = math.sqrt(sum(c * c for c in q))
     if abs(norm - 1.0) > QUAT_TOLERANCE:
         raise ValueError(
-            f"rotation must be a unit quaternion [w, x, y, z]; its norm is {norm:.6g} "
-            f"(allowed 1 ± {QUAT_TOLERANCE:g})"
+            f"rotation must be a unit quaternion [w, x, y, z]; its norm is {norm:.6g} (allowed 1 ± {QUAT_TOLERANCE:g})"
         )
     return [c / norm for c in q]
 

@@ -19,8 +19,9 @@ RELATIONS = ("on", "in", "next_to", "left_of", "right_of", "in_front_of", "behin
 Relation = Literal["on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at"]
 
 
-def _fixed(n: int) -> Any:
-    return Annotated[list[FiniteFloat], Field(min_length=n, max_length=n)]
+V3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+V45 = Annotated[list[FiniteFloat], Field(min_length=45, max_length=45)]
+V63 = Annotated[list[FiniteFloat], Field(min_length=63, max_length=63)]
 
 
 class BodyInfo(StrictModel):
@@ -31,14 +32,14 @@ class BodyInfo(StrictModel):
 
 
 class Frames(StrictModel):
-    transl: list[_fixed(3)]
-    global_orient: list[_fixed(3)]
-    body_pose: list[_fixed(63)]
-    left_hand_pose: list[_fixed(45)]
-    right_hand_pose: list[_fixed(45)]
-    jaw_pose: list[_fixed(3)]
-    leye_pose: list[_fixed(3)]
-    reye_pose: list[_fixed(3)]
+    transl: list[V3]
+    global_orient: list[V3]
+    body_pose: list[V63]
+    left_hand_pose: list[V45]
+    right_hand_pose: list[V45]
+    jaw_pose: list[V3]
+    leye_pose: list[V3]
+    reye_pose: list[V3]
 
     def lengths(self) -> dict[str, int]:
         return {name: len(getattr(self, name)) for name in type(self).model_fields}
@@ -71,7 +72,7 @@ class Grounding(StrictModel):
 
 
 class Motion(StrictModel):
-    schema_: Literal["favor.motion/v1"] = Field(MOTION_SCHEMA, alias="schema")
+    schema_: Literal["favor.motion/v1"] = Field("favor.motion/v1", alias="schema")
     job_id: str | None = None
     fps: int = Field(ge=1, le=240)
     num_frames: int = Field(ge=1)

@@ -32,7 +32,8 @@ def field_errors(exc: ValidationError, prefix: str = "") -> list[FieldError]:
     out: list[FieldError] = []
     for err in exc.errors(include_url=False):
         ctx = err.get("ctx") or {}
-        loc = ctx.get("loc") if isinstance(ctx.get("loc"), str) else _loc(tuple(err["loc"]))
+        custom = ctx.get("loc")
+        loc: str = custom if isinstance(custom, str) else _loc(tuple(err["loc"]))
         # discriminated unions append the tag to the path: "shape.box.size" -> "shape.size"
         loc = _strip_union_tags(loc)
         if prefix:
@@ -57,7 +58,11 @@ def _strip_union_tags(loc: str) -> str:
     # scale is float | vec3: pydantic reports "scale.float" / "scale.list[...]"
     cleaned: list[str] = []
     for p in kept:
-        if cleaned and cleaned[-1] == "scale" and (p in ("float", "function-after[_positive(), float]") or p.startswith(("list[", "function-after["))):
+        if (
+            cleaned
+            and cleaned[-1] == "scale"
+            and (p in ("float", "function-after[_positive(), float]") or p.startswith(("list[", "function-after[")))
+        ):
             continue
         cleaned.append(p)
     return ".".join(cleaned)
@@ -108,7 +113,10 @@ def parse_json(data: bytes | str, *, what: str = "scene", limits: Limits | None 
 
 def _validate(model: type[M], obj: Any, make: Any, what: str, prefix: str = "") -> M:
     if not isinstance(obj, dict):
-        raise make(f"the {what} must be a JSON object, got {type(obj).__name__}", [FieldError(prefix or "(root)", "expected an object")])
+        raise make(
+            f"the {what} must be a JSON object, got {type(obj).__name__}",
+            [FieldError(prefix or "(root)", "expected an object")],
+        )
     try:
         return model.model_validate(obj)
     except ValidationError as e:
@@ -193,4 +201,6 @@ def request_from_obj(obj: Any, limits: Limits | None = None) -> RearrangeRequest
 
 
 def motion_from_obj(obj: Any) -> Motion:
-    return _validate(Motion, obj, lambda d, errs=None: FavorError("invalid-motion", d, 422, "Invalid motion", errs or []), "motion")
+    return _validate(
+        Motion, obj, lambda d, errs=None: FavorError("invalid-motion", d, 422, "Invalid motion", errs or []), "motion"
+    )
