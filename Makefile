@@ -7,11 +7,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
-EXTRAS := grounding,render,gateway,worker,ingest,dev
+EXTRAS := grounding,render,gateway,worker,ingest,owlvit-export,dev
+OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: help setup setup-system test test-all test-unit lint format bench demo schemas clean
+.PHONY: help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -56,6 +57,10 @@ demo: setup ## run an example rearrangement on the embedded default and print wh
 
 schemas: setup ## regenerate docs/schemas from the pydantic models
 	$(VENV)/bin/favor schemas --out docs/schemas
+
+export-owlvit: setup ## MODEL_DIR=<local OWL-ViT checkpoint> [OWLVIT_OUT=models/owlvit]: ONNX fp32 + int8 + tokenizer
+	@test -n "$(MODEL_DIR)" || { echo "usage: make export-owlvit MODEL_DIR=path/to/checkpoint [OWLVIT_OUT=models/owlvit]"; exit 2; }
+	$(PY) scripts/export_owlvit.py "$(MODEL_DIR)" "$(OWLVIT_OUT)"
 
 clean: ## remove caches and outputs (keeps .venv)
 	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run

@@ -17,6 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", type=Path, help="scene JSON file")
     p.set_defaults(handler=cmd_validate)
 
+    p = sub.add_parser("render", help="render the scene's virtual camera views as PNG (colour, depth, masks)")
+    p.add_argument("scene", type=Path, help="scene JSON file")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.set_defaults(handler=cmd_render)
+
     p = sub.add_parser("schemas", help="write or check the JSON Schema files of the contracts")
     p.add_argument("--out", type=Path, default=Path("docs/schemas"), help="folder (default docs/schemas)")
     p.add_argument("--check", action="store_true", help="exit 2 when the files are not current")
@@ -55,4 +60,12 @@ def cmd_schemas(args: argparse.Namespace) -> int:
         return EXIT_OK
     for path in write_schemas(args.out):
         progress(f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from favor.grounding.render import render_command
+
+    paths = render_command(args.scene, args.out)
+    emit({"out": str(args.out), "files": sorted(p.name for p in paths)})
     return EXIT_OK

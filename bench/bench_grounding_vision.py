@@ -1,0 +1,236 @@
+"""Grounding's vision half: render time per view, the scene-labels path and the OWL-ViT int8 path.
+
+    python bench/bench_grounding_vision.py [--reps N] [--owlvit base|tiny|off] [--no-osmesa]
+
+One JSON line per case (times in ms, warm: the first call is made and dropped).
+Scene: examples/kitchen_counter.json (6 objects), 6 views at 512 px.
+
+- ``render_egl`` / ``render_osmesa``: colour + depth + instance masks, per view.
+- ``render_egl_seg_only``: depth + instance masks (what the label path renders), per view.
+- ``label_path``: render (masks only) → scene-labels → multi-view lift of two
+  queries (the wine bottle and the rack), per call.
+- ``owlvit_int8_path``: render (colour) → OWL-ViT int8 on 6 views → lift, per
+  call, with random weights of the base/32 size (timing only; built and exported
+  once into out/bench/, ~1 GB, ~1 min).  ``--owlvit tiny`` uses a tiny config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "examples" / "kitchen_counter.json"
+CACHE = ROOT / "out" / "bench"
+
+
+def timed(fn: Callable[[], object], reps: int) -> list[float]:
+    fn()  # warm-up: contexts, shader compilation, ORT session arenas
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1000.0)
+    return out
+
+
+def p95(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]
+
+
+def emit(case: str, ms: list[float], per: float = 1.0, **extra: object) -> None:
+    line = {
+        "bench": "grounding_vision",
+        "case": case,
+        "p50_ms": round(statistics.median(ms) / per, 2),
+        "p95_ms": round(p95(ms) / per, 2),
+        "n": len(ms),
+        "cpus": os.cpu_count(),
+        **extra,
+    }
+    print(json.dumps(line), flush=True)
+
+
+def bench_render(reps: int, platform_name: str) -> None:
+    from favor.grounding.cameras import scene_cameras
+    from favor.grounding.render import RenderSettings, render_views, scene_meshes
+    from favor.schemas.validate import load_scene
+
+    scene = load_scene(SCENE)
+    s = RenderSettings(platform=platform_name)
+    meshes, cams = scene_meshes(scene), scene_cameras(scene, s)
+    emit(
+        f"render_{platform_name}",
+        timed(lambda: render_views(scene, s, meshes=meshes, cameras=cams), reps),
+        per=len(cams),
+        unit="per view",
+        resolution=s.resolution,
+        views=len(cams),
+        gl=_gl_renderer(),
+    )
+    if platform_name == "egl":
+        seg = RenderSettings(platform=platform_name, color=False)
+        emit(
+            "render_egl_seg_only",
+            timed(lambda: render_views(scene, seg, meshes=meshes, cameras=cams), reps),
+            per=len(cams),
+            unit="per view",
+            resolution=s.resolution,
+            views=len(cams),
+        )
+
+
+def _gl_renderer() -> str:
+    from OpenGL import GL
+
+    try:
+        return GL.glGetString(GL.GL_RENDERER).decode()
+    except Exception:  # no current context in this thread
+        return "unknown"
+
+
+def bench_label_path(reps: int) -> None:
+    from favor.grounding.detect import DetectionQuery, create_detector
+    from favor.grounding.lift import lift_detections
+    from favor.grounding.render import RenderSettings, render_views
+    from favor.schemas.validate import load_scene
+
+    scene = load_scene(SCENE)
+    det = create_detector()
+    s = RenderSettings(color=det.needs_color)
+    queries = [DetectionQuery("wine bottle", "wine_bottle"), DetectionQuery("rack", "rack")]
+
+    def run() -> None:
+        views = render_views(scene, s)
+        lifted = lift_detections(views, det.detect(views, queries))
+        if len(lifted) != 2:
+            raise RuntimeError("label path lost a query")
+
+    emit(
+        "label_path",
+        timed(run, reps),
+        unit="per call",
+        views=s.num_views,
+        objects=len(scene.objects),
+        queries=len(queries),
+        detector=det.name,
+    )
+
+
+def _owlvit_model(size: str) -> Path:
+    """An exported random-weights OWL-ViT (cached); the int8 ONNX path."""
+    out = CACHE / f"owlvit-{size}-random"
+    int8 = out / "owlvit_int8.onnx"
+    if int8.is_file():
+        return int8
+    import torch
+    from transformers import OwlViTConfig, OwlViTForObjectDetection
+
+    from favor.grounding.owlvit_export import export_owlvit
+
+    torch.manual_seed(0)
+    if size == "base":
+        cfg = OwlViTConfig()  # ViT-B/32 at 768 px, CLIP text tower: google/owlvit-base-patch32's shapes
+    else:
+        cfg = OwlViTConfig(
+            text_config={"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 2},
+            vision_config={
+                "hidden_size": 64,
+                "intermediate_size": 128,
+                "num_hidden_layers": 2,
+                "num_attention_heads": 2,
+                "image_size": 224,
+                "patch_size": 32,
+            },
+            projection_dim=64,
+        )
+    src = out / "checkpoint"
+    OwlViTForObjectDetection(cfg).eval().save_pretrained(src)
+    _timing_tokenizer(src / "tokenizer.json")
+    export_owlvit(src, out)
+    (out / "owlvit_fp32.onnx").unlink()  # only the int8 graph is timed; keep the cache small
+    for f in src.iterdir():
+        f.unlink()
+    src.rmdir()
+    return int8
+
+
+def _timing_tokenizer(path: Path) -> None:
+    """A small word-level tokenizer with CLIP's special tokens (timing only: ids are all that matter)."""
+    from tokenizers import Tokenizer, models, pre_tokenizers, processors
+
+    words = ["a", "photo", "of", "wine", "bottle", "rack", "mug", "plate", "apple", "counter", "green", "red"]
+    vocab = {"!": 0, **{w: i + 1 for i, w in enumerate(words)}}
+    vocab["<|startoftext|>"], vocab["<|endoftext|>"] = len(vocab), len(vocab) + 1
+    tok = Tokenizer(models.WordLevel(vocab, unk_token="!"))
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    tok.post_processor = processors.TemplateProcessing(
+        single="<|startoftext|> $A <|endoftext|>",
+        special_tokens=[("<|startoftext|>", vocab["<|startoftext|>"]), ("<|endoftext|>", vocab["<|endoftext|>"])],
+    )
+    tok.save(str(path))
+
+
+def bench_owlvit(reps: int, size: str) -> None:
+    try:
+        model = _owlvit_model(size)
+    except ImportError as e:
+        print(json.dumps({"bench": "grounding_vision", "case": "owlvit_int8_path", "skipped": f"needs {e.name}"}))
+        return
+    from favor.grounding.detect import DetectionQuery, DetectSettings, create_detector
+    from favor.grounding.lift import lift_detections
+    from favor.grounding.render import RenderSettings, render_views
+    from favor.schemas.validate import load_scene
+
+    scene = load_scene(SCENE)
+    det = create_detector(DetectSettings(owlvit_model=model, owlvit_threads=os.cpu_count() or 1))
+    s = RenderSettings(color=True)
+    queries = [DetectionQuery("wine bottle"), DetectionQuery("rack")]
+    views = render_views(scene, s)
+    emit(
+        f"owlvit_int8_model_only_{size}",
+        timed(lambda: det.detect(views, queries), reps),
+        unit="per call (6 views)",
+        image_size=getattr(det, "runtime").meta.image_size,  # noqa: B009 - OwlVitDetector only
+    )
+
+    def run() -> None:
+        vs = render_views(scene, s)
+        lift_detections(vs, det.detect(vs, queries))
+
+    emit(f"owlvit_int8_path_{size}", timed(run, reps), unit="per call", views=s.num_views, weights="random")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description="grounding vision benchmark")
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--owlvit", choices=["base", "tiny", "off"], default="base")
+    ap.add_argument("--no-osmesa", action="store_true")
+    ap.add_argument("--render-only", choices=["egl", "osmesa"], help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.render_only:  # a child process: the GL platform is fixed per process
+        bench_render(args.reps, args.render_only)
+        return 0
+    print(json.dumps({"bench": "grounding_vision", "python": platform.python_version(), "machine": platform.machine()}))
+    bench_render(args.reps, "egl")
+    if not args.no_osmesa:
+        subprocess.run(
+            [sys.executable, __file__, "--render-only", "osmesa", "--reps", str(max(3, args.reps // 4))], check=False
+        )
+    bench_label_path(args.reps)
+    if args.owlvit != "off":
+        bench_owlvit(max(3, args.reps // 4), args.owlvit)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

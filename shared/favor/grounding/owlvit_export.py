@@ -1,0 +1,194 @@
+"""Export a local transformers OWL-ViT checkpoint to ONNX (fp32 + int8 dynamic quantization).
+
+Run ``scripts/export_owlvit.py MODEL_DIR OUT_DIR`` (``make export-owlvit MODEL_DIR=…``).
+``MODEL_DIR`` is a folder as ``save_pretrained`` writes it (``config.json``,
+weights, tokenizer files); nothing is downloaded.  ``OUT_DIR`` receives:
+
+- ``owlvit_fp32.onnx`` and ``owlvit_int8.onnx`` (weights of linear layers
+  quantized to int8, activations dynamic — onnxruntime's ``quantize_dynamic``);
+- ``tokenizer.json`` (the checkpoint's fast tokenizer, loaded at run time with
+  the ``tokenizers`` package only);
+- ``owlvit.json``: image size, patch size, text length, normalization and the
+  graph's input/output names, read by :mod:`favor.grounding.detect_owlvit`.
+
+Graph: ``pixel_values (B, 3, S, S)``, ``input_ids (Q, L)`` and
+``attention_mask (Q, L)`` → ``logits (B, P, Q)`` and ``pred_boxes (B, P, 4)``
+(cxcywh in [0, 1] of the square input).  Unlike transformers' forward, which
+takes ``B × Q`` text rows, the text is encoded once and shared by every image:
+all views are asked the same queries.
+
+Only this module imports torch/transformers/onnx; the runtime needs onnxruntime,
+tokenizers, numpy and pillow.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+INPUT_NAMES = ("pixel_values", "input_ids", "attention_mask")
+OUTPUT_NAMES = ("logits", "pred_boxes")
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    fp32: Path
+    int8: Path | None
+    tokenizer: Path | None
+    meta: Path
+
+
+def _wrapper(model: Any) -> Any:
+    import torch
+
+    class OwlVitDetectionGraph(torch.nn.Module):
+        """Images and shared text queries → per-patch query logits and boxes."""
+
+        def __init__(self, det: Any) -> None:
+            super().__init__()
+            self.det = det
+
+        def forward(self, pixel_values: Any, input_ids: Any, attention_mask: Any) -> tuple[Any, Any]:
+            feature_map, _ = self.det.image_embedder(pixel_values=pixel_values)
+            b, h, w, d = feature_map.shape
+            image_feats = feature_map.reshape(b, h * w, d)
+            text = self.det.owlvit.get_text_features(input_ids=input_ids, attention_mask=attention_mask)
+            query = text.pooler_output if hasattr(text, "pooler_output") else text
+            query = query.unsqueeze(0).expand(b, -1, -1)
+            logits, _ = self.det.class_predictor(image_feats, query, None)
+            boxes = self.det.box_predictor(image_feats, feature_map)
+            return logits, boxes
+
+    return OwlVitDetectionGraph(model).eval()
+
+
+def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 17) -> Path:
+    """Trace ``model`` (an ``OwlViTForObjectDetection``) into ``out_dir/owlvit_fp32.onnx``."""
+    import torch
+
+    cfg = model.config
+    size = int(cfg.vision_config.image_size)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "owlvit_fp32.onnx"
+    graph = _wrapper(model)
+    pixel = torch.zeros(2, 3, size, size)
+    ids = torch.ones(3, text_len, dtype=torch.int64)
+    mask = torch.ones(3, text_len, dtype=torch.int64)
+    # tracing warns about shape-dependent Python branches in transformers' mask code; the text length is
+    # fixed (text_len) and the mask is always passed, so the traced branch is the one used at run time
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.filterwarnings("ignore", message=".*aten::index.*")
+        # the TorchScript exporter is deprecated but still the one that needs no onnxscript and traces
+        # OWL-ViT in seconds; switch to dynamo=True when onnxscript is a dependency anyway
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.onnx.*|favor\.grounding.*")
+        torch.onnx.export(
+            graph,
+            (pixel, ids, mask),
+            str(path),
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            dynamic_axes={
+                "pixel_values": {0: "images"},
+                "input_ids": {0: "queries"},
+                "attention_mask": {0: "queries"},
+                "logits": {0: "images", 2: "queries"},
+                "pred_boxes": {0: "images"},
+            },
+            opset_version=opset,
+            dynamo=False,
+            external_data=False,
+        )
+    return path
+
+
+def quantize_int8(fp32: Path, out: Path) -> Path:
+    """Dynamic int8 quantization of ``fp32``: weights of MatMul/Gemm int8, activations quantized at run time.
+
+    Only matmuls with a constant weight are quantized (``MatMulConstBOnly``):
+    attention's activation × activation products stay fp32, which is both more
+    accurate and, on CPU, faster than quantizing them on the fly.
+    """
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    quantize_dynamic(
+        str(fp32),
+        str(out),
+        weight_type=QuantType.QInt8,
+        op_types_to_quantize=["MatMul", "Gemm"],
+        extra_options={"MatMulConstBOnly": True},
+    )
+    return out
+
+
+def _pad_token(model_dir: Path) -> str:
+    """The checkpoint's pad token (OWL-ViT's processor pads with ``!``)."""
+    for name in ("special_tokens_map.json", "tokenizer_config.json"):
+        path = model_dir / name
+        if path.is_file():
+            pad = json.loads(path.read_text()).get("pad_token")
+            if isinstance(pad, dict):
+                pad = pad.get("content")
+            if isinstance(pad, str) and pad:
+                return pad
+    return "!"
+
+
+def write_meta(model: Any, out_dir: Path, *, text_len: int, source: str, pad_token: str = "!") -> Path:
+    cfg = model.config
+    meta = {
+        "format": "favor.owlvit-onnx/v1",
+        "source": source,
+        "image_size": int(cfg.vision_config.image_size),
+        "patch_size": int(cfg.vision_config.patch_size),
+        "text_len": text_len,
+        "pad_token": pad_token,
+        "image_mean": list(CLIP_MEAN),
+        "image_std": list(CLIP_STD),
+        "inputs": list(INPUT_NAMES),
+        "outputs": list(OUTPUT_NAMES),
+        "box_format": "cxcywh, normalized to the square (padded) input",
+    }
+    path = out_dir / "owlvit.json"
+    path.write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def _copy_tokenizer(model_dir: Path, out_dir: Path) -> Path | None:
+    src = model_dir / "tokenizer.json"
+    if src.is_file():
+        dst = out_dir / "tokenizer.json"
+        shutil.copyfile(src, dst)
+        return dst
+    try:  # a checkpoint with only vocab.json + merges.txt: let transformers build the fast tokenizer
+        from transformers import AutoTokenizer
+
+        tok = AutoTokenizer.from_pretrained(str(model_dir), local_files_only=True)
+    except (OSError, ValueError):
+        return None
+    tok.save_pretrained(str(out_dir / "_tok"))
+    dst = out_dir / "tokenizer.json"
+    shutil.move(str(out_dir / "_tok" / "tokenizer.json"), dst)
+    shutil.rmtree(out_dir / "_tok", ignore_errors=True)
+    return dst
+
+
+def export_owlvit(
+    model_dir: str | Path, out_dir: str | Path, *, quantize: bool = True, text_len: int = 16, opset: int = 17
+) -> ExportResult:
+    """Export the checkpoint in ``model_dir`` (local files only) into ``out_dir``; the paths written."""
+    from transformers import OwlViTForObjectDetection
+
+    model_dir, out_dir = Path(model_dir), Path(out_dir)
+    model = OwlViTForObjectDetection.from_pretrained(str(model_dir), local_files_only=True).eval()
+    fp32 = export_model(model, out_dir, text_len=text_len, opset=opset)
+    int8 = quantize_int8(fp32, out_dir / "owlvit_int8.onnx") if quantize else None
+    tok = _copy_tokenizer(model_dir, out_dir)
+    meta = write_meta(model, out_dir, text_len=text_len, source=str(model_dir.name), pad_token=_pad_token(model_dir))
+    return ExportResult(fp32, int8, tok, meta)
