@@ -8,6 +8,7 @@ rack", writes each stage's output under out/demo/ and prints a summary.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -25,19 +26,25 @@ OUT = ROOT / "out" / "demo"
 def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     scene = load_scene(SCENE)
+    print(f"scene:       {SCENE.relative_to(ROOT)} ({len(scene.objects)} objects, valid)")
+    print(f"instruction: {INSTRUCTION!r}")
     stages = stage_names()
     if not stages:
+        print("this build has no pipeline stage yet; only scene validation ran", file=sys.stderr)
         return 1
     inp = StageInput(scene, INSTRUCTION, Options(seed=0))
     for name in stages:
-        time.perf_counter()
+        t0 = time.perf_counter()
         try:
             out = get_stage(name)(inp)
-        except FavorError:
+        except FavorError as e:
+            print(json.dumps(e.problem(), indent=2))
             return 2
         inp.previous[name] = out
         path = OUT / f"{name}.json"
         path.write_text(json.dumps(out, indent=2))
+        print(f"stage {name:<10} {1000 * (time.perf_counter() - t0):8.1f} ms  -> {path.relative_to(ROOT)}")
+    print(f"outputs in {OUT.relative_to(ROOT)}/")
     return 0
 
 

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Debian packages the product needs: Mesa EGL/OSMesa for off-screen rendering,
-# redis-server for local runs and tests.  Idempotent: installs only what is
+# redis-server for local runs and tests, docker-compose (the Python v1 implementation)
+# to validate docker-compose.yml with `config -q` where no Docker engine runs.  Idempotent: installs only what is
 # missing, and runs `apt-get update` once, only when something is missing.
 set -euo pipefail
 
-PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server)
+PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server docker-compose)
 
 missing=()
 for pkg in "${PACKAGES[@]}"; do

@@ -17,6 +17,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", type=Path, help="scene JSON file")
     p.set_defaults(handler=cmd_validate)
 
+    p = sub.add_parser("ground", help="instruction → the grounding object (program, steps, start/target poses)")
+    p.add_argument("scene", type=Path, help="scene JSON file")
+    p.add_argument("instruction", help='e.g. "please put the wine bottle on top of the rack"')
+    p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
+    p.set_defaults(handler=cmd_ground)
+
+    ev = sub.add_parser("eval", help="evaluations over case sets").add_subparsers(dest="what", required=True)
+    g = ev.add_parser("grounding", help="grounding accuracy over a case file")
+    g.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
+    g.add_argument("--min-accuracy", type=float, default=0.0, help="exit 2 below this accuracy (0–1)")
+    g.set_defaults(handler=cmd_eval_grounding)
+
     p = sub.add_parser("render", help="render the scene's virtual camera views as PNG (colour, depth, masks)")
     p.add_argument("scene", type=Path, help="scene JSON file")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -69,3 +81,21 @@ def cmd_render(args: argparse.Namespace) -> int:
     paths = render_command(args.scene, args.out)
     emit({"out": str(args.out), "files": sorted(p.name for p in paths)})
     return EXIT_OK
+
+
+def cmd_ground(args: argparse.Namespace) -> int:
+    from favor.grounding import GroundingOptions, ground
+    from favor.schemas.validate import load_scene
+
+    scene = load_scene(args.scene)
+    grounding = ground(scene, args.instruction, GroundingOptions(hand=args.hand, base_dir=args.scene.resolve().parent))
+    emit(grounding.model_dump(mode="json"))
+    return EXIT_OK
+
+
+def cmd_eval_grounding(args: argparse.Namespace) -> int:
+    from favor.grounding.evaluate import run_cases
+
+    report = run_cases(args.cases)
+    emit(report)
+    return EXIT_OK if report["accuracy"] >= args.min_accuracy else EXIT_PROBLEM
