@@ -1,0 +1,22 @@
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: favor-config
+data:
+  FAVOR_REDIS_URL: redis://redis:6379/0
+  FAVOR_REDIS_ADDRESS: redis:6379          # KEDA's redis-streams trigger wants host:port
+  FAVOR_QUEUE_MAX_DELIVERIES: "3"
+  FAVOR_QUEUE_LEASE_S: "30"
+  FAVOR_QUEUE_JOB_TTL_S: "604800"
+  FAVOR_GATEWAY_STAGES: grounding,keyframe,inbetween
+  FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: "600"
+  OMP_NUM_THREADS: "1"
+---
+apiVersion: v1
+kind: Secret
+metadata:
+  name: favor-secrets
+type: Opaque
+stringData:
+  # comma-separated API keys; replace in an overlay (or with an external secret) before use
+  FAVOR_GATEWAY_API_KEYS: ""

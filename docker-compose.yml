@@ -1,0 +1,103 @@
+# The whole stack: Redis, the gateway and one service per pipeline stage (DESIGN §2).
+#   docker compose up --build            (gateway on 127.0.0.1:${FAVOR_GATEWAY_PORT:-8000})
+#   docker compose up --scale keyframe=3
+# `make up` runs the same commands and environment as local processes (scripts/localrun.py reads
+# this file): it sets FAVOR_BIND_HOST=127.0.0.1 and FAVOR_REDIS_URL=redis://127.0.0.1:6379/0 unless given.
+# No container_name anywhere, so every worker scales.
+
+x-worker: &worker
+  restart: on-failure
+  depends_on:
+    redis:
+      condition: service_healthy
+  # SIGTERM lets the stage in progress finish; the grace period covers the longest stage
+  stop_grace_period: 10m
+
+x-queue-env: &queue-env
+  FAVOR_REDIS_URL: ${FAVOR_REDIS_URL:-redis://redis:6379/0}
+  FAVOR_QUEUE_MAX_DELIVERIES: ${FAVOR_QUEUE_MAX_DELIVERIES:-3}
+  FAVOR_QUEUE_LEASE_S: ${FAVOR_QUEUE_LEASE_S:-30}
+  FAVOR_QUEUE_JOB_TTL_S: ${FAVOR_QUEUE_JOB_TTL_S:-604800}
+  OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
+
+services:
+  redis:
+    image: redis:7.4.2-alpine
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""]
+    restart: unless-stopped
+    volumes: ["redis-data:/data"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+
+  gateway:
+    build: {context: ., dockerfile: gateway/Dockerfile}
+    command: ["python", "-m", "gateway"]
+    restart: unless-stopped
+    depends_on:
+      redis:
+        condition: service_healthy
+    environment:
+      <<: *queue-env
+      FAVOR_GATEWAY_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_GATEWAY_PORT: ${FAVOR_GATEWAY_PORT:-8000}
+      FAVOR_GATEWAY_STAGES: ${FAVOR_STAGES:-grounding,keyframe,inbetween}
+      FAVOR_GATEWAY_API_KEYS: ${FAVOR_GATEWAY_API_KEYS:-}
+      FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: ${FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE:-600}
+      FAVOR_GATEWAY_CORS_ORIGINS: ${FAVOR_GATEWAY_CORS_ORIGINS:-}
+    ports: ["127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}:${FAVOR_GATEWAY_PORT:-8000}"]
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}/readyz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+  grounding:
+    <<: *worker
+    build: {context: ., dockerfile: services/grounding/Dockerfile}
+    command: ["python", "-m", "services.grounding.app"]
+    environment:
+      <<: *queue-env
+      FAVOR_GROUNDING_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_GROUNDING_HEALTH_PORT: ${FAVOR_GROUNDING_HEALTH_PORT:-8081}
+      FAVOR_GROUNDING_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_GROUNDING_HEALTH_PORT:-8081}/healthz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+  keyframe:
+    <<: *worker
+    build: {context: ., dockerfile: services/keyframe/Dockerfile}
+    command: ["python", "-m", "services.keyframe.app"]
+    environment:
+      <<: *queue-env
+      FAVOR_KEYFRAME_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_KEYFRAME_HEALTH_PORT: ${FAVOR_KEYFRAME_HEALTH_PORT:-8082}
+      FAVOR_KEYFRAME_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_KEYFRAME_HEALTH_PORT:-8082}/healthz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+  inbetween:
+    <<: *worker
+    build: {context: ., dockerfile: services/inbetween/Dockerfile}
+    command: ["python", "-m", "services.inbetween.app"]
+    environment:
+      <<: *queue-env
+      FAVOR_INBETWEEN_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_INBETWEEN_HEALTH_PORT: ${FAVOR_INBETWEEN_HEALTH_PORT:-8083}
+      FAVOR_INBETWEEN_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_INBETWEEN_HEALTH_PORT:-8083}/healthz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+volumes:
+  redis-data: {}

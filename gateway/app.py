@@ -1,0 +1,308 @@
+"""The HTTP API of DESIGN §4: validate, store, route.  No science runs here.
+
+``create_app`` builds the app from settings; ``python -m gateway`` serves it with uvicorn.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Annotated, Any
+
+import redis.asyncio as aioredis
+from fastapi import Depends, FastAPI, Header, Request, Response, Security
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.security import APIKeyHeader
+from redis.exceptions import RedisError
+
+import favor
+from favor.errors import FavorError, invalid_request
+from favor.queue import QueueConfig
+from favor.schemas.api import JobAccepted, JobStatus, Problem, RearrangeRequest
+from favor.schemas.validate import parse_json, request_from_obj
+from gateway import problems
+from gateway.metrics import GatewayMetrics
+from gateway.security import API_KEY_HEADER, check_rate, client_id
+from gateway.settings import GatewaySettings
+from gateway.store import AsyncJobStore
+
+JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+EVENT_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
+TERMINAL = ("succeeded", "failed")
+_PROBLEM_CONTENT = {problems.PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}}
+
+
+def _problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {c: {"description": "a problem (RFC 9457)", "content": _PROBLEM_CONTENT} for c in codes}
+
+
+def _job_not_found(job_id: str) -> FavorError:
+    return FavorError("job-not-found", f"no job {job_id!r} (unknown, or expired)", 404, "Job not found")
+
+
+def _idempotency_key(raw: str | None) -> str | None:
+    """The draft's Idempotency-Key is a structured-field string; a bare token is accepted too."""
+    if raw is None:
+        return None
+    key = raw.strip()
+    if len(key) >= 2 and key[0] == key[-1] == '"':
+        key = key[1:-1]
+    if not 1 <= len(key) <= 255 or not all(33 <= ord(c) <= 126 for c in key):
+        raise FavorError("invalid-idempotency-key", "Idempotency-Key must be 1 to 255 visible ASCII characters", 400)
+    return key
+
+
+async def _read_body(request: Request, limit: int) -> bytes:
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise FavorError("payload-too-large", f"the body is {declared} bytes; the limit is {limit} bytes", 413)
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise FavorError("payload-too-large", f"the body is over the limit of {limit} bytes", 413)
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+API_KEY_SCHEME = APIKeyHeader(name=API_KEY_HEADER, auto_error=False, description="required when keys are set")
+
+
+async def caller(request: Request, _key: Annotated[str | None, Security(API_KEY_SCHEME)] = None) -> str:
+    """The authenticated, rate-limited caller's id (the API key's digest or the client address)."""
+    settings: GatewaySettings = request.app.state.settings
+    who = client_id(request, settings)
+    await check_rate(request.app.state.store, who, settings)
+    return who
+
+
+Caller = Annotated[str, Depends(caller)]
+
+
+def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | None = None) -> FastAPI:
+    settings = settings or GatewaySettings()
+    queue = queue or QueueConfig()
+    client = aioredis.from_url(settings.redis_url, health_check_interval=30, socket_timeout=5)
+    # event streams block in XREAD for up to a keepalive period: their own pool, a longer timeout
+    blocking = aioredis.from_url(settings.redis_url, socket_timeout=settings.sse_keepalive_s + 5)
+    store = AsyncJobStore(client, queue)
+    events_store = AsyncJobStore(blocking, queue)
+    metrics = GatewayMetrics(settings.stages)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        yield
+        await client.aclose()
+        await blocking.aclose()
+
+    app = FastAPI(
+        title="FAVORITE as a service",
+        version=favor.__version__,
+        summary="Instruction-guided full-body object rearrangement motion (DESIGN §4)",
+        lifespan=lifespan,
+    )
+    app.state.settings, app.state.store, app.state.metrics = settings, store, metrics
+    problems.install(app)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST", "OPTIONS"],
+            allow_headers=["Content-Type", "Idempotency-Key", "Last-Event-ID", API_KEY_HEADER, "Authorization"],
+            expose_headers=["Location", "Idempotent-Replayed", "Retry-After"],
+        )
+
+    @app.middleware("http")
+    async def _observe(request: Request, call_next: Any) -> Response:
+        started = time.perf_counter()
+        response: Response = await call_next(request)
+        route = request.scope.get("route")
+        metrics.observe(
+            request.method, getattr(route, "path", "unmatched"), response.status_code, time.perf_counter() - started
+        )
+        return response
+
+    @app.post(
+        "/rearrange",
+        status_code=202,
+        response_model=JobAccepted,
+        responses=_problem_responses(400, 401, 413, 415, 422, 429),
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {"application/json": {"schema": {"$ref": "#/components/schemas/RearrangeRequest"}}},
+            }
+        },
+    )
+    async def rearrange(
+        request: Request,
+        response: Response,
+        who: Caller,
+        idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
+    ) -> JobAccepted:
+        """Accept a rearrangement job; the motion is fetched from ``motion_url`` when it succeeds."""
+        key = _idempotency_key(idempotency_key)
+        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+        if ctype != "application/json" and not ctype.endswith("+json"):
+            raise FavorError("unsupported-media-type", f"the body must be application/json, not {ctype!r}", 415)
+        body = parse_json(await _read_body(request, settings.max_body_bytes), what="request")
+        try:
+            req = request_from_obj(body)
+        except ImportError as e:
+            raise invalid_request(f"this build cannot check this scene's shapes ({e.name or e} is missing)") from e
+        canonical = req.model_dump(mode="json", by_alias=True)
+        idem = store.keys.idempotency(who, key) if key else None
+        result = await store.create(canonical, settings.stages, idem)
+        if result.outcome == "conflict":
+            raise FavorError(
+                "idempotency-key-reused",
+                "this Idempotency-Key was already used with a different request body",
+                422,
+                extra={"job_id": result.job_id},
+            )
+        if result.outcome == "existing":
+            response.headers["Idempotent-Replayed"] = "true"
+        else:
+            metrics.jobs.inc()
+        response.headers["Location"] = f"/jobs/{result.job_id}"
+        return JobAccepted(
+            job_id=result.job_id, status_url=f"/jobs/{result.job_id}", motion_url=f"/jobs/{result.job_id}/motion"
+        )
+
+    async def _status(job_id: str) -> JobStatus:
+        st = await store.status(job_id) if JOB_ID.match(job_id) else None
+        if st is None:
+            raise _job_not_found(job_id)
+        return st
+
+    @app.get("/jobs/{job_id}", response_model=JobStatus, responses=_problem_responses(401, 404, 429))
+    async def job_status(job_id: str, _: Caller) -> JobStatus:
+        return await _status(job_id)
+
+    @app.get(
+        "/jobs/{job_id}/events",
+        responses={
+            200: {"content": {"text/event-stream": {}}, "description": "status events"},
+            **_problem_responses(401, 404, 429),
+        },
+    )
+    async def job_events(
+        job_id: str, _: Caller, last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None
+    ) -> StreamingResponse:
+        """Server-Sent Events: one ``status`` event (a JobStatus) per change, ending with the job."""
+        await _status(job_id)
+        start = last_event_id.strip() if last_event_id and EVENT_ID.match(last_event_id.strip()) else "0-0"
+        return StreamingResponse(
+            _sse(events_store, job_id, start, settings),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
+
+    @app.get(
+        "/jobs/{job_id}/motion",
+        responses={200: {"description": "a favor.motion/v1 document"}, **_problem_responses(401, 404, 409, 422, 429)},
+    )
+    async def job_motion(job_id: str, _: Caller) -> Response:
+        """The motion when the job succeeded; 409 while it runs; the job's problem when it failed."""
+        st = await _status(job_id)
+        if st.status == "failed" and st.error:
+            return problems.raw_problem_response(st.error)
+        if st.status != "succeeded":
+            raise FavorError(
+                "job-not-finished",
+                f"job {job_id} is {st.status} (stage {st.stage}); retry when it has succeeded",
+                409,
+                "Job not finished",
+                extra={"job_status": st.status, "stage": st.stage},
+            )
+        last = await store.last_stage(job_id)
+        blob = await store.output_bytes(job_id, last) if last else None
+        if blob is None:
+            raise FavorError("job-expired", f"the motion of job {job_id} is no longer stored", 410)
+        return Response(blob, media_type="application/json")
+
+    # placeholders answering 501 until glTF export and capture ingest land: kept out of the
+    # OpenAPI document so clients (and fuzzers) see only what this build serves
+    @app.get("/jobs/{job_id}/motion.glb", include_in_schema=False)
+    async def job_motion_glb(job_id: str, _: Caller) -> Response:
+        await _status(job_id)
+        raise FavorError("not-implemented", "glTF export is not part of this build yet; use /motion", 501)
+
+    @app.post("/captures", include_in_schema=False)
+    async def post_capture(_: Caller) -> Response:
+        raise FavorError("not-implemented", "capture ingest is not part of this build yet", 501)
+
+    @app.get("/captures/{capture_id}", include_in_schema=False)
+    async def get_capture(capture_id: str, _: Caller) -> Response:
+        raise FavorError("not-implemented", "capture ingest is not part of this build yet", 501)
+
+    @app.get("/healthz")
+    async def healthz() -> dict[str, str]:
+        return {"status": "ok"}
+
+    @app.get("/readyz", responses=_problem_responses(503))
+    async def readyz() -> Response:
+        try:
+            await client.ping()
+        except (RedisError, OSError) as e:
+            raise FavorError("not-ready", f"Redis is not reachable: {e}", 503) from e
+        return JSONResponse({"status": "ready"})
+
+    @app.get("/metrics", response_class=PlainTextResponse)
+    async def prometheus() -> Response:
+        try:
+            text = await metrics.render(store)
+        except (RedisError, OSError) as e:
+            raise FavorError("not-ready", f"Redis is not reachable: {e}", 503) from e
+        return Response(text, media_type="text/plain; version=0.0.4; charset=utf-8")
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            spec = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+            schema = RearrangeRequest.model_json_schema(ref_template="#/components/schemas/{model}", by_alias=True)
+            comps = spec.setdefault("components", {}).setdefault("schemas", {})
+            comps.update(schema.pop("$defs", {}))
+            comps["RearrangeRequest"] = schema
+            comps["Problem"] = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+            # every validation failure is answered as a problem, not FastAPI's default body
+            for comp in ("HTTPValidationError", "ValidationError"):
+                comps.pop(comp, None)
+            for ops in spec["paths"].values():
+                for op in ops.values():
+                    if "422" in op.get("responses", {}):
+                        op["responses"]["422"] = {"description": "a problem (RFC 9457)", "content": _PROBLEM_CONTENT}
+            app.openapi_schema = spec
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+async def _sse(store: AsyncJobStore, job_id: str, after: str, settings: GatewaySettings) -> AsyncIterator[str]:
+    deadline = time.monotonic() + settings.sse_max_s
+    yield "retry: 2000\n\n"
+    while time.monotonic() < deadline:
+        try:
+            st = await store.status(job_id)
+            ended = st is None or st.status in TERMINAL
+            # a job that already ended: flush what is left without blocking, then close
+            block = None if ended else int(settings.sse_keepalive_s * 1000)
+            events = await store.read_events(job_id, after, block)
+        except RedisError:
+            # the client reconnects after `retry` with Last-Event-ID and resumes where it was
+            return
+        if not events:
+            if ended:
+                return
+            yield ": keepalive\n\n"
+            continue
+        for event_id, data in events:
+            after = event_id
+            yield f"id: {event_id}\nevent: status\ndata: {data}\n\n"
+            if json.loads(data).get("status") in TERMINAL:
+                return

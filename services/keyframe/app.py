@@ -1,0 +1,19 @@
+"""The keyframe worker: a thin adapter over ``favor.pipeline.get_stage("keyframe")``.
+
+Settings come from ``FAVOR_KEYFRAME_*`` (see :class:`services.runtime.WorkerSettings`); queue
+tuning from ``FAVOR_QUEUE_*``.  Run: ``python -m services.keyframe.app``.
+"""
+
+from __future__ import annotations
+
+from pydantic_settings import SettingsConfigDict
+
+from services.runtime import WorkerSettings, main
+
+
+class Settings(WorkerSettings):
+    model_config = SettingsConfigDict(env_prefix="FAVOR_KEYFRAME_", extra="forbid")
+
+
+if __name__ == "__main__":
+    main("keyframe", Settings)

@@ -1,0 +1,173 @@
+"""What every stage worker shares: settings base, stage loading, metrics, signals, the run loop.
+
+Each ``services/<stage>/app.py`` is a settings class with its own env prefix and one call to
+:func:`main`.  The stage function comes from :func:`favor.pipeline.get_stage`; a worker for a stage
+this build lacks refuses to start (exit code 78, EX_CONFIG) rather than run anything else.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import signal
+import socket
+import sys
+import time
+from typing import Annotated, Any
+
+import redis
+from prometheus_client import CollectorRegistry, Counter, Histogram
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode
+
+from favor import pipeline
+from favor.queue import QueueConfig, StageWorker
+from favor.queue.worker import Handler, Outcome
+from favor.schemas.validate import request_from_obj
+from services.health import serve_health
+from services.logs import setup_logging
+
+EX_CONFIG = 78
+"""Exit status of a worker that cannot run in this build; the local runner does not restart it."""
+
+log = logging.getLogger("favor.worker")
+
+
+def _default_redis_url() -> str:
+    return os.environ.get("FAVOR_REDIS_URL", "redis://127.0.0.1:6379/0")
+
+
+def _default_consumer() -> str:
+    # stable across restarts of one replica: compose keeps the container's hostname (pid 1 inside),
+    # the local runner sets FAVOR_REPLICA_NAME; a stable name lets a restart drain its own pending
+    return os.environ.get("FAVOR_REPLICA_NAME") or f"{socket.gethostname()}-{os.getpid()}"
+
+
+class WorkerSettings(BaseSettings):
+    """Fields every worker has; subclasses set ``env_prefix`` (``FAVOR_KEYFRAME_`` ...)."""
+
+    redis_url: str = Field(default_factory=_default_redis_url, description="falls back to FAVOR_REDIS_URL")
+    consumer: str = Field(
+        default_factory=_default_consumer,
+        pattern=r"^[A-Za-z0-9_.:-]{1,128}$",
+        description="this replica's consumer name; falls back to FAVOR_REPLICA_NAME, then host-pid",
+    )
+    health_host: str = Field("127.0.0.1", description="bind address of /healthz, /readyz, /metrics")
+    health_port: int = Field(8080, ge=0, le=65535, description="0 picks a free port")
+    log_level: str = Field("INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
+    stage_modules: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="extra modules that register stage functions, imported after the built-in ones "
+        "(their registration wins; tests plug fake stages in this way, never implicitly)",
+    )
+
+    @field_validator("stage_modules", mode="before")
+    @classmethod
+    def _csv(cls, v: object) -> object:
+        return [s.strip() for s in v.split(",") if s.strip()] if isinstance(v, str) else v
+
+
+def load_stage(stage: str, extra_modules: list[str]) -> pipeline.StageFn:
+    """The stage function, or exit 78 with a message saying what this build has."""
+    builtin = pipeline.stage_names()
+    for module in extra_modules:
+        importlib.import_module(module)
+        log.warning("stage functions from %s registered by configuration", module, extra={"stage": stage})
+    try:
+        return pipeline.get_stage(stage)
+    except KeyError:
+        have = ", ".join(builtin) or "none"
+        log.error(
+            "the %s stage is not part of this build, so this worker cannot start; stages this build runs: %s",
+            stage,
+            have,
+            extra={"stage": stage},
+        )
+        sys.exit(EX_CONFIG)
+
+
+def adapter(fn: pipeline.StageFn) -> Handler:
+    """Queue handler around a stage function: the stored request is validated again at this boundary."""
+
+    def handle(job_id: str, request_obj: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        inp = pipeline.StageInput.from_request(request_from_obj(request_obj), job_id)
+        inp.previous = dict(previous)
+        return fn(inp)
+
+    return handle
+
+
+class _Metrics:
+    def __init__(self, stage: str) -> None:
+        self.registry = CollectorRegistry()
+        self.entries = Counter("favor_worker_entries", "entries handled", ["stage", "result"], registry=self.registry)
+        self.seconds = Histogram(
+            "favor_worker_stage_seconds",
+            "stage run time",
+            ["stage"],
+            registry=self.registry,
+            buckets=(0.01, 0.05, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600),
+        )
+        self.stage = stage
+
+    def __call__(self, o: Outcome) -> None:
+        self.entries.labels(self.stage, o.result).inc()
+        if o.result == "committed":
+            self.seconds.labels(self.stage).observe(o.seconds)
+
+
+def main(stage: str, settings_cls: type[WorkerSettings]) -> None:
+    settings = settings_cls()
+    setup_logging(f"{stage}-worker", settings.log_level)
+    fn = load_stage(stage, settings.stage_modules)  # loads the stage's models once, here
+    queue = QueueConfig()
+    client = redis.Redis.from_url(
+        settings.redis_url, health_check_interval=30, socket_keepalive=True, socket_timeout=queue.block_ms / 1000 + 5
+    )  # longer than a blocking read
+    metrics = _Metrics(stage)
+    worker = StageWorker(stage, adapter(fn), client, settings.consumer, queue, on_outcome=metrics)
+
+    def _stop(signum: int, _frame: Any) -> None:
+        log.info("signal %d: finishing the entry in progress, then stopping", signum, extra={"stage": stage})
+        worker.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    def ready() -> bool:
+        try:
+            return bool(client.ping())
+        except redis.RedisError:
+            return False
+
+    server = serve_health(
+        settings.health_host, settings.health_port, lambda: not worker.stopping, ready, metrics.registry
+    )
+    log.info(
+        "serving stream %s as %s (health on port %d)",
+        worker.stream,
+        settings.consumer,
+        server.server_port,
+        extra={"stage": stage, "consumer": settings.consumer},
+    )
+    serve(worker)
+    server.shutdown()
+    log.info("stopped", extra={"stage": stage})
+
+
+def serve(worker: StageWorker) -> None:
+    """Run the worker, riding out Redis restarts and outages (it reconnects and carries on)."""
+    delay = 0.2
+    while not worker.stopping:
+        try:
+            worker.run()
+            return
+        except (redis.ConnectionError, redis.TimeoutError) as e:
+            log.warning("redis unavailable (%s); retrying in %.1f s", e, delay, extra={"stage": worker.stage})
+        except redis.ResponseError as e:
+            if "NOGROUP" not in str(e) and "LOADING" not in str(e):
+                raise
+            log.warning("redis: %s; recreating the group", e, extra={"stage": worker.stage})
+        time.sleep(delay)
+        delay = min(delay * 2, 5.0)

@@ -1,0 +1,52 @@
+"""Every Redis key the queue layer uses, in one place."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key names under one prefix.
+
+    Single-instance Redis is assumed: the Lua scripts derive the next stage's
+    stream key from :attr:`stream_prefix`, which Redis Cluster would refuse.
+    """
+
+    prefix: str = "favor"
+
+    def stream(self, stage: str) -> str:
+        return f"{self.prefix}:stream:{stage}"
+
+    @property
+    def stream_prefix(self) -> str:
+        return f"{self.prefix}:stream:"
+
+    @property
+    def dead_letter(self) -> str:
+        return f"{self.prefix}:dead-letter"
+
+    def group(self, stage: str) -> str:
+        """The consumer group of the service that runs ``stage``."""
+        return f"{stage}-svc"
+
+    def job(self, job_id: str) -> str:
+        return f"{self.prefix}:job:{job_id}"
+
+    def request(self, job_id: str) -> str:
+        return f"{self.prefix}:job:{job_id}:request"
+
+    def output(self, job_id: str, stage: str) -> str:
+        return f"{self.prefix}:job:{job_id}:out:{stage}"
+
+    def events(self, job_id: str) -> str:
+        return f"{self.prefix}:job:{job_id}:events"
+
+    def idempotency(self, scope: str, key: str) -> str:
+        return f"{self.prefix}:idem:{scope}:{key}"
+
+    def stage_metrics(self, stage: str) -> str:
+        return f"{self.prefix}:metrics:stage:{stage}"
+
+    def rate(self, client: str, window: int) -> str:
+        return f"{self.prefix}:rate:{client}:{window}"

@@ -1,0 +1,222 @@
+"""The Lua scripts that change job state, each one atomic on the Redis server.
+
+Job record (a hash at ``Keys.job``): ``job_id``, ``status``, ``stage``,
+``stages`` (comma list, pipeline order), ``created_at``, ``error`` (problem
+JSON or absent), ``fingerprint`` and per stage ``<s>.status``,
+``<s>.started_at``, ``<s>.finished_at``, ``<s>.attempts`` (also the fencing
+token of the current attempt) and ``<s>.last_error``.
+
+Every script that changes the record appends a snapshot of it to the job's
+event stream (the SSE log), in the same script.
+"""
+
+from __future__ import annotations
+
+_PRELUDE = r"""
+local function field(job, name)
+  local v = redis.call('HGET', job, name)
+  if v == false then return nil end
+  return v
+end
+
+local function snapshot(job)
+  local flat = redis.call('HGETALL', job)
+  local m = {}
+  for i = 1, #flat, 2 do m[flat[i]] = flat[i + 1] end
+  local stages = {}
+  for s in string.gmatch(m['stages'] or '', '[^,]+') do
+    stages[s] = {
+      status = m[s .. '.status'] or 'pending',
+      started_at = m[s .. '.started_at'] or cjson.null,
+      finished_at = m[s .. '.finished_at'] or cjson.null,
+      attempts = tonumber(m[s .. '.attempts'] or '0'),
+    }
+  end
+  local err = cjson.null
+  if m['error'] then err = cjson.decode(m['error']) end
+  local stage = cjson.null
+  if m['stage'] and m['stage'] ~= '' then stage = m['stage'] end
+  return cjson.encode({job_id = m['job_id'], status = m['status'], stage = stage, stages = stages,
+                       error = err, created_at = m['created_at']})
+end
+
+local function emit(job, events, maxlen, ttl)
+  redis.call('XADD', events, 'MAXLEN', '~', maxlen, '*', 'data', snapshot(job))
+  redis.call('EXPIRE', events, ttl)
+end
+
+local function next_stage(job, stage)
+  local found = false
+  for s in string.gmatch(field(job, 'stages') or '', '[^,]+') do
+    if found then return s end
+    if s == stage then found = true end
+  end
+  return nil
+end
+"""
+
+# KEYS: job, request, first stream, events, idempotency key ('' when none)
+# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen
+CREATE = (
+    _PRELUDE
+    + r"""
+local ttl = tonumber(ARGV[6])
+if KEYS[5] ~= '' then
+  local held = redis.call('GET', KEYS[5])
+  if held then
+    local sep = string.find(held, ' ', 1, true)
+    local id = string.sub(held, 1, sep - 1)
+    if string.sub(held, sep + 1) ~= ARGV[5] then return {'conflict', id} end
+    return {'existing', id}
+  end
+  redis.call('SET', KEYS[5], ARGV[1] .. ' ' .. ARGV[5], 'EX', ttl)
+end
+local first = string.match(ARGV[3], '[^,]+')
+redis.call('HSET', KEYS[1], 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages', ARGV[3],
+           'created_at', ARGV[2], 'fingerprint', ARGV[5])
+redis.call('EXPIRE', KEYS[1], ttl)
+redis.call('SET', KEYS[2], ARGV[4], 'EX', ttl)
+redis.call('XADD', KEYS[3], '*', 'job_id', ARGV[1])
+emit(KEYS[1], KEYS[4], ARGV[7], ttl)
+return {'created', ARGV[1]}
+"""
+)
+
+# KEYS: job, stream, events, dead-letter stream
+# ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
+#       dead-letter maxlen, consumer
+# -> {'run', attempt, stages csv} | {'dead', attempts} | {'duplicate'|'finished'|'gone', 0}
+BEGIN = (
+    _PRELUDE
+    + r"""
+local stage, group, entry = ARGV[1], ARGV[2], ARGV[3]
+if redis.call('EXISTS', KEYS[1]) == 0 then
+  redis.call('XACK', KEYS[2], group, entry)
+  return {'gone', 0}
+end
+local status = field(KEYS[1], 'status')
+if status == 'failed' or status == 'succeeded' then
+  redis.call('XACK', KEYS[2], group, entry)
+  return {'finished', 0}
+end
+if field(KEYS[1], stage .. '.status') == 'succeeded' then
+  redis.call('XACK', KEYS[2], group, entry)
+  return {'duplicate', 0}
+end
+local n = redis.call('HINCRBY', KEYS[1], stage .. '.attempts', 1)
+if n > tonumber(ARGV[4]) then
+  n = redis.call('HINCRBY', KEYS[1], stage .. '.attempts', -1)
+  local problem = cjson.decode(ARGV[6])
+  local last = field(KEYS[1], stage .. '.last_error')
+  if last then problem['last_error'] = last end
+  redis.call('HSET', KEYS[1], 'status', 'failed', 'error', cjson.encode(problem),
+             stage .. '.status', 'failed', stage .. '.finished_at', ARGV[5])
+  redis.call('XADD', KEYS[4], 'MAXLEN', '~', ARGV[9], '*', 'job_id', field(KEYS[1], 'job_id'),
+             'stage', stage, 'entry', entry, 'attempts', n, 'consumer', ARGV[10], 'reason', last or '')
+  redis.call('XACK', KEYS[2], group, entry)
+  emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+  return {'dead', n}
+end
+redis.call('HSET', KEYS[1], 'status', 'running', 'stage', stage, stage .. '.status', 'running',
+           stage .. '.started_at', ARGV[5])
+redis.call('HDEL', KEYS[1], stage .. '.finished_at')
+emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+return {'run', n, field(KEYS[1], 'stages')}
+"""
+)
+
+# KEYS: job, output, stream, events, stage metrics
+# ARGV: stage, group, entry id, attempt token, output json, now, ttl, events maxlen, stream prefix,
+#       duration seconds, histogram bucket label
+# -> {'ok', next stage or ''} | {'fenced'|'duplicate'|'finished', ''}
+COMMIT = (
+    _PRELUDE
+    + r"""
+local stage, group, entry = ARGV[1], ARGV[2], ARGV[3]
+local ttl = tonumber(ARGV[7])
+if field(KEYS[1], stage .. '.attempts') ~= ARGV[4] then return {'fenced', ''} end
+if field(KEYS[1], stage .. '.status') == 'succeeded' then
+  redis.call('XACK', KEYS[3], group, entry)
+  return {'duplicate', ''}
+end
+if field(KEYS[1], 'status') == 'failed' then
+  redis.call('XACK', KEYS[3], group, entry)
+  return {'finished', ''}
+end
+redis.call('SET', KEYS[2], ARGV[5], 'EX', ttl)
+redis.call('HSET', KEYS[1], stage .. '.status', 'succeeded', stage .. '.finished_at', ARGV[6])
+redis.call('HDEL', KEYS[1], stage .. '.last_error')
+local nxt = next_stage(KEYS[1], stage)
+if nxt then
+  redis.call('HSET', KEYS[1], 'stage', nxt)
+  redis.call('XADD', ARGV[9] .. nxt, '*', 'job_id', field(KEYS[1], 'job_id'))
+else
+  redis.call('HSET', KEYS[1], 'status', 'succeeded')
+end
+redis.call('XACK', KEYS[3], group, entry)
+redis.call('HINCRBY', KEYS[5], 'b:' .. ARGV[11], 1)
+redis.call('HINCRBY', KEYS[5], 'count', 1)
+redis.call('HINCRBYFLOAT', KEYS[5], 'sum', ARGV[10])
+emit(KEYS[1], KEYS[4], ARGV[8], ttl)
+return {'ok', nxt or ''}
+"""
+)
+
+# KEYS: job, stream, events
+# ARGV: stage, group, entry id, attempt token, problem json, now, ttl, events maxlen
+FAIL = (
+    _PRELUDE
+    + r"""
+local stage = ARGV[1]
+if field(KEYS[1], stage .. '.attempts') ~= ARGV[4] then return 'fenced' end
+redis.call('HSET', KEYS[1], 'status', 'failed', 'error', ARGV[5], stage .. '.status', 'failed',
+           stage .. '.finished_at', ARGV[6])
+redis.call('XACK', KEYS[2], ARGV[2], ARGV[3])
+emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+return 'failed'
+"""
+)
+
+# KEYS: stream; ARGV: group, consumer, entry id.  Resets the entry's idle time only while this
+# consumer still owns it: a plain XCLAIM would steal an entry that another replica reclaimed.
+HEARTBEAT = r"""
+local p = redis.call('XPENDING', KEYS[1], ARGV[1], ARGV[3], ARGV[3], 1)
+if #p == 1 and p[1][2] == ARGV[2] then
+  redis.call('XCLAIM', KEYS[1], ARGV[1], ARGV[2], 0, ARGV[3], 'JUSTID')
+  return 1
+end
+return 0
+"""
+
+# KEYS: stream.  Drops only entries older than every group's oldest pending and last-delivered
+# entry, so nothing pending or not yet delivered is ever trimmed.  No group yet: no trim.
+TRIM = r"""
+local function older(a, b)
+  local am, as = string.match(a, '(%d+)-(%d+)')
+  local bm, bs = string.match(b, '(%d+)-(%d+)')
+  am, as, bm, bs = tonumber(am), tonumber(as), tonumber(bm), tonumber(bs)
+  return am < bm or (am == bm and as < bs)
+end
+if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
+local groups = redis.call('XINFO', 'GROUPS', KEYS[1])
+if #groups == 0 then return 0 end
+local floor = nil
+for _, g in ipairs(groups) do
+  local m = {}
+  for i = 1, #g, 2 do m[g[i]] = g[i + 1] end
+  local keep = m['last-delivered-id']
+  if tonumber(m['pending']) > 0 then
+    local summary = redis.call('XPENDING', KEYS[1], m['name'])
+    if older(summary[2], keep) then keep = summary[2] end
+  end
+  if floor == nil or older(keep, floor) then floor = keep end
+end
+return redis.call('XTRIM', KEYS[1], 'MINID', floor)
+"""
+
+# KEYS: stream; ARGV: group, consumer, min idle ms, cursor -> {next cursor, {claimed ids}}.
+# (A script, because redis-py's parsing of the JUSTID reply drops the cursor.)
+AUTOCLAIM = r"""
+local reply = redis.call('XAUTOCLAIM', KEYS[1], ARGV[1], ARGV[2], ARGV[3], ARGV[4], 'COUNT', 1, 'JUSTID')
+return {reply[1], reply[2]}
+"""

@@ -1,0 +1,188 @@
+"""Job records, requests and stage outputs in Redis (synchronous client).
+
+The gateway's asynchronous twin (``gateway/store.py``, over ``redis.asyncio``)
+builds its script arguments and parses replies with the helpers here, so the
+two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+import redis
+
+from favor.errors import PROBLEM_BASE
+from favor.queue import scripts
+from favor.queue.config import QueueConfig
+from favor.queue.keys import Keys
+from favor.schemas.api import JobStatus, StageStatus
+
+STAGE_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0)
+"""Upper bounds (seconds) of the per-stage latency histogram the commit script fills."""
+
+
+@dataclass(frozen=True)
+class CreateResult:
+    """``created``: a new job; ``existing``: the Idempotency-Key's earlier job; ``conflict``:
+    the key was used with a different body (its job id is ``job_id``)."""
+
+    outcome: Literal["created", "existing", "conflict"]
+    job_id: str
+
+
+def now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex
+
+
+def fingerprint(obj: Any) -> str:
+    """SHA-256 of the canonical JSON of a request body (key order and spacing do not matter)."""
+    canon = json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(canon.encode()).hexdigest()
+
+
+def bucket_label(seconds: float) -> str:
+    for le in STAGE_BUCKETS_S:
+        if seconds <= le:
+            return repr(le)
+    return "+Inf"
+
+
+def dead_letter_problem(stage: str, max_deliveries: int) -> dict[str, Any]:
+    return {
+        "type": PROBLEM_BASE + "stage-failed",
+        "title": "Stage failed",
+        "status": 500,
+        "detail": f"the {stage} stage failed {max_deliveries} times in a row (crashed or raised); "
+        "the job was moved to the dead-letter stream",
+        "stage": stage,
+    }
+
+
+def _s(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def status_from_hash(raw: Mapping[Any, Any]) -> JobStatus | None:
+    """A job hash (bytes or str keys) as the API's :class:`JobStatus`; ``None`` when empty."""
+    if not raw:
+        return None
+    m = {_s(k): _s(v) for k, v in raw.items()}
+    stages = {}
+    for s in filter(None, m.get("stages", "").split(",")):
+        stages[s] = StageStatus(
+            status=m.get(f"{s}.status", "pending"),
+            started_at=m.get(f"{s}.started_at"),
+            finished_at=m.get(f"{s}.finished_at"),
+            attempts=int(m.get(f"{s}.attempts", "0")),
+        )
+    return JobStatus(
+        job_id=m["job_id"],
+        status=m["status"],
+        stage=m.get("stage") or None,
+        stages=stages,
+        error=json.loads(m["error"]) if m.get("error") else None,
+        created_at=m["created_at"],
+    )
+
+
+def histogram_from_hash(raw: Mapping[Any, Any]) -> tuple[list[tuple[str, float]], float, float]:
+    """Cumulative ``(le, count)`` buckets, count and sum from a stage-metrics hash."""
+    m = {_s(k): _s(v) for k, v in raw.items()}
+    running = 0.0
+    buckets = []
+    for le in [*map(repr, STAGE_BUCKETS_S), "+Inf"]:
+        running += float(m.get(f"b:{le}", 0))
+        buckets.append((le, running))
+    return buckets, float(m.get("count", 0)), float(m.get("sum", 0.0))
+
+
+def create_args(
+    keys: Keys,
+    cfg: QueueConfig,
+    job_id: str,
+    request_json: str,
+    stages: Sequence[str],
+    fp: str,
+    idempotency: str | None,
+) -> tuple[list[str], list[Any]]:
+    if not stages:
+        raise ValueError("a job needs at least one stage")
+    k = [keys.job(job_id), keys.request(job_id), keys.stream(stages[0]), keys.events(job_id), idempotency or ""]
+    a = [job_id, now_iso(), ",".join(stages), request_json, fp, cfg.job_ttl_s, cfg.events_maxlen]
+    return k, a
+
+
+def stream_stats(info_groups: list[dict[Any, Any]]) -> tuple[int, int]:
+    """(lag, pending) summed over a stream's groups, from XINFO GROUPS."""
+    lag = pending = 0
+    for g in info_groups:
+        g = {_s(k): v for k, v in g.items()}
+        lag += int(g.get("lag") or 0)
+        pending += int(g.get("pending") or 0)
+    return lag, pending
+
+
+class JobStore:
+    """Synchronous access to jobs: used by workers, the CLI-side tools and tests."""
+
+    def __init__(self, client: redis.Redis, cfg: QueueConfig | None = None) -> None:
+        # redis-py's reply types are unions over decode modes; replies are parsed at this boundary
+        self.r: Any = client
+        self.cfg = cfg or QueueConfig()
+        self.keys = Keys(self.cfg.prefix)
+        self._create = client.register_script(scripts.CREATE)
+
+    def create(
+        self, request_obj: Any, stages: Sequence[str], idempotency: str | None = None, job_id: str | None = None
+    ) -> CreateResult:
+        job_id = job_id or new_job_id()
+        body = json.dumps(request_obj, separators=(",", ":"))
+        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint(request_obj), idempotency)
+        outcome, jid = self._create(keys=k, args=a)
+        return CreateResult(_s(outcome), _s(jid))  # type: ignore[arg-type]
+
+    def status(self, job_id: str) -> JobStatus | None:
+        return status_from_hash(self.r.hgetall(self.keys.job(job_id)))
+
+    def request(self, job_id: str) -> Any | None:
+        raw = self.r.get(self.keys.request(job_id))
+        return None if raw is None else json.loads(raw)
+
+    def output(self, job_id: str, stage: str) -> Any | None:
+        raw = self.r.get(self.keys.output(job_id, stage))
+        return None if raw is None else json.loads(raw)
+
+    def events(self, job_id: str, after: str = "0-0") -> list[tuple[str, dict[str, Any]]]:
+        out = self.r.xrange(self.keys.events(job_id), min=f"({after}" if after != "0-0" else "-")
+        return [(_s(i), json.loads(f[b"data"])) for i, f in out]
+
+    def dead_letters(self) -> list[dict[str, str]]:
+        return [{_s(k): _s(v) for k, v in f.items()} for _, f in self.r.xrange(self.keys.dead_letter)]
+
+    def lag(self, stage: str) -> tuple[int, int]:
+        try:
+            return stream_stats(self.r.xinfo_groups(self.keys.stream(stage)))
+        except redis.ResponseError:
+            return 0, 0
+
+    def wait(self, job_id: str, timeout_s: float, poll_s: float = 0.05) -> JobStatus | None:
+        """Poll until the job ends (tests and benchmarks); ``None`` on timeout."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            st = self.status(job_id)
+            if st is not None and st.status in ("succeeded", "failed"):
+                return st
+            time.sleep(poll_s)
+        return None

@@ -1,0 +1,349 @@
+"""One replica of one stage's service: read, run, commit; reclaim what dead replicas left.
+
+The loop, one entry at a time so replicas share a stream fairly:
+
+1. the replica's own pending entries first (left by a crash of this same
+   replica, or by a stage that raised: they are its retry queue);
+2. every ``reclaim_interval_s``, XAUTOCLAIM one entry idle for longer than the
+   lease from any consumer (the cursor is kept between scans, so a long
+   pending list is walked, not rescanned from the start);
+3. otherwise XREADGROUP ``>`` for new entries, blocking ``block_ms``.
+
+While a stage runs, a heartbeat thread resets the entry's idle time (only if
+this consumer still owns it), so the lease need not outlast the longest stage.
+A stage attempt is fenced by its attempt number: a replica whose entry was
+reclaimed meanwhile cannot commit over the new owner.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import redis
+
+from favor.errors import FavorError
+from favor.queue import scripts
+from favor.queue.config import QueueConfig
+from favor.queue.keys import Keys
+from favor.queue.store import bucket_label, dead_letter_problem, now_iso
+
+log = logging.getLogger("favor.queue.worker")
+
+HANDBACK_CONSUMER = "handback"
+"""Entries a stopping replica could not finish are parked here, idle past the lease, for any replica."""
+
+Handler = Callable[[str, Any, dict[str, Any]], dict[str, Any]]
+"""``handler(job_id, request_obj, previous_outputs) -> output``; raises FavorError for user errors."""
+
+
+@dataclass
+class Outcome:
+    """What happened to one entry (for logs, metrics and tests)."""
+
+    entry_id: str
+    job_id: str | None
+    result: str
+    attempt: int = 0
+    seconds: float = 0.0
+
+
+class StageWorker:
+    def __init__(
+        self,
+        stage: str,
+        handler: Handler,
+        client: redis.Redis,
+        consumer: str,
+        cfg: QueueConfig | None = None,
+        on_outcome: Callable[[Outcome], None] | None = None,
+    ) -> None:
+        self.stage = stage
+        self.handler = handler
+        # redis-py's reply types are unions over decode modes; replies are parsed at this boundary
+        self.r: Any = client
+        self.consumer = consumer
+        self.cfg = cfg or QueueConfig()
+        self.keys = Keys(self.cfg.prefix)
+        self.stream = self.keys.stream(stage)
+        self.group = self.keys.group(stage)
+        self.on_outcome = on_outcome
+        self._stop = threading.Event()
+        self._claim_cursor = "0-0"
+        self._last_reclaim = 0.0
+        self._last_trim = 0.0
+        # own pending entries exist only after a restart, a reclaim or a failed attempt: the
+        # check costs a round trip, so it is skipped while none can be there
+        self._check_own = True
+        self._begin = client.register_script(scripts.BEGIN)
+        self._commit = client.register_script(scripts.COMMIT)
+        self._fail = client.register_script(scripts.FAIL)
+        self._heartbeat = client.register_script(scripts.HEARTBEAT)
+        self._trim = client.register_script(scripts.TRIM)
+        self._autoclaim = client.register_script(scripts.AUTOCLAIM)
+        self.busy = False
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def ensure_group(self) -> None:
+        """Create the service's group at the stream's start ('0'), so entries added before any
+        worker existed are still delivered."""
+        try:
+            self.r.xgroup_create(self.stream, self.group, id="0", mkstream=True)
+        except redis.ResponseError as e:
+            if "BUSYGROUP" not in str(e):
+                raise
+
+    def stop(self) -> None:
+        """Stop reading; the entry in progress is finished first (SIGTERM calls this)."""
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def run(self, max_entries: int | None = None, idle_exit_s: float | None = None) -> int:
+        """Serve until :meth:`stop` (or ``max_entries`` handled, or idle ``idle_exit_s``)."""
+        self.ensure_group()
+        self._check_own = True  # a restart of the loop (e.g. after a Redis outage) may have left some
+        handled = 0
+        idle_since = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                if self.step():
+                    handled += 1
+                    idle_since = time.monotonic()
+                    if max_entries is not None and handled >= max_entries:
+                        break
+                elif idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
+                    break
+        finally:
+            self.hand_back()
+        return handled
+
+    def step(self) -> bool:
+        """Handle at most one entry; ``True`` when one was handled."""
+        self._maybe_trim()
+        entry = self._own_pending() if self._check_own else None
+        if entry is None:
+            self._check_own = False
+        if entry is None and time.monotonic() - self._last_reclaim >= self.cfg.reclaim_interval_s:
+            self._last_reclaim = time.monotonic()
+            if self._reclaim_one():
+                entry = self._own_pending()
+        if entry is None:
+            entry = self._read_new()
+        if entry is None:
+            return False
+        self.handle(*entry)
+        return True
+
+    def hand_back(self) -> int:
+        """Park this replica's pending entries, idle past the lease, so another replica takes them
+        at once instead of after a lease.  (The delivery count is not bumped.)"""
+        parked = 0
+        with contextlib.suppress(redis.RedisError):
+            for p in self.r.xpending_range(self.stream, self.group, "-", "+", 100, consumername=self.consumer):
+                self.r.xclaim(
+                    self.stream,
+                    self.group,
+                    HANDBACK_CONSUMER,
+                    0,
+                    [p["message_id"]],
+                    idle=int(self.cfg.lease_s * 1000) + 1,
+                    justid=True,
+                )
+                parked += 1
+        if parked:
+            log.info("handed back %d pending entries", parked, extra={"stage": self.stage})
+        return parked
+
+    # -- reading --------------------------------------------------------------------------------
+
+    def _own_pending(self) -> tuple[str, dict[bytes, bytes] | None] | None:
+        got = self.r.xreadgroup(self.group, self.consumer, {self.stream: "0"}, count=1)
+        for _, entries in got or []:
+            for entry_id, fields in entries:
+                return _s(entry_id), fields
+        return None
+
+    def _read_new(self) -> tuple[str, dict[bytes, bytes] | None] | None:
+        if self._stop.is_set():
+            return None
+        got = self.r.xreadgroup(self.group, self.consumer, {self.stream: ">"}, count=1, block=self.cfg.block_ms)
+        for _, entries in got or []:
+            for entry_id, fields in entries:
+                return _s(entry_id), fields
+        return None
+
+    def _reclaim_one(self) -> bool:
+        """XAUTOCLAIM one idle entry; the cursor carries over between calls."""
+        reply = self._autoclaim(
+            keys=[self.stream], args=[self.group, self.consumer, int(self.cfg.lease_s * 1000), self._claim_cursor]
+        )
+        cursor, claimed = reply[0], reply[1]
+        self._claim_cursor = _s(cursor)
+        if claimed:
+            self._check_own = True
+            log.info("reclaimed idle entry %s", _s(claimed[0]), extra={"stage": self.stage})
+        return bool(claimed)
+
+    def _maybe_trim(self) -> None:
+        if time.monotonic() - self._last_trim < self.cfg.trim_interval_s:
+            return
+        self._last_trim = time.monotonic()
+        with contextlib.suppress(redis.ResponseError):
+            self._trim(keys=[self.stream])
+
+    # -- one entry ------------------------------------------------------------------------------
+
+    def handle(self, entry_id: str, fields: dict[bytes, bytes] | None) -> Outcome:
+        if not fields or b"job_id" not in fields:
+            # deleted from the stream (XDEL) or malformed: nothing to run, nothing to keep
+            self.r.xack(self.stream, self.group, entry_id)
+            return self._report(Outcome(entry_id, None, "malformed"))
+        job_id = _s(fields[b"job_id"])
+        reply = self._begin(
+            keys=[self.keys.job(job_id), self.stream, self.keys.events(job_id), self.keys.dead_letter],
+            args=[
+                self.stage,
+                self.group,
+                entry_id,
+                self.cfg.max_deliveries,
+                now_iso(),
+                json.dumps(dead_letter_problem(self.stage, self.cfg.max_deliveries)),
+                self.cfg.job_ttl_s,
+                self.cfg.events_maxlen,
+                self.cfg.dead_letter_maxlen,
+                self.consumer,
+            ],
+        )
+        kind, attempt = _s(reply[0]), int(reply[1])
+        if kind != "run":
+            level = logging.WARNING if kind == "dead" else logging.INFO
+            log.log(level, "entry %s: %s", entry_id, kind, extra={"job_id": job_id, "stage": self.stage})
+            return self._report(Outcome(entry_id, job_id, kind, attempt))
+        if attempt > 1:
+            # a retry: back off so a crash loop does not spin (doubles per attempt)
+            self._stop.wait(min(self.cfg.retry_backoff_s * 2 ** (attempt - 2), 10.0))
+        return self._run_attempt(entry_id, job_id, attempt, _s(reply[2]).split(","))
+
+    def _run_attempt(self, entry_id: str, job_id: str, attempt: int, stages: list[str]) -> Outcome:
+        extra = {"job_id": job_id, "stage": self.stage, "attempt": attempt}
+        log.info("stage started", extra=extra)
+        started = time.monotonic()
+        beat = _Heartbeat(self, entry_id)
+        self.busy = True
+        try:
+            request, previous = self._inputs(job_id, stages)
+            output = self.handler(job_id, request, previous)
+        except FavorError as e:
+            problem = e.problem(instance=f"/jobs/{job_id}")
+            problem.setdefault("stage", self.stage)
+            self._fail(
+                keys=[self.keys.job(job_id), self.stream, self.keys.events(job_id)],
+                args=[
+                    self.stage,
+                    self.group,
+                    entry_id,
+                    attempt,
+                    json.dumps(problem),
+                    now_iso(),
+                    self.cfg.job_ttl_s,
+                    self.cfg.events_maxlen,
+                ],
+            )
+            log.info("stage failed: %s", e, extra=extra)
+            return self._report(Outcome(entry_id, job_id, "failed", attempt, time.monotonic() - started))
+        except Exception as e:
+            # unexpected: leave the entry pending; the next step retries it (own pending first)
+            # until max_deliveries, then it goes to the dead-letter stream
+            self._check_own = True
+            reason = f"{type(e).__name__}: {e}"[:2000]
+            with contextlib.suppress(redis.RedisError):
+                self.r.hset(self.keys.job(job_id), f"{self.stage}.last_error", reason)
+            log.exception("stage raised (attempt %d of %d)", attempt, self.cfg.max_deliveries, extra=extra)
+            return self._report(Outcome(entry_id, job_id, "error", attempt, time.monotonic() - started))
+        finally:
+            beat.stop()
+            self.busy = False
+        seconds = time.monotonic() - started
+        kind, nxt = self._commit(
+            keys=[
+                self.keys.job(job_id),
+                self.keys.output(job_id, self.stage),
+                self.stream,
+                self.keys.events(job_id),
+                self.keys.stage_metrics(self.stage),
+            ],
+            args=[
+                self.stage,
+                self.group,
+                entry_id,
+                attempt,
+                json.dumps(output, separators=(",", ":")),
+                now_iso(),
+                self.cfg.job_ttl_s,
+                self.cfg.events_maxlen,
+                self.keys.stream_prefix,
+                f"{seconds:.6f}",
+                bucket_label(seconds),
+            ],
+        )
+        kind = _s(kind)
+        log.info("stage %s in %.3f s%s", kind, seconds, f", next {_s(nxt)}" if _s(nxt) else "", extra=extra)
+        return self._report(Outcome(entry_id, job_id, "committed" if kind == "ok" else kind, attempt, seconds))
+
+    def _inputs(self, job_id: str, stages: list[str]) -> tuple[Any, dict[str, Any]]:
+        """The stored request and the outputs of the stages before this one (read once, by key)."""
+        before = stages[: stages.index(self.stage)] if self.stage in stages else []
+        keys = [self.keys.request(job_id)] + [self.keys.output(job_id, s) for s in before]
+        raw = self.r.mget(keys)
+        if raw[0] is None:
+            raise FavorError("job-expired", f"the request of job {job_id} is no longer stored", 410)
+        previous: dict[str, Any] = {}
+        for s, blob in zip(before, raw[1:], strict=True):
+            if blob is None:
+                raise FavorError("job-expired", f"the {s} output of job {job_id} is no longer stored", 410)
+            previous[s] = json.loads(blob)
+        return json.loads(raw[0]), previous
+
+    def _report(self, outcome: Outcome) -> Outcome:
+        if self.on_outcome is not None:
+            self.on_outcome(outcome)
+        return outcome
+
+
+class _Heartbeat:
+    """Resets the running entry's idle time every lease/3 while this consumer owns it."""
+
+    def __init__(self, worker: StageWorker, entry_id: str) -> None:
+        self._w = worker
+        self._entry = entry_id
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="heartbeat", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        w = self._w
+        while not self._done.wait(w.cfg.heartbeat_s):
+            try:
+                if not w._heartbeat(keys=[w.stream], args=[w.group, w.consumer, self._entry]):
+                    log.warning("lost entry %s to another replica; its commit will be fenced", self._entry)
+                    return
+            except redis.RedisError as e:
+                log.warning("heartbeat failed: %s", e)
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(timeout=5)
+
+
+def _s(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)

@@ -1,0 +1,113 @@
+"""Fake stage functions behind the real :mod:`favor.pipeline` interface, for service tests.
+
+Importing this module registers nothing (tests compute reference outputs with these functions
+in-process); workers get them only when told to, through
+``FAVOR_<STAGE>_STAGE_MODULES=tests.integration.fake_stage_plugin``.
+Outputs are deterministic in (request, seed, previous outputs), so a run disturbed by crashes must
+give the same motion as an undisturbed one.  The instruction steers behaviour:
+
+- ``slow=<seconds>``: every stage sleeps that long (to be killed mid-stage);
+- ``poison=<stage>``: that stage kills its own process (a payload that crashes the worker);
+- ``missing``: grounding raises ``object-not-found``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import re
+import time
+from typing import Any
+
+from favor.errors import FavorError
+from favor.pipeline import StageInput
+
+
+def _knobs(inp: StageInput) -> dict[str, str]:
+    return dict(re.findall(r"(\w+)=([\w.]+)", inp.instruction))
+
+
+def _behave(stage: str, inp: StageInput) -> None:
+    knobs = _knobs(inp)
+    if knobs.get("poison") == stage:
+        os._exit(3)
+    if "slow" in knobs:
+        time.sleep(float(knobs["slow"]))
+
+
+def _digest(*parts: Any) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def fake_grounding(inp: StageInput) -> dict[str, Any]:
+    _behave("grounding", inp)
+    if "missing" in inp.instruction.split():
+        raise FavorError("object-not-found", "the instruction names nothing in the scene", 422, "Object not found")
+    obj = next(o for o in inp.scene.objects if not o.static)
+    target = [obj.position[0] + 0.1, obj.position[1], obj.position[2]]
+    return {
+        "program": f"locate('{obj.id}', 'on', 'table')",
+        "steps": [
+            {
+                "object": obj.id,
+                "relation": "on",
+                "reference": "table",
+                "region": None,
+                "start_pose": {"position": obj.position, "rotation": obj.rotation},
+                "target_pose": {"position": target, "rotation": obj.rotation},
+            }
+        ],
+    }
+
+
+def fake_keyframe(inp: StageInput) -> dict[str, Any]:
+    _behave("keyframe", inp)
+    rng = random.Random(f"{inp.options.seed}-{_digest(inp.previous['grounding'])}")
+    return {"grasp_body_pose": [round(rng.uniform(-1, 1), 6) for _ in range(63)], "seed": inp.options.seed}
+
+
+def fake_inbetween(inp: StageInput) -> dict[str, Any]:
+    _behave("inbetween", inp)
+    n = 12
+    rng = random.Random(f"{inp.options.seed}-{_digest(inp.previous)}")
+    step = inp.previous["grounding"]["steps"][0]
+    a, b = step["start_pose"]["position"], step["target_pose"]["position"]
+    track = [[a[k] + (b[k] - a[k]) * i / (n - 1) for k in range(3)] for i in range(n)]
+    return {
+        "schema": "favor.motion/v1",
+        "job_id": inp.job_id,
+        "fps": inp.options.fps,
+        "num_frames": n,
+        "frames": {
+            "transl": [[0.0, -0.9, 0.0]] * n,
+            "global_orient": [[1.5708, 0.0, 0.0]] * n,
+            "body_pose": [[round(rng.uniform(-0.2, 0.2), 6) for _ in range(63)] for _ in range(n)],
+            "left_hand_pose": [[0.0] * 45] * n,
+            "right_hand_pose": [[0.0] * 45] * n,
+            "jaw_pose": [[0.0] * 3] * n,
+            "leye_pose": [[0.0] * 3] * n,
+            "reye_pose": [[0.0] * 3] * n,
+        },
+        "objects": {step["object"]: {"position": track, "rotation": [[1.0, 0.0, 0.0, 0.0]] * n}},
+        "events": [
+            {"frame": 3, "type": "grasp", "object": step["object"], "hand": "right"},
+            {"frame": n - 2, "type": "release", "object": step["object"], "hand": "right"},
+        ],
+        "grounding": {"program": inp.previous["grounding"]["program"], "steps": inp.previous["grounding"]["steps"]},
+        "metrics": {"keyframe_digest_len": len(inp.previous["keyframe"]["grasp_body_pose"])},
+    }
+
+
+FAKES = {"grounding": fake_grounding, "keyframe": fake_keyframe, "inbetween": fake_inbetween}
+
+
+def reference(body: dict[str, Any], job_id: str | None = None) -> dict[str, dict[str, Any]]:
+    """Outputs of an undisturbed in-process run of the fakes (what the services must match)."""
+    from favor.schemas.validate import request_from_obj
+
+    inp = StageInput.from_request(request_from_obj(body), job_id)
+    for name, fn in FAKES.items():
+        inp.previous[name] = fn(inp)
+    return inp.previous

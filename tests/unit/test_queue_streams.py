@@ -1,0 +1,279 @@
+"""The Redis Streams layer on a real Redis (DB 11, a fresh key prefix per test).
+
+Stage functions are fakes passed to :class:`StageWorker` directly; no science runs here.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import uuid
+from typing import Any
+
+import pytest
+import redis
+
+from favor.queue import JobStore, QueueConfig, StageWorker
+from favor.queue.worker import HANDBACK_CONSUMER
+
+pytestmark = pytest.mark.integration
+
+STAGES = ("grounding", "keyframe", "inbetween")
+REQUEST = {"scene": {"schema": "favor.scene/v1", "objects": []}, "instruction": "put it down", "options": {"seed": 7}}
+
+
+@pytest.fixture
+def r() -> Any:
+    client = redis.Redis.from_url(os.environ.get("FAVOR_TEST_REDIS_URL", "redis://127.0.0.1:6379/11"))
+    client.ping()
+    yield client
+    client.close()
+
+
+@pytest.fixture
+def cfg(r: redis.Redis) -> Any:
+    c = QueueConfig(
+        prefix=f"t{uuid.uuid4().hex[:10]}",
+        lease_s=0.6,
+        block_ms=50,
+        reclaim_interval_s=0.05,
+        retry_backoff_s=0.0,
+        job_ttl_s=600,
+    )
+    yield c
+    for key in r.scan_iter(f"{c.prefix}:*", count=1000):
+        r.delete(key)
+
+
+def echo(stage: str) -> Any:
+    def handler(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        return {"stage": stage, "seed": request["options"]["seed"], "saw": sorted(previous)}
+
+    return handler
+
+
+def workers(r: redis.Redis, cfg: QueueConfig, **handlers: Any) -> dict[str, StageWorker]:
+    out = {}
+    for s in STAGES:
+        w = StageWorker(s, handlers.get(s, echo(s)), r, f"{s}-1", cfg)
+        w.ensure_group()
+        out[s] = w
+    return out
+
+
+def drain(ws: dict[str, StageWorker], rounds: int = 20) -> None:
+    for _ in range(rounds):
+        if not any(w.step() for w in ws.values()):
+            return
+
+
+def test_job_runs_through_every_stage_and_outputs_are_stored_once(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, STAGES).job_id
+    assert store.status(job).status == "queued"
+    drain(workers(r, cfg))
+    st = store.status(job)
+    assert st.status == "succeeded"
+    assert all(s.status == "succeeded" and s.attempts == 1 and s.finished_at for s in st.stages.values())
+    assert store.output(job, "inbetween") == {"stage": "inbetween", "seed": 7, "saw": ["grounding", "keyframe"]}
+    # the stream entries carry only the job id: request and outputs live once, by key
+    for s in STAGES:
+        for _, fields in r.xrange(cfg.prefix + f":stream:{s}"):
+            assert set(fields) == {b"job_id"}
+    # every record key expires
+    for key in r.scan_iter(f"{cfg.prefix}:job:*"):
+        assert 0 < r.ttl(key) <= cfg.job_ttl_s
+    events = [e["status"] for _, e in store.events(job)]
+    assert events[0] == "queued" and events[-1] == "succeeded" and "running" in events
+
+
+def test_idempotency_key_same_body_same_job_other_body_conflict(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    idem = store.keys.idempotency("anon", "k1")
+    a = store.create(REQUEST, STAGES, idempotency=idem)
+    b = store.create(dict(reversed(list(REQUEST.items()))), STAGES, idempotency=idem)
+    c = store.create({**REQUEST, "instruction": "other"}, STAGES, idempotency=idem)
+    assert (a.outcome, b.outcome, c.outcome) == ("created", "existing", "conflict")
+    assert a.job_id == b.job_id == c.job_id
+    assert r.xlen(store.keys.stream("grounding")) == 1
+
+
+def test_worker_drains_its_own_pending_entries_first(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, ["grounding"]).job_id
+    w = StageWorker("grounding", echo("grounding"), r, "grounding-1", cfg)
+    w.ensure_group()
+    # a previous life of this replica read the entry and died
+    r.xreadgroup(w.group, "grounding-1", {w.stream: ">"}, count=1)
+    assert r.xreadgroup(w.group, "grounding-1", {w.stream: ">"}, count=1) == []
+    assert w.step()
+    assert store.status(job).status == "succeeded"
+    assert r.xpending(w.stream, w.group)["pending"] == 0
+
+
+def test_idle_entries_of_a_dead_consumer_are_reclaimed_with_a_moving_cursor(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    jobs = [store.create(REQUEST, ["grounding"]).job_id for _ in range(5)]
+    w = StageWorker("grounding", echo("grounding"), r, "grounding-2", cfg)
+    w.ensure_group()
+    r.xreadgroup(w.group, "dead-replica", {w.stream: ">"}, count=5)
+    assert not w._reclaim_one()  # not idle for a lease yet
+    time.sleep(cfg.lease_s + 0.1)
+    cursors = []
+    for _ in range(5):
+        assert w._reclaim_one()
+        cursors.append(w._claim_cursor)
+        assert w.step()
+    assert len(set(cursors)) >= 4  # one claim per scan: the cursor walks the pending list
+    assert all(store.status(j).status == "succeeded" for j in jobs)
+    assert all(store.status(j).stages["grounding"].attempts == 1 for j in jobs)  # the dead one never began
+
+
+def test_heartbeat_keeps_a_long_stage_from_being_reclaimed(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, ["grounding"]).job_id
+    other = StageWorker("grounding", echo("grounding"), r, "grounding-b", cfg)
+    stolen: list[bool] = []
+
+    def slow(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        for _ in range(6):  # 3 leases long
+            time.sleep(cfg.lease_s / 2)
+            stolen.append(other._reclaim_one())
+        return {"slow": True}
+
+    w = StageWorker("grounding", slow, r, "grounding-a", cfg)
+    w.ensure_group()
+    assert w.step()
+    assert stolen == [False] * 6
+    st = store.status(job)
+    assert st.status == "succeeded" and st.stages["grounding"].attempts == 1
+
+
+def test_a_reclaimed_slow_attempt_is_fenced_and_cannot_overwrite(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, ["grounding", "keyframe"]).job_id
+    b = StageWorker("grounding", lambda *_: {"by": "b"}, r, "grounding-b", cfg)
+
+    def stalled(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        # while A stalls, its entry moves to B (as after a missed lease) and B finishes first
+        entry = r.xpending_range(b.stream, b.group, "-", "+", 1)[0]["message_id"]
+        r.xclaim(b.stream, b.group, "grounding-b", 0, [entry])
+        assert b.step()
+        return {"by": "a"}
+
+    a = StageWorker("grounding", stalled, r, "grounding-a", cfg)
+    a.ensure_group()
+    outcomes: list[str] = []
+    a.on_outcome = lambda o: outcomes.append(o.result)
+    assert a.step()
+    assert outcomes == ["fenced"]
+    assert store.output(job, "grounding") == {"by": "b"}
+    assert r.xlen(store.keys.stream("keyframe")) == 1
+    assert store.status(job).stages["grounding"].attempts == 2
+
+
+def test_double_delivery_gives_one_result_and_one_next_entry(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    calls: list[str] = []
+
+    def counting(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        calls.append(job_id)
+        return {"n": len(calls)}
+
+    ws = workers(r, cfg, grounding=counting)
+    job = store.create(REQUEST, STAGES).job_id
+    r.xadd(store.keys.stream("grounding"), {"job_id": job})  # the forced duplicate
+    drain(ws)
+    assert calls == [job]
+    assert store.output(job, "grounding") == {"n": 1}
+    assert r.xlen(store.keys.stream("keyframe")) == 1
+    assert store.status(job).status == "succeeded"
+    assert r.xpending(store.keys.stream("grounding"), "grounding-svc")["pending"] == 0
+
+
+def test_a_crashing_stage_goes_to_dead_letter_after_max_deliveries(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+
+    def poison(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise RuntimeError("segfault-ish")
+
+    ws = workers(r, cfg, keyframe=poison)
+    job = store.create(REQUEST, STAGES).job_id
+    drain(ws)
+    st = store.status(job)
+    assert st.status == "failed"
+    assert st.stages["keyframe"].status == "failed" and st.stages["keyframe"].attempts == cfg.max_deliveries
+    assert st.error["type"].endswith("/stage-failed") and st.error["stage"] == "keyframe"
+    assert "segfault-ish" in st.error["last_error"]
+    dl = store.dead_letters()
+    assert len(dl) == 1 and dl[0]["job_id"] == job and dl[0]["stage"] == "keyframe"
+    assert r.xpending(store.keys.stream("keyframe"), "keyframe-svc")["pending"] == 0
+    assert r.exists(store.keys.output(job, "inbetween")) == 0
+
+
+def test_a_user_error_fails_the_job_at_once_with_its_problem(r: redis.Redis, cfg: QueueConfig) -> None:
+    from favor.errors import FavorError
+
+    def not_found(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise FavorError("object-not-found", "nothing in the scene is a 'unicorn'", 422)
+
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg, grounding=not_found))
+    st = store.status(job)
+    assert st.status == "failed" and st.stages["grounding"].attempts == 1
+    assert st.error["type"].endswith("/object-not-found") and "unicorn" in st.error["detail"]
+    assert st.stages["keyframe"].status == "pending"
+
+
+def test_trimming_keeps_pending_and_undelivered_entries(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    w = StageWorker("grounding", echo("grounding"), r, "grounding-1", cfg)
+    w.ensure_group()
+    ids = [r.xadd(w.stream, {"job_id": f"j{i}"}).decode() for i in range(10)]
+    got = r.xreadgroup(w.group, "c", {w.stream: ">"}, count=6)[0][1]
+    r.xack(w.stream, w.group, ids[0], ids[1], ids[3], ids[4], ids[5])  # ids[2] stays pending
+    w._trim(keys=[w.stream])
+    left = [i.decode() for i, _ in r.xrange(w.stream)]
+    assert left == ids[2:]
+    assert len(got) == 6
+    assert r.xpending(w.stream, w.group)["pending"] == 1
+    r.xack(w.stream, w.group, ids[2])
+    w._trim(keys=[w.stream])
+    assert [i.decode() for i, _ in r.xrange(w.stream)] == ids[5:]  # last delivered kept, undelivered kept
+    assert store.lag("grounding") == (4, 0)
+
+
+def test_stop_hands_back_pending_entries_for_immediate_reclaim(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, ["grounding"]).job_id
+    a = StageWorker("grounding", echo("grounding"), r, "grounding-a", cfg)
+    a.ensure_group()
+    r.xreadgroup(a.group, "grounding-a", {a.stream: ">"}, count=1)
+    assert a.hand_back() == 1
+    p = r.xpending_range(a.stream, a.group, "-", "+", 1)[0]
+    assert p["consumer"].decode() == HANDBACK_CONSUMER and p["time_since_delivered"] >= cfg.lease_s * 1000
+    b = StageWorker("grounding", echo("grounding"), r, "grounding-b", cfg)
+    assert b.step()
+    assert store.status(job).status == "succeeded"
+
+
+def test_stop_lets_the_running_stage_finish(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, ["grounding"]).job_id
+    started = threading.Event()
+
+    def slow(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        started.set()
+        time.sleep(0.3)
+        return {"ok": 1}
+
+    w = StageWorker("grounding", slow, r, "grounding-1", cfg)
+    t = threading.Thread(target=w.run)
+    t.start()
+    assert started.wait(5)
+    w.stop()
+    t.join(5)
+    assert not t.is_alive()
+    assert store.status(job).status == "succeeded"
