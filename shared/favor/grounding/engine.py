@@ -26,6 +26,7 @@ from favor.grounding.physics import MujocoCheck, PhysicsCheck, PhysicsResult
 from favor.grounding.placement import PlacementSolver
 from favor.grounding.program import Locate, Place, Program, parse_program, run_program
 from favor.grounding.solids import World
+from favor.grounding.visual import VisualMode, VisualReport, maybe_visual_locate
 from favor.schemas.common import Pose
 from favor.schemas.motion import Grounding, GroundingStep
 from favor.schemas.scene import Scene, SceneObject
@@ -44,6 +45,8 @@ class GroundingOptions:
     embeddings: bool | None = None
     base_dir: Path | None = None
     """The scene file's folder, for relative mesh paths."""
+    visual: VisualMode | None = None
+    """Render + detect + lift to confirm the matched objects; ``None``: from settings."""
 
 
 @dataclass
@@ -66,6 +69,7 @@ class GroundingResult:
     details: list[StepDetail]
     world: World
     timings_ms: dict[str, float]
+    visual: VisualReport | None = None
 
 
 def _physics(settings: GroundingSettings, wanted: bool | None) -> PhysicsCheck | None:
@@ -121,12 +125,15 @@ class _Executor:
         self.solver = solver
         self.movers = {s.obj for s in program.statements if isinstance(s, Place)}
         self.located: list[str] = []
+        self.phrases: dict[str, str] = {}
         self.steps: list[GroundingStep] = []
         self.details: list[StepDetail] = []
 
     def locate(self, var: str, phrase: str, all_matches: bool, exclude: list[str]) -> list[str]:
         ids = self.matcher.locate(phrase, all_matches, exclude, movable=var in self.movers, located=self.located)
         self.located.extend(i for i in ids if i not in self.located)
+        for i in ids:
+            self.phrases.setdefault(i, phrase)
         return ids
 
     def place(self, obj: str, relation: str, reference: str | None, region: str | None) -> None:
@@ -189,10 +196,29 @@ def ground_detailed(
     ex = _Executor(world, program, matcher, solver)
     run_program(program, ex)
     t2 = time.perf_counter()
-    grounding = Grounding(program=program.text, steps=ex.steps)
-    return GroundingResult(
-        grounding, ex.details, world, {"program": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
-    )
+    mode = options.visual if options.visual is not None else settings.visual
+    movers = list(dict.fromkeys(step.object for step in ex.steps))
+    report = maybe_visual_locate(scene, movers, mode, phrases=ex.phrases, base_dir=options.base_dir)
+    steps = ex.steps
+    if report is not None:
+        steps = [
+            step.model_copy(
+                update={
+                    "confidence": report.evidence[step.object].confidence,
+                    "lifting_error_cm": report.evidence[step.object].lifting_error_cm,
+                }
+            )
+            for step in steps
+        ]
+    t3 = time.perf_counter()
+    grounding = Grounding(program=program.text, steps=steps)
+    timings = {
+        "program": (t1 - t0) * 1e3,
+        "solve": (t2 - t1) * 1e3,
+        "visual": (t3 - t2) * 1e3,
+        "total": (t3 - t0) * 1e3,
+    }
+    return GroundingResult(grounding, ex.details, world, timings, report)
 
 
 def warm_up(settings: GroundingSettings | None = None) -> None:

@@ -64,6 +64,12 @@ class GroundingStep(StrictModel):
     region: str | None = None
     start_pose: Pose
     target_pose: Pose
+    confidence: float | None = Field(
+        None, ge=0.0, le=1.0, description="multi-view detection agreement for the moved object (visual locate)"
+    )
+    lifting_error_cm: float | None = Field(
+        None, ge=0.0, description="distance between the lifted 3D box and the object's scene box, cm"
+    )
 
 
 class Grounding(StrictModel):
