@@ -1,0 +1,81 @@
+"""Options of the in-betweening synthesizer: timing, path shapes, optimizer budgets.
+
+Every field carries its unit.  The defaults are the product's; :meth:`MotionOptions.fast`
+is a small optimizer budget for unit tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+StartPose = Literal["rest", "t-pose"]
+
+
+@dataclass(frozen=True)
+class Timing:
+    """How long each phase lasts: ``max(minimum, base + distance / speed)`` for moving phases."""
+
+    base_s: float = 0.35
+    """Fixed part of a reach or carry, seconds (reaction and settling)."""
+    hand_speed_m_s: float = 0.55
+    """Mean wrist speed of a reach, m/s (minimum-jerk peaks at 1.875 times this)."""
+    carry_speed_m_s: float = 0.45
+    """Mean wrist speed while carrying, m/s."""
+    min_move_s: float = 0.5
+    """Shortest reach, carry or return, seconds."""
+    approach_s: float = 0.45
+    """Pre-grasp point to the grasp (and the retreat after the release), seconds."""
+    fingers_s: float = 0.35
+    """Fingers closing at the grasp or opening at the release, seconds."""
+    lift_s: float = 0.45
+    """Lifting the object off its support and lowering it onto the target, seconds each."""
+    hold_s: float = 0.3
+    """Standing still at the start and at the end, seconds."""
+
+
+@dataclass(frozen=True)
+class MotionOptions:
+    """How the in-between motion is synthesized."""
+
+    fps: int = 30
+    """Frames per second of the output (FAVOR captures at 120)."""
+    start_pose: StartPose = "rest"
+    """Pose the avatar starts (and ends) in: arms relaxed, or the paper's T-pose."""
+    timing: Timing = Timing()
+    approach_m: float = 0.08
+    """Pre-grasp offset of the wrist from the grasp, against the palm normal, metres."""
+    approach_rise_m: float = 0.04
+    """Extra height of the pre-grasp point above the grasp, metres."""
+    lift_m: float = 0.08
+    """Height the object is lifted above its support before it travels, metres."""
+    clearance_m: float = 0.05
+    """Wanted gap between the moving hand (and carried object) and obstacles along a path, metres."""
+    max_arc_m: float = 0.45
+    """Highest clearance arc a path may take, metres."""
+    open_hand: float = 0.6
+    """Finger opening before a grasp / after a release: the share of the mean hand's curl removed."""
+    ik_iters: int = 8
+    """Damped least-squares iterations of the arm (and leg) IK per frame batch."""
+    ik_damping: float = 1e-3
+    """Damping lambda^2 of the least-squares IK (metres^2)."""
+    avoid: bool = True
+    """Run eq. 5 obstacle avoidance."""
+    avoid_iters: int = 25
+    """Adam iterations of eq. 5 on the frames near obstacles."""
+    avoid_lr: float = 0.01
+    """Adam step of eq. 5, radians."""
+    avoid_margin_m: float = 0.005
+    """Vertices are pushed this far outside obstacles (eq. 5's min(SDF, 0) shifted by the margin), metres."""
+    cull_m: float = 0.03
+    """Spatial culling: only vertices within this distance of an obstacle take part in eq. 5, metres."""
+    avoid_reg: float = 0.02
+    """Weight of eq. 5's L1 term to the predicted pose, per radian (penetration per metre is 1)."""
+    carry_refine: bool = True
+    """Run eq. 6 (hand-to-object transform against hand penetration) per carried frame."""
+    carry_iters: int = 20
+    """Adam iterations of eq. 6."""
+
+    def fast(self) -> MotionOptions:
+        """A smaller optimizer budget for tests."""
+        return replace(self, ik_iters=6, avoid_iters=15, carry_iters=10)
