@@ -23,6 +23,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
     p.set_defaults(handler=cmd_ground)
 
+    for name, helptext, handler in (
+        ("keyframes", "start, grasp and place keyframes per step (favor.motion/v1, 3 frames a step)", cmd_keyframes),
+        ("rearrange", "the whole pipeline in-process: grounding → keyframes → in-between motion", cmd_rearrange),
+    ):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("scene", type=Path, help="scene JSON file")
+        p.add_argument("instruction", help='e.g. "please put the wine bottle on top of the rack"')
+        p.add_argument("-o", "--out", type=Path, default=None, help="output motion JSON (default: stdout)")
+        p.add_argument("--fps", type=int, default=30, help="frames per second (1–240; FAVOR captured at 120)")
+        p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--start-pose", choices=("rest", "t-pose"), default="rest")
+        p.set_defaults(handler=handler)
+
     ev = sub.add_parser("eval", help="evaluations over case sets").add_subparsers(dest="what", required=True)
     g = ev.add_parser("grounding", help="grounding accuracy over a case file")
     g.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
@@ -99,3 +113,74 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
     report = run_cases(args.cases)
     emit(report)
     return EXIT_OK if report["accuracy"] >= args.min_accuracy else EXIT_PROBLEM
+
+
+def _request(args: argparse.Namespace):  # -> tuple[Scene, RearrangeRequest]
+    from favor.schemas.validate import load_scene, request_from_obj
+
+    scene = load_scene(args.scene)
+    req = request_from_obj(
+        {
+            "scene": scene.dump(),
+            "instruction": args.instruction,
+            "options": {"fps": args.fps, "hand": args.hand, "seed": args.seed, "start_pose": args.start_pose},
+        }
+    )
+    return scene, req
+
+
+def _write_motion(doc: dict, out: Path | None) -> None:
+    import json
+    import os
+    import tempfile
+
+    if out is None:
+        emit(doc)
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        json.dump(doc, f)
+    os.replace(tmp, out)
+
+
+def _summary(doc: dict, out: Path | None, seconds: float) -> None:
+    events = ", ".join(f"{e['type']} {e['object']} @{e['frame']}" for e in doc.get("events", []))
+    metrics = doc.get("metrics") or {}
+    shown = {k: metrics[k] for k in sorted(metrics) if metrics[k] is not None}
+    where = f" -> {out}" if out else ""
+    progress(f"{doc['num_frames']} frames at {doc['fps']} fps in {seconds:.1f} s{where}; events: {events}")
+    if shown:
+        progress("metrics: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+
+
+def _run_until(args: argparse.Namespace, until: str) -> int:
+    import time
+
+    from favor.errors import FavorError
+    from favor.pipeline import StageInput, get_stage, stage_names
+
+    scene, req = _request(args)
+    available = stage_names()
+    wanted = ("grounding", "keyframe", "inbetween")[: ("grounding", "keyframe", "inbetween").index(until) + 1]
+    missing = [s for s in wanted if s not in available]
+    if missing:
+        raise FavorError("stage-unavailable", f"this build lacks the stage(s) {', '.join(missing)}", 503)
+    inp = StageInput(scene, req.instruction, req.options)
+    t0 = time.perf_counter()
+    for name in wanted:
+        t = time.perf_counter()
+        inp.previous[name] = get_stage(name)(inp)
+        progress(f"{name}: {time.perf_counter() - t:.2f} s")
+    doc = inp.previous[until]["motion"]
+    _write_motion(doc, args.out)
+    _summary(doc, args.out, time.perf_counter() - t0)
+    return EXIT_OK
+
+
+def cmd_keyframes(args: argparse.Namespace) -> int:
+    return _run_until(args, "keyframe")
+
+
+def cmd_rearrange(args: argparse.Namespace) -> int:
+    return _run_until(args, "inbetween")

@@ -1,0 +1,81 @@
+"""Options of the keyframe optimizer: loss weights, iteration budgets, thresholds.
+
+Every field has a unit in its docstring; the defaults are the product's, ``fast()`` is a
+small preset for unit tests and quick looks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+HandChoice = Literal["right", "left", "auto"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the terms of the keyframe objective (paper eq. 1-4 plus the body terms)."""
+
+    penetration: float = 500.0
+    """eq. 1, per metre of hand-vertex depth inside the object (summed over vertices)."""
+    contact: float = 3000.0
+    """eq. 2, per m^2 of mean squared anchor-to-object distance (pairs within 3 cm)."""
+    touch: float = 30000.0
+    """The hand vertex nearest the object onto its surface, per m^2 (what CR's 5 mm test needs)."""
+    palm: float = 1000.0
+    """Palm centre to its target position, per m^2."""
+    palm_rotation: float = 5.0
+    """Palm normal and finger axis to their targets, per unit of (1 - cosine)."""
+    reg_body: float = 0.05
+    """L_reg (eq. 4): L1 of the body pose to the rest pose, per radian (weighted per joint)."""
+    reg_hand: float = 0.1
+    """L1 of the hand pose to its pre-shape, per radian."""
+    joint_limits: float = 10.0
+    """Per radian outside the body model's joint limits."""
+    feet: float = 3000.0
+    """Soles on the floor at the standing spot, per m^2 (summed over sole vertices)."""
+    collision: float = 3000.0
+    """Per metre of body-vertex depth inside static objects (summed)."""
+    balance: float = 200.0
+    """Centre of mass beyond ``balance_radius`` from the feet centre, per m^2."""
+    gaze: float = 0.2
+    """Head forward axis toward the object, per unit of (1 - cosine)."""
+    wrist: float = 5000.0
+    """Place keyframe: wrist position to the held pose, per m^2."""
+    wrist_rotation: float = 30.0
+    """Place keyframe: wrist rotation to the held pose, per unit of squared Frobenius norm."""
+
+
+@dataclass(frozen=True)
+class KeyframeOptions:
+    """How keyframes are produced."""
+
+    hand: HandChoice = "auto"
+    """Grasping hand; ``auto`` takes the hand nearer the object."""
+    seed: int = 0
+    """Seeds the object surface sample and the small palm-target jitter used for diversity."""
+    reach_iters: int = 60
+    """L-BFGS iterations of the reach phase (palm to its target, no object terms)."""
+    max_iters: int = 80
+    """Adam iterations per keyframe at most."""
+    min_iters: int = 40
+    """Iterations before early stopping may trigger."""
+    lr: float = 0.01
+    """Adam learning rate (radians / metres per step, roughly)."""
+    tol: float = 1e-3
+    """Early stop when the loss improved by less than this fraction over ``patience`` iterations."""
+    patience: int = 15
+    """Window of the early-stop test, iterations."""
+    contact_radius: float = 0.03
+    """eq. 2's indicator: anchor-object pairs within this distance, metres."""
+    balance_radius: float = 0.08
+    """Centre of mass allowed this far (metres, horizontal) from the middle of the feet."""
+    object_samples: int = 1500
+    """Points sampled on the object surface for eq. 2."""
+    reach: float = 0.9
+    """Largest distance from the shoulder to a grasp or place point a standing body reaches, metres."""
+    weights: LossWeights = LossWeights()
+
+    def fast(self) -> KeyframeOptions:
+        """A small budget for tests: fewer iterations and samples."""
+        return replace(self, max_iters=60, min_iters=20, object_samples=400)

@@ -1,0 +1,28 @@
+"""The ``keyframe`` pipeline stage: grounding in, the keyframe motion document out.
+
+Input: ``previous["grounding"]["grounding"]`` (a DESIGN §5 grounding object).  Output:
+``{"motion": <favor.motion/v1 with three frames per step>}``.  Deterministic for a given
+request (fixed seed), so idempotent on (job id, stage).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from favor.errors import FavorError
+from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.motion import keyframes_motion
+from favor.pipeline import StageInput, register
+
+
+@register("keyframe")
+def keyframe_stage(inp: StageInput) -> dict[str, Any]:
+    try:
+        grounding = inp.previous["grounding"]["grounding"]
+    except KeyError as e:
+        raise FavorError(
+            "invalid-request", "the keyframe stage needs the grounding stage's output (previous.grounding.grounding)"
+        ) from e
+    options = KeyframeOptions(hand=inp.options.hand, seed=inp.options.seed)
+    motion = keyframes_motion(inp.scene, grounding, options, fps=inp.options.fps, job_id=inp.job_id)
+    return {"motion": motion.dump()}

@@ -1,0 +1,92 @@
+"""Standing spot and grasp choice: where the avatar stands, which grasp it takes."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from favor.errors import FavorError
+from favor.geometry.primitives import world_aabb
+from favor.keyframes.grasp_choice import classify, plan_grasp
+from favor.keyframes.standing import StandingSpot, choose_standing_spot
+from favor.schemas.scene import Scene, SceneObject
+
+pytestmark = pytest.mark.unit
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def _scene(name: str) -> Scene:
+    return Scene.model_validate(json.loads((EXAMPLES / name).read_text()))
+
+
+def _centre(obj: SceneObject) -> np.ndarray:
+    box = world_aabb(obj)
+    return (box[0] + box[1]) / 2
+
+
+def test_human_spot_steps_up_to_the_table_when_too_far() -> None:
+    scene = _scene("kitchen_counter.json")
+    spot, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "auto", 0.9)
+    assert spot.yaw == pytest.approx(scene.human.yaw)
+    assert spot.x == pytest.approx(0.0, abs=1e-3)
+    # the counter's front edge is at y = -0.35: the avatar walks up to it but not into it
+    assert -0.65 < spot.y < -0.45
+    assert side == "left"  # the bottle stands at x = -0.35, left of the avatar
+
+
+def test_auto_spot_faces_the_table_from_the_nearest_side() -> None:
+    scene = _scene("kitchen_counter.json").model_copy(update={"human": None})
+    mug = scene.object("mug")  # at y = -0.12, near the front (-y) edge
+    spot, _ = choose_standing_spot(scene, [_centre(mug)], "right", 0.9)
+    assert spot.chosen
+    assert spot.y < -0.35 and abs(spot.yaw - math.pi / 2) < 1e-6  # in front, facing +y
+
+
+def test_far_object_is_unreachable() -> None:
+    scene = _scene("kitchen_counter.json")
+    with pytest.raises(FavorError) as err:
+        choose_standing_spot(scene, [np.array([0.0, 3.0, 1.0])], "right", 0.9)
+    assert err.value.type == "unreachable"
+    assert err.value.problem()["status"] == 422
+
+
+def test_explicit_hand_is_respected() -> None:
+    scene = _scene("kitchen_counter.json")
+    _, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "right", 0.9)
+    assert side == "right"
+
+
+@pytest.mark.parametrize(
+    ("extents", "kind"),
+    [((0.075, 0.075, 0.30), "side"), ((0.26, 0.26, 0.022), "top"), ((0.075, 0.15, 0.01), "pinch"),
+     ((0.16, 0.16, 0.07), "top"), ((0.066, 0.066, 0.122), "side"), ((0.04, 0.16, 0.015), "pinch")],
+)  # fmt: skip
+def test_grasp_type_follows_geometry(extents: tuple[float, float, float], kind: str) -> None:
+    assert classify(np.asarray(extents)) == kind
+
+
+def test_side_grasp_palm_faces_the_bottle_at_mid_height() -> None:
+    scene = _scene("kitchen_counter.json")
+    bottle = scene.object("wine_bottle")
+    spot = StandingSpot(-0.35, -0.55, math.pi / 2, False)
+    plan = plan_grasp(bottle, spot.shoulder("right"), "right")
+    assert plan.type == "side"
+    to_axis = np.array([bottle.position[0], bottle.position[1]]) - plan.palm_position[:2]
+    assert np.dot(to_axis, plan.palm_normal[:2]) > 0  # the palm faces the bottle
+    assert 0.9 < plan.palm_position[2] < 0.9 + 0.3
+    assert abs(plan.hand_axis[2]) < 1e-9 and abs(np.dot(plan.palm_normal, plan.hand_axis)) < 1e-9
+
+
+def test_top_grasp_is_palm_down_above_the_object() -> None:
+    scene = _scene("kitchen_counter.json")
+    plate = scene.object("plate")
+    spot = StandingSpot(0.05, -0.55, math.pi / 2, False)
+    plan = plan_grasp(plate, spot.shoulder("right"), "right")
+    assert plan.type == "top"
+    np.testing.assert_allclose(plan.palm_normal, [0, 0, -1])
+    assert plan.palm_position[2] > world_aabb(plate)[1, 2]
