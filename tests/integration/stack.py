@@ -44,14 +44,26 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str, poll: float = 
 
 
 class Stack:
-    def __init__(self, run_dir: Path, scale: dict[str, int] | None = None, **env: str) -> None:
+    """``root`` runs another checkout's stack (benchmarks compare one side by side with this one);
+    ``pythonpath`` is prepended to its processes' import path."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        scale: dict[str, int] | None = None,
+        root: Path = ROOT,
+        pythonpath: tuple[str, ...] = (),
+        **env: str,
+    ) -> None:
         self.run_dir = run_dir
+        self.root = root
         self.port = free_port()
         self.redis_port = free_port()
         self.mode = os.environ.get("FAVOR_TEST_STACK", "local")
         self.env = {
             **os.environ,
-            "PYTHONPATH": str(ROOT),
+            # the checkout's own library first, ahead of the editable install of this one
+            "PYTHONPATH": os.pathsep.join([*pythonpath, str(root), str(root / "shared")]),
             "FAVOR_RUN_DIR": str(run_dir),
             "FAVOR_GATEWAY_PORT": str(self.port),
             "FAVOR_REDIS_URL": f"redis://127.0.0.1:{self.redis_port}/0",
@@ -78,8 +90,9 @@ class Stack:
             args = [f"--scale={k}={v}" for k, v in self.scale.items()]
             self._compose("up", "-d", "--build", "--wait", *args)
         else:
-            cmd = [sys.executable, str(LOCALRUN), "up", "--timeout", "60"] + ([f"--scale={scale}"] if scale else [])
-            subprocess.run(cmd, env=self.env, check=True, cwd=ROOT, timeout=90)
+            localrun = self.root / "scripts" / "localrun.py"
+            cmd = [sys.executable, str(localrun), "up", "--timeout", "60"] + ([f"--scale={scale}"] if scale else [])
+            subprocess.run(cmd, env=self.env, check=True, cwd=self.root, timeout=90)
             self.wait_workers()
         return self
 
@@ -107,7 +120,10 @@ class Stack:
         if self.mode == "compose":
             self._compose("down", "-v")
         else:
-            subprocess.run([sys.executable, str(LOCALRUN), "down"], env=self.env, cwd=ROOT, timeout=120, check=False)
+            localrun = self.root / "scripts" / "localrun.py"
+            subprocess.run(
+                [sys.executable, str(localrun), "down"], env=self.env, cwd=self.root, timeout=120, check=False
+            )
 
     def _compose(self, *args: str) -> None:
         subprocess.run(

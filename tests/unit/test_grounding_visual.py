@@ -34,14 +34,32 @@ def test_hidden_object_gets_zero_confidence():
     doc = {
         "schema": "favor.scene/v1",
         "objects": [
-            {"id": "table", "category": "table", "static": True, "shape": {"type": "box", "size": [1.2, 0.8, 0.75]},
-             "position": [0, 0, 0]},
-            {"id": "crate", "category": "crate", "static": True, "shape": {"type": "box", "size": [0.3, 0.3, 0.3]},
-             "position": [0, 0, 0.75]},
-            {"id": "marble", "category": "marble", "shape": {"type": "sphere", "radius": 0.02},
-             "position": [0, 0, 0.8]},
-            {"id": "cup", "category": "cup", "shape": {"type": "cylinder", "radius": 0.04, "height": 0.1},
-             "position": [0.4, 0.1, 0.75]},
+            {
+                "id": "table",
+                "category": "table",
+                "static": True,
+                "shape": {"type": "box", "size": [1.2, 0.8, 0.75]},
+                "position": [0, 0, 0],
+            },
+            {
+                "id": "crate",
+                "category": "crate",
+                "static": True,
+                "shape": {"type": "box", "size": [0.3, 0.3, 0.3]},
+                "position": [0, 0, 0.75],
+            },
+            {
+                "id": "marble",
+                "category": "marble",
+                "shape": {"type": "sphere", "radius": 0.02},
+                "position": [0, 0, 0.8],
+            },
+            {
+                "id": "cup",
+                "category": "cup",
+                "shape": {"type": "cylinder", "radius": 0.04, "height": 0.1},
+                "position": [0.4, 0.1, 0.75],
+            },
         ],
     }
     report = visual_locate(scene_from_obj(doc), ["marble", "cup"])

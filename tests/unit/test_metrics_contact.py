@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+
 from favor.errors import FavorError
 from favor.metrics import contact_ratio, hand_object_distance, in_contact, min_distance
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from favor.errors import FavorError
 from favor.metrics import average_pairwise_distance, mean_per_vertex_distance, pairwise_distances
 

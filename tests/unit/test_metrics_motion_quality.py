@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from favor.errors import FavorError
 from favor.metrics import floor_offset, foot_skating, max_vertex_speed, penetration_depth
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from favor.errors import FavorError
 from favor.metrics import joint_accelerations, kl_divergence, power_spectra, pskl_j
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+
 from favor.errors import FavorError
 from favor.metrics import GraspFrame, MotionMetrics, summarize_motion
 

@@ -151,7 +151,9 @@ def _summary(doc: dict, out: Path | None, seconds: float) -> None:
     where = f" -> {out}" if out else ""
     progress(f"{doc['num_frames']} frames at {doc['fps']} fps in {seconds:.1f} s{where}; events: {events}")
     if shown:
-        progress("metrics: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+        progress(
+            "metrics: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
+        )
 
 
 def _run_until(args: argparse.Namespace, until: str) -> int:

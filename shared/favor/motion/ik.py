@@ -107,13 +107,13 @@ def solve_chain(
     if len(rows) == 0:
         return IKResult(local, pos_err, rot_err)
     sub, tr, tp = local[rows], transl[rows], target_pos[rows].to(local)
-    trot = target_rot[rows].to(local) if use_rot else None
+    trot = target_rot[rows].to(local) if target_rot is not None else None
     eye = torch.eye(6 if use_rot else 3, dtype=local.dtype)
     for it in range(iters + 1):
         posed = kin.pose_rotmats(sub, tr)
         p_e = posed.positions[:, chain.effector]
         e_pos = tp - p_e
-        if use_rot:
+        if trot is not None:
             e_rot = roma.rotmat_to_rotvec(trot @ posed.rotations[:, chain.effector].transpose(-1, -2))
             error = torch.cat([e_pos, rot_scale * e_rot], dim=-1)
         else:

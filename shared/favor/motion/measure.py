@@ -79,7 +79,10 @@ def measure_motion(
     grasp_frames = [e.frame for e in motion.events if e.type == "grasp"]
     release_frames = [e.frame for e in motion.events if e.type == "release"]
     objects = {o.id: o for o in scene.objects}
-    grasp_d, release_d, contact, siv = [], [], [], []
+    grasp_d: list[float] = []
+    release_d: list[float] = []
+    contact: list[bool] = []
+    siv: list[float] = []
     with torch.no_grad():
         full = model(params.index(grasp_frames + release_frames)).vertices.double().numpy()
     faces = model.faces
@@ -117,7 +120,7 @@ def _siv(vertices: np.ndarray, faces: np.ndarray, obj: SceneObject, T: np.ndarra
 
 def metrics_of(model: BodyModel, scene: Scene, motion: Motion) -> dict[str, Any]:
     """Measure any ``favor.motion/v1`` document (e.g. one read from disk) against its scene."""
-    steps = []
+    steps: list[tuple[str, str, np.ndarray, np.ndarray]] = []
     tracks: dict[str, np.ndarray] = {}
     from favor.geometry.transforms import T_from_pose
 

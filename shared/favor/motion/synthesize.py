@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -51,6 +51,11 @@ from favor.schemas.scene import Scene, SceneObject
 UP = np.array([0.0, 0.0, 1.0])
 REACH_SHARE = 0.85
 """Share of the rest->grasp joint interpolation done by the end of the reach (the rest in the approach)."""
+
+
+def _side(side: str) -> Literal["right", "left"]:
+    """The contract's hand literal for a step's side string."""
+    return "left" if side == "left" else "right"
 
 
 @dataclass
@@ -313,7 +318,7 @@ def synthesize_detailed(
         _hold(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
         for info in steps:
             obj = objects[info.object_id]
-            hand_ids = regions.hand(info.side).vertices[::8]
+            hand_ids = regions.hand(_side(info.side)).vertices[::8]
             with torch.no_grad():
                 hv = kin.skin(key_posed, hand_ids)[info.key_grasp].double().numpy()
             Tg = key_wrist[info.side][info.key_grasp]
@@ -322,7 +327,7 @@ def synthesize_detailed(
             reach = PrimitiveSet(others + PrimitiveSet.from_objects([_posed(obj, info.T_start)]).primitives)
             back = PrimitiveSet(others + PrimitiveSet.from_objects([_posed(obj, info.T_target)]).primitives)
             _plan_step(
-                tl, info, key_wrist, keys, kin, np.asarray(regions.hand(info.side).palm_normal), hand_local,
+                tl, info, key_wrist, keys, kin, np.asarray(regions.hand(_side(info.side)).palm_normal), hand_local,
                 _object_points(obj), reach, back, options,
             )  # fmt: skip
         last = steps[-1]
@@ -375,7 +380,7 @@ def synthesize_detailed(
         reports: list[AvoidanceReport] = []
         if options.avoid:
             for info in steps:
-                frozen = set()
+                frozen: set[int] = set()
                 for name in ("grasp", "release"):
                     span = tl.span(name, info.index)
                     frozen.update(range(span.first - 1, span.last + 1))
@@ -446,7 +451,7 @@ def _objects(
         with torch.no_grad():
             posed = kin.pose_rotmats(track.local[idx], track.transl[idx])
             T_wrist = transform_of_joint(posed, kin_index(info.side)).double()
-            hand = kin.skin(posed, regions.hand(info.side).vertices[::6]).double()
+            hand = kin.skin(posed, regions.hand(_side(info.side)).vertices[::6]).double()
         T_wo = invert_T(T_wrist[0].numpy()) @ info.T_start
         ramp_in = np.clip(np.arange(len(frames)) / max(1.0, 0.15 * options.fps), 0.0, 1.0)
         window = torch.as_tensor(np.minimum(ramp_in, ramp_in[::-1]))
@@ -502,8 +507,8 @@ def _assemble(
     events = []
     for info in steps:
         grasp, place = tl.span("grasp", info.index).last, tl.span("place", info.index).last
-        events.append(Event(frame=grasp, type="grasp", object=info.object_id, hand=info.side))  # type: ignore[arg-type]
-        events.append(Event(frame=place, type="release", object=info.object_id, hand=info.side))  # type: ignore[arg-type]
+        events.append(Event(frame=grasp, type="grasp", object=info.object_id, hand=_side(info.side)))
+        events.append(Event(frame=place, type="release", object=info.object_id, hand=_side(info.side)))
     return Motion(
         job_id=job_id if job_id is not None else kf.job_id,
         fps=options.fps,
