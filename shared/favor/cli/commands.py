@@ -42,6 +42,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
     g.add_argument("--min-accuracy", type=float, default=0.0, help="exit 2 below this accuracy (0–1)")
     g.set_defaults(handler=cmd_eval_grounding)
+    m = ev.add_parser("motion", help="motion quality (issue checks) over the grounding cases, end to end")
+    m.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
+    m.add_argument("--scenes-dir", type=Path, default=Path("examples"))
+    m.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
+    m.add_argument("--min-pass-rate", type=float, default=0.0, help="exit 2 below this share of passing cases")
+    m.set_defaults(handler=cmd_eval_motion)
+
+    p = sub.add_parser("render-motion", help="MP4 or GIF plus a contact-sheet PNG of a favor.motion/v1 file")
+    p.add_argument("motion", type=Path, help="motion JSON (from favor rearrange)")
+    p.add_argument("--scene", type=Path, required=True, help="the scene the motion was made for")
+    p.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")
+    p.add_argument("--fps", type=float, default=None, help="playback rate (default: the motion's fps)")
+    p.add_argument("--size", type=int, default=480, help="image height in pixels (width is 4:3)")
+    p.add_argument("--every", type=int, default=1, help="render every Nth frame")
+    p.set_defaults(handler=cmd_render_motion)
 
     p = sub.add_parser("render", help="render the scene's virtual camera views as PNG (colour, depth, masks)")
     p.add_argument("scene", type=Path, help="scene JSON file")
@@ -186,3 +201,19 @@ def cmd_keyframes(args: argparse.Namespace) -> int:
 
 def cmd_rearrange(args: argparse.Namespace) -> int:
     return _run_until(args, "inbetween")
+
+
+def cmd_render_motion(args: argparse.Namespace) -> int:
+    from favor.motion.render_motion import render_motion_command
+
+    paths = render_motion_command(args.motion, args.scene, args.out, fps=args.fps, size=args.size, every=args.every)
+    emit({"files": [str(p) for p in paths]})
+    return EXIT_OK
+
+
+def cmd_eval_motion(args: argparse.Namespace) -> int:
+    from favor.motion.evaluate import run_motion_eval
+
+    report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+    emit(report)
+    return EXIT_OK if report["pass_rate"] >= args.min_pass_rate else EXIT_PROBLEM

@@ -1,0 +1,104 @@
+"""`favor eval motion`: the quality checks of Motion I over a case set."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from favor.errors import FavorError
+from favor.motion import MotionOptions, synthesize_motion
+from favor.motion.evaluate import CHECKS, check_motion, run_motion_eval
+from favor.motion.examples import make_case
+from favor.schemas.api import Options
+from favor.schemas.motion import Motion
+from favor.schemas.scene import Scene
+
+pytestmark = pytest.mark.unit
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def case():  # type: ignore[no-untyped-def]
+    scene, grounding, doc = make_case()
+    options = replace(MotionOptions(fps=10).fast(), avoid=False, carry_refine=False)
+    return scene, synthesize_motion(scene, grounding, doc, options)
+
+
+def _cases_file(tmp_path: Path, scene: Scene) -> Path:
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "motion-test.json").write_text(json.dumps(scene.dump()))
+    cases = [
+        {"id": "ok", "scene": "motion-test", "instruction": "move the can to the right",
+         "expect": {"steps": [{"object": "can", "relation": "on", "reference": "table"}]}},
+        {"id": "nothing", "scene": "motion-test", "instruction": "put the banana on the plate",
+         "expect": {"problem": "object-not-found"}},
+        {"id": "breaks", "scene": "motion-test", "instruction": "juggle the can",
+         "expect": {"steps": [{"object": "can", "relation": "on", "reference": "table"}]}},
+    ]  # fmt: skip
+    path = tmp_path / "cases.json"
+    path.write_text(json.dumps({"schema": "favor.grounding-cases/v1", "cases": cases}))
+    return path
+
+
+def test_report_counts_checks_skips_infeasible_and_reports_errors(case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    scene, motion = case
+    seen = []
+
+    def pipeline(s: Scene, instruction: str, options: Options) -> Motion:
+        seen.append(instruction)
+        if instruction.startswith("juggle"):
+            raise FavorError("unreachable", "the avatar cannot juggle")
+        return motion
+
+    cases = _cases_file(tmp_path, scene)
+    report = run_motion_eval(cases, scenes_dir=tmp_path / "scenes", pipeline=pipeline, progress=False)
+    assert seen == ["move the can to the right", "juggle the can"]  # the object-not-found case is skipped
+    assert (report["total"], report["skipped"], report["errors"], report["passed"]) == (2, 1, 1, 1)
+    assert report["pass_rate"] == 0.5
+    assert set(report["checks"]) == set(CHECKS)
+    assert all(c == {"passed": 1, "total": 1, "rate": 1.0} for c in report["checks"].values())
+    [failure] = report["failures"]
+    assert failure["id"] == "breaks" and failure["error"] == "unreachable: the avatar cannot juggle"
+    assert report["seconds"]["p50"] is not None and report["seconds"]["p95"] >= report["seconds"]["p50"]
+
+    limited = run_motion_eval(cases, scenes_dir=tmp_path / "scenes", pipeline=pipeline, progress=False, limit=1)
+    assert limited["total"] == 1 and limited["passed"] == 1
+
+
+def test_a_good_motion_passes_every_check(case) -> None:  # type: ignore[no-untyped-def]
+    scene, motion = case
+    checks = check_motion(scene, motion)
+    assert {k: v["passed"] for k, v in checks.items()} == dict.fromkeys(CHECKS, True)
+
+
+def test_an_object_left_in_the_air_fails_the_relation(case) -> None:  # type: ignore[no-untyped-def]
+    scene, motion = case
+    bad = motion.model_copy(deep=True)
+    bad.objects["can"].position[-1][2] += 0.05
+    checks = check_motion(scene, bad)
+    assert not checks["relation"]["passed"]
+    assert "from its target" in checks["relation"]["reason"] and "from the surface" in checks["relation"]["reason"]
+    assert checks["hand_object"]["passed"]
+
+
+def test_a_teleporting_body_fails_speed_and_skating(case) -> None:  # type: ignore[no-untyped-def]
+    scene, motion = case
+    bad = motion.model_copy(deep=True)
+    mid = motion.num_frames // 2
+    bad.frames.transl[mid][0] += 0.3  # one frame jumps 30 cm sideways and back
+    bad.metrics = {}  # measured again from the frames
+    checks = check_motion(scene, bad)
+    assert not checks["vertex_speed"]["passed"] and checks["vertex_speed"]["value"] > 3.0
+    assert not checks["foot_skating"]["passed"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_two_real_cases_end_to_end() -> None:
+    report = run_motion_eval(ROOT / "tests/data/grounding_cases.json", scenes_dir=ROOT / "examples", limit=2)
+    assert report["total"] == 2
+    assert all(r["num_frames"] and r["num_frames"] > 30 for r in report["results"])
+    assert report["checks"]["relation"]["passed"] == 2
