@@ -12,7 +12,7 @@ OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: up down test-services test-faults bench-services help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
+.PHONY: demo-local up down test-services test-faults bench-services help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -71,7 +71,10 @@ test-faults: setup ## kill -9 / restart / poison / 500 POSTs / schemathesis
 bench-services: setup ## service latency, throughput and overhead
 	PYTHONPATH=. $(PY) bench/bench_services.py --out bench/services.json
 
-demo: setup ## run an example rearrangement on the embedded default and print where the outputs are
+demo: setup ## run the example through the service stack (make up's runner): progress, motion and summary in out/demo/
+	$(PY) scripts/demo_stack.py
+
+demo-local: setup ## the same example in-process, without services
 	$(PY) scripts/demo.py
 
 schemas: setup ## regenerate docs/schemas from the pydantic models

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import time
@@ -117,15 +118,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             expose_headers=["Location", "Idempotent-Replayed", "Retry-After"],
         )
 
-    @app.middleware("http")
-    async def _observe(request: Request, call_next: Any) -> Response:
-        started = time.perf_counter()
-        response: Response = await call_next(request)
-        route = request.scope.get("route")
-        metrics.observe(
-            request.method, getattr(route, "path", "unmatched"), response.status_code, time.perf_counter() - started
-        )
-        return response
+    app.add_middleware(_Observe, metrics=metrics)
 
     @app.post(
         "/rearrange",
@@ -141,10 +134,9 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     )
     async def rearrange(
         request: Request,
-        response: Response,
         who: Caller,
         idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
-    ) -> JobAccepted:
+    ) -> Response:
         """Accept a rearrangement job; the motion is fetched from ``motion_url`` when it succeeds."""
         key = _idempotency_key(idempotency_key)
         ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
@@ -165,14 +157,18 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
                 422,
                 extra={"job_id": result.job_id},
             )
+        headers = {"Location": f"/jobs/{result.job_id}"}
         if result.outcome == "existing":
-            response.headers["Idempotent-Replayed"] = "true"
+            headers["Idempotent-Replayed"] = "true"
         else:
             metrics.jobs.inc()
-        response.headers["Location"] = f"/jobs/{result.job_id}"
-        return JobAccepted(
-            job_id=result.job_id, status_url=f"/jobs/{result.job_id}", motion_url=f"/jobs/{result.job_id}/motion"
-        )
+        # the JobAccepted body, written directly: FastAPI would validate and encode it once more
+        accepted = {
+            "job_id": result.job_id,
+            "status_url": f"/jobs/{result.job_id}",
+            "motion_url": f"/jobs/{result.job_id}/motion",
+        }
+        return JSONResponse(accepted, status_code=202, headers=headers)
 
     async def _status(job_id: str) -> JobStatus:
         st = await store.status(job_id) if JOB_ID.match(job_id) else None
@@ -195,10 +191,16 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         job_id: str, _: Caller, last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None
     ) -> StreamingResponse:
         """Server-Sent Events: one ``status`` event (a JobStatus) per change, ending with the job."""
-        await _status(job_id)
+        if not JOB_ID.match(job_id):
+            raise _job_not_found(job_id)
         start = last_event_id.strip() if last_event_id and EVENT_ID.match(last_event_id.strip()) else "0-0"
+        # what is stored already, read before answering: a job with events exists (each job has
+        # its `queued` event), so only an empty replay costs a look at the record
+        first = await store.read_events(job_id, start, None)
+        if not first and not await store.exists(job_id):
+            raise _job_not_found(job_id)
         return StreamingResponse(
-            _sse(events_store, job_id, start, settings),
+            _sse(events_store, job_id, start, first, settings),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -224,6 +226,39 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         blob = await store.output_bytes(job_id, last) if last else None
         if blob is None:
             raise FavorError("job-expired", f"the motion of job {job_id} is no longer stored", 410)
+        motion = await _motion_document(blob)
+        if motion is None:
+            raise FavorError(
+                "motion-not-produced",
+                f"job {job_id} ran {', '.join(st.stages)}, which ends before a motion is made; "
+                f"its result is at /jobs/{job_id}/outputs/{last}",
+                404,
+                "No motion",
+                extra={"stages": list(st.stages)},
+            )
+        return Response(motion, media_type="application/json")
+
+    @app.get(
+        "/jobs/{job_id}/outputs/{stage}",
+        responses={200: {"description": "the stage's output (JSON)"}, **_problem_responses(401, 404, 409, 429)},
+    )
+    async def job_output(job_id: str, stage: str, _: Caller) -> Response:
+        """One stage's stored output (e.g. ``grounding``), once that stage has succeeded."""
+        st = await _status(job_id)
+        if stage not in st.stages:
+            raise FavorError(
+                "stage-not-found", f"job {job_id} has no stage {stage[:64]!r}; its stages: {', '.join(st.stages)}", 404
+            )
+        if st.stages[stage].status != "succeeded":
+            raise FavorError(
+                "stage-not-finished",
+                f"the {stage} stage of job {job_id} is {st.stages[stage].status}",
+                409,
+                extra={"stage_status": st.stages[stage].status},
+            )
+        blob = await store.output_bytes(job_id, stage)
+        if blob is None:
+            raise FavorError("job-expired", f"the {stage} output of job {job_id} is no longer stored", 410)
         return Response(blob, media_type="application/json")
 
     # placeholders answering 501 until glTF export and capture ingest land: kept out of the
@@ -283,26 +318,102 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     return app
 
 
-async def _sse(store: AsyncJobStore, job_id: str, after: str, settings: GatewaySettings) -> AsyncIterator[str]:
-    deadline = time.monotonic() + settings.sse_max_s
-    yield "retry: 2000\n\n"
-    while time.monotonic() < deadline:
+class _Observe:
+    """Request count and latency per route (a plain ASGI middleware: Starlette's
+    ``BaseHTTPMiddleware`` costs a task and a memory stream per request, and per streamed chunk)."""
+
+    def __init__(self, app: Any, metrics: GatewayMetrics) -> None:
+        self.app, self.metrics = app, metrics
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def observe_send(message: Any) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
         try:
-            st = await store.status(job_id)
-            ended = st is None or st.status in TERMINAL
-            # a job that already ended: flush what is left without blocking, then close
-            block = None if ended else int(settings.sse_keepalive_s * 1000)
-            events = await store.read_events(job_id, after, block)
+            await self.app(scope, receive, observe_send)
+        finally:
+            route = scope.get("route")
+            self.metrics.observe(
+                scope["method"], getattr(route, "path", "unmatched"), status, time.perf_counter() - started
+            )
+
+
+_MOTION_PREFIX = b'{"schema":"favor.motion/v1"'
+
+
+async def _motion_document(blob: bytes) -> bytes | None:
+    """The favor.motion/v1 document in a stage output: the output itself, or its ``motion``
+    member (the library's stages answer ``{"motion": ...}``); ``None`` when it holds none."""
+    if blob.startswith(_MOTION_PREFIX):
+        return blob
+
+    def extract() -> bytes | None:
+        obj = json.loads(blob)
+        if isinstance(obj, dict) and obj.get("schema") == "favor.motion/v1":
+            return blob
+        motion = obj.get("motion") if isinstance(obj, dict) else None
+        if isinstance(motion, dict) and motion.get("schema") == "favor.motion/v1":
+            return json.dumps(motion, separators=(",", ":"), ensure_ascii=False).encode()
+        return None
+
+    # a motion is megabytes of JSON: parse it off the event loop
+    return await asyncio.to_thread(extract)
+
+
+def _terminal(data: str) -> bool:
+    return json.loads(data).get("status") in TERMINAL
+
+
+async def _sse(
+    store: AsyncJobStore, job_id: str, after: str, first: list[tuple[str, str]], settings: GatewaySettings
+) -> AsyncIterator[str]:
+    """``first`` (the stored events after ``after``), then each new event as it is written.
+
+    One blocking XREAD per wake-up: the events themselves say when the job ended, so the job
+    record is read only after an empty read (nothing to replay, or a keepalive period without
+    events: the job may have ended or expired, or ``after`` may lie past its last event).
+    Events that arrive together go out as one chunk; the first chunk carries ``retry`` too.
+    """
+    deadline = time.monotonic() + settings.sse_max_s
+    keepalive_ms = int(settings.sse_keepalive_s * 1000)
+    lead = "retry: 2000\n\n"
+    events = first
+    while True:
+        if events:
+            chunk = [lead]
+            for event_id, data in events:
+                after = event_id
+                chunk.append(f"id: {event_id}\nevent: status\ndata: {data}\n\n")
+                if _terminal(data):
+                    yield "".join(chunk)
+                    return
+            yield "".join(chunk)
+        elif lead:
+            yield lead
+        lead = ""
+        if time.monotonic() >= deadline:
+            return
+        try:
+            if not events:
+                st = await store.status(job_id)
+                if st is None or st.status in TERMINAL:
+                    # its last events may have landed between the empty read and this look
+                    events = await store.read_events(job_id, after, None)
+                    if not events:
+                        return
+                    continue
+            events = await store.read_events(job_id, after, keepalive_ms)
         except RedisError:
             # the client reconnects after `retry` with Last-Event-ID and resumes where it was
             return
         if not events:
-            if ended:
-                return
             yield ": keepalive\n\n"
-            continue
-        for event_id, data in events:
-            after = event_id
-            yield f"id: {event_id}\nevent: status\ndata: {data}\n\n"
-            if json.loads(data).get("status") in TERMINAL:
-                return

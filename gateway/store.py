@@ -39,6 +39,9 @@ class AsyncJobStore:
     async def status(self, job_id: str) -> JobStatus | None:
         return status_from_hash(await self.r.hgetall(self.keys.job(job_id)))
 
+    async def exists(self, job_id: str) -> bool:
+        return bool(await self.r.exists(self.keys.job(job_id)))
+
     async def last_stage(self, job_id: str) -> str | None:
         raw = await self.r.hget(self.keys.job(job_id), "stages")
         return raw.decode().split(",")[-1] if raw else None
@@ -61,7 +64,8 @@ class AsyncJobStore:
 
     async def hit_rate(self, client: str, window: int) -> int:
         key = self.keys.rate(client, window)
-        async with self.r.pipeline(transaction=True) as p:
+        # one round trip, no MULTI/EXEC: the count and its expiry need not be atomic together
+        async with self.r.pipeline(transaction=False) as p:
             p.incr(key)
             p.expire(key, 120)
             n, _ = await p.execute()

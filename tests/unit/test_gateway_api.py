@@ -310,3 +310,83 @@ def test_settings_refuse_unknown_stages() -> None:
         GatewaySettings(stages="grounding,teleport")
     with pytest.raises(ValueError, match="pipeline order"):
         GatewaySettings(stages="keyframe,grounding")
+
+
+def run_library_shaped_workers(queue: QueueConfig, stages: tuple[str, ...]) -> None:
+    """Workers answering as the library's stages do: ``{"grounding": ...}``, ``{"motion": ...}``."""
+    r = redis.Redis.from_url(REDIS_URL)
+
+    def handler(stage: str) -> Any:
+        def fn(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+            if stage == "grounding":
+                return {"grounding": {"program": "locate('bottle_1', 'on', 'table')", "steps": []}}
+            return {"motion": {"schema": "favor.motion/v1", "job_id": job_id, "fps": 30, "num_frames": 3}}
+
+        return fn
+
+    ws = [StageWorker(s, handler(s), r, f"{s}-t", queue) for s in stages]
+    for w in ws:
+        w.ensure_group()
+    for _ in range(10):
+        if not any(w.step() for w in ws):
+            break
+    r.close()
+
+
+def test_motion_is_the_motion_document_and_stage_outputs_have_their_own_route(queue: QueueConfig) -> None:
+    async def go() -> None:
+        async with make_client(queue) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            running = await c.get(f"/jobs/{job['job_id']}/outputs/grounding")
+            assert running.status_code == 409 and running.json()["type"].endswith("/stage-not-finished")
+            run_library_shaped_workers(queue, STAGES)
+            motion = await c.get(job["motion_url"])
+            assert motion.status_code == 200
+            assert motion.json() == {"schema": "favor.motion/v1", "job_id": job["job_id"], "fps": 30, "num_frames": 3}
+            grounding = await c.get(f"/jobs/{job['job_id']}/outputs/grounding")
+            assert grounding.status_code == 200 and grounding.json()["grounding"]["steps"] == []
+            keyframe = await c.get(f"/jobs/{job['job_id']}/outputs/keyframe")
+            assert keyframe.json()["motion"]["num_frames"] == 3
+            unknown = await c.get(f"/jobs/{job['job_id']}/outputs/teleport")
+            assert unknown.status_code == 404 and unknown.json()["type"].endswith("/stage-not-found")
+
+    run(go())
+
+
+def test_a_pipeline_that_ends_before_the_motion_says_where_its_result_is(queue: QueueConfig) -> None:
+    async def go() -> None:
+        async with make_client(queue, stages="grounding") as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            run_library_shaped_workers(queue, ("grounding",))
+            assert (await c.get(job["status_url"])).json()["status"] == "succeeded"
+            motion = await c.get(job["motion_url"])
+            assert motion.status_code == 404 and motion.json()["type"].endswith("/motion-not-produced")
+            assert f"/jobs/{job['job_id']}/outputs/grounding" in motion.json()["detail"]
+
+    run(go())
+
+
+def test_sse_sends_stored_events_in_one_chunk_and_a_finished_job_closes_at_once(queue: QueueConfig) -> None:
+    import redis.asyncio as aioredis
+
+    from gateway.app import _sse
+    from gateway.store import AsyncJobStore
+
+    async def go() -> None:
+        async with make_client(queue) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()["job_id"]
+        run_workers(queue)
+        client = aioredis.from_url(REDIS_URL)
+        store, settings = AsyncJobStore(client, queue), GatewaySettings(redis_url=REDIS_URL)
+        try:
+            first = await store.read_events(job, "0-0", None)
+            chunks = [chunk async for chunk in _sse(store, job, "0-0", first, settings)]
+            assert len(chunks) == 1 and chunks[0].startswith("retry: 2000\n\n")  # one write, not one per event
+            assert chunks[0].count("event: status\n") == 1 + 2 * len(STAGES)
+            # resuming after the last event of a finished job: only `retry`, then the stream ends
+            tail = [chunk async for chunk in _sse(store, job, first[-1][0], [], settings)]
+            assert tail == ["retry: 2000\n\n"]
+        finally:
+            await client.aclose()
+
+    run(go())

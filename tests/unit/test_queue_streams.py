@@ -277,3 +277,57 @@ def test_stop_lets_the_running_stage_finish(r: redis.Redis, cfg: QueueConfig) ->
     t.join(5)
     assert not t.is_alive()
     assert store.status(job).status == "succeeded"
+
+
+def test_one_heartbeat_thread_serves_every_attempt_and_beats_on_after_stop(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    jobs = [store.create(REQUEST, ["grounding"]).job_id for _ in range(4)]
+    other = StageWorker("grounding", echo("grounding"), r, "grounding-b", cfg)
+    stolen: list[bool] = []
+    beats: set[int] = set()
+    w: StageWorker
+
+    def handler(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        beats.add(id(w._beat._thread))
+        if job_id == jobs[-1]:
+            w.stop()  # SIGTERM mid-stage: the stage finishes, its entry is still kept alive
+            for _ in range(4):  # 2 leases long
+                time.sleep(cfg.lease_s / 2)
+                stolen.append(other._reclaim_one())
+        return {"ok": 1}
+
+    w = StageWorker("grounding", handler, r, "grounding-a", cfg)
+    threads_before = threading.active_count()
+    assert w.run(max_entries=4) == 4
+    assert len(beats) == 1  # the same thread for every attempt, not one started per attempt
+    assert threading.active_count() <= threads_before + 1
+    assert stolen == [False] * 4
+    assert all(store.status(j).status == "succeeded" for j in jobs)
+    w._beat._thread.join(2)  # the loop ended: so does its heartbeat
+    assert not w._beat._thread.is_alive()
+
+
+def test_begin_hands_over_the_request_and_earlier_outputs_in_one_round_trip(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    job = store.create(REQUEST, STAGES).job_id
+    seen: dict[str, Any] = {}
+
+    def inbetween(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        seen.update(request=request, previous=previous)
+        return {"done": True}
+
+    ws = workers(r, cfg, inbetween=inbetween)
+    drain(ws)
+    assert store.status(job).status == "succeeded"
+    assert seen["request"] == REQUEST
+    assert seen["previous"] == {
+        "grounding": {"stage": "grounding", "seed": 7, "saw": []},
+        "keyframe": {"stage": "keyframe", "seed": 7, "saw": ["grounding"]},
+    }
+    # an earlier output that expired fails the job with a clear problem instead of running blind
+    job2 = store.create(REQUEST, STAGES).job_id
+    ws["grounding"].step()
+    r.delete(store.keys.output(job2, "grounding"))
+    drain(ws)
+    st = store.status(job2)
+    assert st.status == "failed" and st.error["type"].endswith("/job-expired") and "grounding" in st.error["detail"]

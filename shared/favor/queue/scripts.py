@@ -82,10 +82,12 @@ return {'created', ARGV[1]}
 """
 )
 
-# KEYS: job, stream, events, dead-letter stream
+# KEYS: job, stream, events, dead-letter stream, request
 # ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
-#       dead-letter maxlen, consumer
-# -> {'run', attempt, stages csv} | {'dead', attempts} | {'duplicate'|'finished'|'gone', 0}
+#       dead-letter maxlen, consumer, output key prefix of the job ('<prefix>:job:<id>:out:')
+# -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...}
+#    | {'dead', attempts} | {'duplicate'|'finished'|'gone', 0}
+# (The inputs come back with the go-ahead: one round trip per attempt instead of two.)
 BEGIN = (
     _PRELUDE
     + r"""
@@ -121,7 +123,13 @@ redis.call('HSET', KEYS[1], 'status', 'running', 'stage', stage, stage .. '.stat
            stage .. '.started_at', ARGV[5])
 redis.call('HDEL', KEYS[1], stage .. '.finished_at')
 emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
-return {'run', n, field(KEYS[1], 'stages')}
+local stages = field(KEYS[1], 'stages')
+local reply = {'run', n, stages, redis.call('GET', KEYS[5])}
+for s in string.gmatch(stages or '', '[^,]+') do
+  if s == stage then break end
+  reply[#reply + 1] = redis.call('GET', ARGV[11] .. s)
+end
+return reply
 """
 )
 

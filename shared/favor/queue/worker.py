@@ -9,8 +9,9 @@ The loop, one entry at a time so replicas share a stream fairly:
    pending list is walked, not rescanned from the start);
 3. otherwise XREADGROUP ``>`` for new entries, blocking ``block_ms``.
 
-While a stage runs, a heartbeat thread resets the entry's idle time (only if
-this consumer still owns it), so the lease need not outlast the longest stage.
+While a stage runs, the worker's heartbeat thread (one per worker, not one per
+attempt) resets the entry's idle time every lease/3 (only while this consumer still
+owns it), so the lease need not outlast the longest stage.
 A stage attempt is fenced by its attempt number: a replica whose entry was
 reclaimed meanwhile cannot commit over the new owner.
 """
@@ -87,6 +88,8 @@ class StageWorker:
         self._heartbeat = client.register_script(scripts.HEARTBEAT)
         self._trim = client.register_script(scripts.TRIM)
         self._autoclaim = client.register_script(scripts.AUTOCLAIM)
+        self._dead_problem = json.dumps(dead_letter_problem(stage, self.cfg.max_deliveries))
+        self._beat = _Heartbeat(self)
         self.busy = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -125,6 +128,8 @@ class StageWorker:
                     break
         finally:
             self.hand_back()
+            if self._stop.is_set():
+                self._beat.close()
         return handled
 
     def step(self) -> bool:
@@ -210,18 +215,25 @@ class StageWorker:
             return self._report(Outcome(entry_id, None, "malformed"))
         job_id = _s(fields[b"job_id"])
         reply = self._begin(
-            keys=[self.keys.job(job_id), self.stream, self.keys.events(job_id), self.keys.dead_letter],
+            keys=[
+                self.keys.job(job_id),
+                self.stream,
+                self.keys.events(job_id),
+                self.keys.dead_letter,
+                self.keys.request(job_id),
+            ],
             args=[
                 self.stage,
                 self.group,
                 entry_id,
                 self.cfg.max_deliveries,
                 now_iso(),
-                json.dumps(dead_letter_problem(self.stage, self.cfg.max_deliveries)),
+                self._dead_problem,
                 self.cfg.job_ttl_s,
                 self.cfg.events_maxlen,
                 self.cfg.dead_letter_maxlen,
                 self.consumer,
+                self.keys.output(job_id, ""),
             ],
         )
         kind, attempt = _s(reply[0]), int(reply[1])
@@ -232,16 +244,19 @@ class StageWorker:
         if attempt > 1:
             # a retry: back off so a crash loop does not spin (doubles per attempt)
             self._stop.wait(min(self.cfg.retry_backoff_s * 2 ** (attempt - 2), 10.0))
-        return self._run_attempt(entry_id, job_id, attempt, _s(reply[2]).split(","))
+        return self._run_attempt(entry_id, job_id, attempt, _s(reply[2]).split(","), reply[3:])
 
-    def _run_attempt(self, entry_id: str, job_id: str, attempt: int, stages: list[str]) -> Outcome:
+    def _run_attempt(
+        self, entry_id: str, job_id: str, attempt: int, stages: list[str], blobs: list[bytes | None]
+    ) -> Outcome:
         extra = {"job_id": job_id, "stage": self.stage, "attempt": attempt}
-        log.info("stage started", extra=extra)
+        # retries are news; a first attempt's start is in the job's event log already
+        log.log(logging.INFO if attempt > 1 else logging.DEBUG, "stage started", extra=extra)
         started = time.monotonic()
-        beat = _Heartbeat(self, entry_id)
+        self._beat.hold(entry_id)
         self.busy = True
         try:
-            request, previous = self._inputs(job_id, stages)
+            request, previous = self._inputs(job_id, stages, blobs)
             output = self.handler(job_id, request, previous)
         except FavorError as e:
             problem = e.problem(instance=f"/jobs/{job_id}")
@@ -271,7 +286,7 @@ class StageWorker:
             log.exception("stage raised (attempt %d of %d)", attempt, self.cfg.max_deliveries, extra=extra)
             return self._report(Outcome(entry_id, job_id, "error", attempt, time.monotonic() - started))
         finally:
-            beat.stop()
+            self._beat.release()
             self.busy = False
         seconds = time.monotonic() - started
         kind, nxt = self._commit(
@@ -300,12 +315,12 @@ class StageWorker:
         log.info("stage %s in %.3f s%s", kind, seconds, f", next {_s(nxt)}" if _s(nxt) else "", extra=extra)
         return self._report(Outcome(entry_id, job_id, "committed" if kind == "ok" else kind, attempt, seconds))
 
-    def _inputs(self, job_id: str, stages: list[str]) -> tuple[Any, dict[str, Any]]:
-        """The stored request and the outputs of the stages before this one (read once, by key)."""
+    def _inputs(self, job_id: str, stages: list[str], raw: list[bytes | None]) -> tuple[Any, dict[str, Any]]:
+        """The stored request and the outputs of the stages before this one, as BEGIN read them
+        (each stored once, by key)."""
         before = stages[: stages.index(self.stage)] if self.stage in stages else []
-        keys = [self.keys.request(job_id)] + [self.keys.output(job_id, s) for s in before]
-        raw = self.r.mget(keys)
-        if raw[0] is None:
+        raw = raw[: 1 + len(before)]
+        if not raw or raw[0] is None:
             raise FavorError("job-expired", f"the request of job {job_id} is no longer stored", 410)
         previous: dict[str, Any] = {}
         for s, blob in zip(before, raw[1:], strict=True):
@@ -321,28 +336,62 @@ class StageWorker:
 
 
 class _Heartbeat:
-    """Resets the running entry's idle time every lease/3 while this consumer owns it."""
+    """The worker's one heartbeat thread: resets the running entry's idle time every lease/3,
+    while this consumer still owns it.
 
-    def __init__(self, worker: StageWorker, entry_id: str) -> None:
+    It starts with the worker's first entry and idles between entries, so an attempt costs a lock,
+    not a thread start and join.  It keeps beating after :meth:`StageWorker.stop` until the entry in
+    progress is done (the grace period covers a stage), and ends when the run loop does.
+    """
+
+    def __init__(self, worker: StageWorker) -> None:
         self._w = worker
-        self._entry = entry_id
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="heartbeat", daemon=True)
-        self._thread.start()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._closed = False
+        self._entry: str | None = None
+        self._since = 0.0  # monotonic time of the hold or of the last beat
+        self._thread: threading.Thread | None = None
+
+    def hold(self, entry_id: str) -> None:
+        """Beat for ``entry_id`` from now on (its first beat is due lease/3 from now)."""
+        with self._lock:
+            self._entry, self._since = entry_id, time.monotonic()
+            if self._closed:  # a run loop after a stopped one (tests): beat again
+                self._closed = False
+                self._wake.clear()
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._loop, name=f"heartbeat-{self._w.stage}", daemon=True)
+                self._thread.start()
+
+    def release(self) -> None:
+        with self._lock:
+            self._entry = None
+
+    def close(self) -> None:
+        self._closed = True
+        self._wake.set()
 
     def _loop(self) -> None:
-        w = self._w
-        while not self._done.wait(w.cfg.heartbeat_s):
+        w, period = self._w, self._w.cfg.heartbeat_s
+        while not self._closed:
+            with self._lock:
+                entry, due = self._entry, self._since + period - time.monotonic()
+            if entry is None or due > 0:
+                # idle, or not due yet: a hold made meanwhile is due at least a period after it
+                self._wake.wait(period if entry is None else due)
+                continue
             try:
-                if not w._heartbeat(keys=[w.stream], args=[w.group, w.consumer, self._entry]):
-                    log.warning("lost entry %s to another replica; its commit will be fenced", self._entry)
-                    return
+                owned = w._heartbeat(keys=[w.stream], args=[w.group, w.consumer, entry])
             except redis.RedisError as e:
+                owned = True  # keep trying: the lease is three beats long
                 log.warning("heartbeat failed: %s", e)
-
-    def stop(self) -> None:
-        self._done.set()
-        self._thread.join(timeout=5)
+            with self._lock:
+                if self._entry == entry:
+                    self._since = time.monotonic()
+                    if not owned:
+                        log.warning("lost entry %s to another replica; its commit will be fenced", entry)
+                        self._entry = None
 
 
 def _s(v: Any) -> str:
