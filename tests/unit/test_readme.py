@@ -34,8 +34,10 @@ def test_readme_has_quick_start_and_setup_commands():
     assert quick_start_commands(), "the Quick start section has no commands"
 
 
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize("command", quick_start_commands())
 def test_quick_start_command_runs(command):
+    """Commands run in README order (render-motion reads the motion rearrange wrote)."""
     argv = shlex.split(command)
     assert argv[0] == ".venv/bin/favor", "quick-start commands use the installed favor command"
     argv[0] = str(Path(sys.executable).with_name("favor"))
