@@ -44,10 +44,10 @@ test: setup ## run the test suite (unit + integration + e2e; Redis on 127.0.0.1:
 test-unit: setup ## unit tests only (no Redis, no processes)
 	$(VENV)/bin/pytest -m unit $(PYTEST_ARGS)
 
-lint: setup ## ruff (lint + format check) and mypy on the library and API layers
+lint: setup ## ruff (lint + format check) and mypy on the library, the gateway and the workers
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(VENV)/bin/mypy shared/favor
+	$(VENV)/bin/mypy shared/favor gateway services
 
 format: setup ## apply ruff's formatter and autofixes
 	$(VENV)/bin/ruff format .
