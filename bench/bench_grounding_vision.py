@@ -9,9 +9,14 @@ Scene: examples/kitchen_counter.json (6 objects), 6 views at 512 px.
 - ``render_egl_seg_only``: depth + instance masks (what the label path renders), per view.
 - ``label_path``: render (masks only) → scene-labels → multi-view lift of two
   queries (the wine bottle and the rack), per call.
-- ``owlvit_int8_path``: render (colour) → OWL-ViT int8 on 6 views → lift, per
-  call, with random weights of the base/32 size (timing only; built and exported
-  once into out/bench/, ~1 GB, ~1 min).  ``--owlvit tiny`` uses a tiny config.
+- ``owlvit_int8_model_only`` / ``owlvit_int8_path``: OWL-ViT int8 on 6 views
+  (model only), and render (colour) → OWL-ViT → lift (whole path), per call,
+  with random weights of the base/32 size (timing only; built and exported once
+  into out/bench/, ~0.5 GB, ~2 min).  Two graphs of the same weights run
+  interleaved: ``before`` (the earlier export: patch Conv left fp32) and
+  ``after`` (:mod:`favor.grounding.owlvit_export` now: the patch embedding a
+  quantized MatMul); a ``…_before_after`` line gives both medians / p95 and
+  their ratio, with the load average (the numbers move with other jobs).  ``--owlvit tiny`` uses a tiny config.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "examples" / "kitchen_counter.json"
@@ -126,42 +132,48 @@ def bench_label_path(reps: int) -> None:
     )
 
 
-def _owlvit_model(size: str) -> Path:
-    """An exported random-weights OWL-ViT (cached); the int8 ONNX path."""
-    out = CACHE / f"owlvit-{size}-random"
-    int8 = out / "owlvit_int8.onnx"
-    if int8.is_file():
-        return int8
+def _owlvit_config(size: str) -> Any:  # an OwlViTConfig; transformers is imported lazily
+    from transformers import OwlViTConfig
+
+    if size == "base":
+        return OwlViTConfig()  # ViT-B/32 at 768 px, CLIP text tower: google/owlvit-base-patch32's shapes
+    return OwlViTConfig(
+        text_config={"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 2},
+        vision_config={
+            "hidden_size": 64,
+            "intermediate_size": 128,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 2,
+            "image_size": 224,
+            "patch_size": 32,
+        },
+        projection_dim=64,
+    )
+
+
+def _owlvit_models(size: str) -> dict[str, Path]:
+    """Random-weights OWL-ViT int8 graphs (cached): ``before`` (patch Conv left fp32) and ``after`` (the export)."""
+    dirs = {"before": CACHE / f"owlvit-{size}-random-conv-patch", "after": CACHE / f"owlvit-{size}-random"}
+    paths = {k: d / "owlvit_int8.onnx" for k, d in dirs.items()}
+    if all(p.is_file() for p in paths.values()):
+        return paths
     import torch
-    from transformers import OwlViTConfig, OwlViTForObjectDetection
+    from transformers import OwlViTForObjectDetection
 
     from favor.grounding.owlvit_export import export_owlvit
 
     torch.manual_seed(0)
-    if size == "base":
-        cfg = OwlViTConfig()  # ViT-B/32 at 768 px, CLIP text tower: google/owlvit-base-patch32's shapes
-    else:
-        cfg = OwlViTConfig(
-            text_config={"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 2},
-            vision_config={
-                "hidden_size": 64,
-                "intermediate_size": 128,
-                "num_hidden_layers": 2,
-                "num_attention_heads": 2,
-                "image_size": 224,
-                "patch_size": 32,
-            },
-            projection_dim=64,
-        )
-    src = out / "checkpoint"
-    OwlViTForObjectDetection(cfg).eval().save_pretrained(src)
+    src = CACHE / f"owlvit-{size}-random-checkpoint"
+    OwlViTForObjectDetection(_owlvit_config(size)).eval().save_pretrained(src)
     _timing_tokenizer(src / "tokenizer.json")
-    export_owlvit(src, out)
-    (out / "owlvit_fp32.onnx").unlink()  # only the int8 graph is timed; keep the cache small
+    for key, out in dirs.items():
+        if not paths[key].is_file():
+            export_owlvit(src, out, patch_matmul=key == "after")
+            (out / "owlvit_fp32.onnx").unlink()  # only the int8 graphs are timed; keep the cache small
     for f in src.iterdir():
         f.unlink()
     src.rmdir()
-    return int8
+    return paths
 
 
 def _timing_tokenizer(path: Path) -> None:
@@ -180,9 +192,42 @@ def _timing_tokenizer(path: Path) -> None:
     tok.save(str(path))
 
 
+def timed_pair(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, list[float]]:
+    """Like :func:`timed` for several variants, interleaved call by call: load from other jobs hits all alike."""
+    for fn in fns.values():
+        fn()
+    out: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            out[k].append((time.perf_counter() - t0) * 1000.0)
+    return out
+
+
+def emit_comparison(case: str, ms: dict[str, list[float]]) -> None:
+    """``before`` / ``after`` p50 and p95 side by side and their ratio (before / after, > 1 is faster)."""
+    b, a = ms["before"], ms["after"]
+    line = {
+        "bench": "grounding_vision",
+        "case": case,
+        "before_p50_ms": round(statistics.median(b), 1),
+        "after_p50_ms": round(statistics.median(a), 1),
+        "speedup_p50": round(statistics.median(b) / statistics.median(a), 2),
+        "before_p95_ms": round(p95(b), 1),
+        "after_p95_ms": round(p95(a), 1),
+        "speedup_p95": round(p95(b) / p95(a), 2),
+        "n": len(a),
+        "cpus": os.cpu_count(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+    }
+    print(json.dumps(line), flush=True)
+
+
 def bench_owlvit(reps: int, size: str) -> None:
+    """``before``: patch Conv in fp32 (the earlier export); ``after``: the current export.  Same runtime."""
     try:
-        model = _owlvit_model(size)
+        models = _owlvit_models(size)
     except ImportError as e:
         print(json.dumps({"bench": "grounding_vision", "case": "owlvit_int8_path", "skipped": f"needs {e.name}"}))
         return
@@ -192,22 +237,34 @@ def bench_owlvit(reps: int, size: str) -> None:
     from favor.schemas.validate import load_scene
 
     scene = load_scene(SCENE)
-    det = create_detector(DetectSettings(owlvit_model=model, owlvit_threads=os.cpu_count() or 1))
+    dets = {
+        k: create_detector(DetectSettings(owlvit_model=m, owlvit_threads=os.cpu_count() or 1))
+        for k, m in models.items()
+    }
     s = RenderSettings(color=True)
     queries = [DetectionQuery("wine bottle"), DetectionQuery("rack")]
     views = render_views(scene, s)
-    emit(
-        f"owlvit_int8_model_only_{size}",
-        timed(lambda: det.detect(views, queries), reps),
-        unit="per call (6 views)",
-        image_size=getattr(det, "runtime").meta.image_size,  # noqa: B009 - OwlVitDetector only
-    )
+    model_only = timed_pair({k: (lambda d=d: d.detect(views, queries)) for k, d in dets.items()}, reps)
+    for k, ms in model_only.items():
+        emit(
+            f"owlvit_int8_model_only_{size}_{k}",
+            ms,
+            unit="per call (6 views)",
+            image_size=getattr(dets[k], "runtime").meta.image_size,  # noqa: B009 - OwlVitDetector only
+        )
+    emit_comparison(f"owlvit_int8_model_only_{size}_before_after", model_only)
 
-    def run() -> None:
-        vs = render_views(scene, s)
-        lift_detections(vs, det.detect(vs, queries))
+    def path(det: object) -> Callable[[], None]:
+        def run() -> None:
+            vs = render_views(scene, s)
+            lift_detections(vs, det.detect(vs, queries))  # type: ignore[attr-defined]
 
-    emit(f"owlvit_int8_path_{size}", timed(run, reps), unit="per call", views=s.num_views, weights="random")
+        return run
+
+    whole = timed_pair({k: path(d) for k, d in dets.items()}, reps)
+    for k, ms in whole.items():
+        emit(f"owlvit_int8_path_{size}_{k}", ms, unit="per call", views=s.num_views, weights="random")
+    emit_comparison(f"owlvit_int8_path_{size}_before_after", whole)
 
 
 def main() -> int:

@@ -1,6 +1,6 @@
 """`make export-owlvit MODEL_DIR=… [OUT_DIR=…]`: a local OWL-ViT checkpoint → ONNX (fp32 + int8).
 
-    python scripts/export_owlvit.py MODEL_DIR OUT_DIR [--no-int8] [--opset 17]
+    python scripts/export_owlvit.py MODEL_DIR OUT_DIR [--no-int8] [--conv-patch] [--opset 17]
 
 MODEL_DIR is a transformers checkpoint folder (config.json, weights, tokenizer
 files) that is already on this machine; nothing is downloaded.  Afterwards
@@ -28,6 +28,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("model_dir", type=Path, help="local transformers OWL-ViT checkpoint folder")
     ap.add_argument("out_dir", type=Path, help="where the ONNX files, tokenizer.json and owlvit.json go")
     ap.add_argument("--no-int8", action="store_true", help="skip the int8 dynamic quantization")
+    ap.add_argument(
+        "--conv-patch",
+        action="store_true",
+        help="keep the patch embedding a Conv (fp32 in the int8 graph; the earlier export, for comparison)",
+    )
     ap.add_argument("--opset", type=int, default=17)
     args = ap.parse_args(argv)
     if not (args.model_dir / "config.json").is_file():
@@ -37,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     try:
-        result = export_owlvit(args.model_dir, args.out_dir, quantize=not args.no_int8, opset=args.opset)
+        result = export_owlvit(
+            args.model_dir, args.out_dir, quantize=not args.no_int8, patch_matmul=not args.conv_patch, opset=args.opset
+        )
     except ImportError as e:  # torch / transformers / onnx are export-time dependencies only
         _say(f"export-owlvit: missing export dependency: {e.name or e}", err=True)
         return 2

@@ -140,6 +140,31 @@ def test_onnx_matches_transformers(exported) -> None:
     np.testing.assert_allclose(boxes, ref.pred_boxes.numpy(), atol=1e-5)
 
 
+def test_int8_stays_close_to_fp32(exported) -> None:
+    """Dynamic int8 changes the numbers a little, not what is detected: same boxes, same best patch per query."""
+    _, out, _ = exported
+    rng = np.random.default_rng(1)
+    imgs = [rng.integers(0, 255, size=(IMAGE, IMAGE, 3), dtype=np.uint8) for _ in range(3)]
+    texts = ["a photo of a mug", "a photo of a red cup", "rack"]
+    lf, bf, _ = OwlVitRuntime(out / "owlvit_fp32.onnx", threads=1).run(imgs, texts)
+    lq, bq, _ = OwlVitRuntime(out / "owlvit_int8.onnx", threads=1).run(imgs, texts)
+    err = np.abs(lq - lf)
+    assert err.mean() < 0.03 * lf.std() and err.max() < 0.25 * lf.std()  # the heavy tail: random weights
+    assert np.corrcoef(lf.ravel(), lq.ravel())[0, 1] > 0.99
+    np.testing.assert_allclose(bq, bf, atol=1e-3)  # zero box head: the grid prior, untouched by int8
+
+
+def test_int8_graph_quantizes_the_patch_embedding(exported) -> None:
+    """The patch Conv is exported as a MatMul, so int8 reaches it: no fp32 Conv is left in the int8 graph."""
+    import onnx
+
+    _, out, _ = exported
+    fp32 = [n.op_type for n in onnx.load(str(out / "owlvit_fp32.onnx")).graph.node]
+    int8 = [n.op_type for n in onnx.load(str(out / "owlvit_int8.onnx")).graph.node]
+    assert "Conv" not in fp32 and "Conv" not in int8 and "ConvInteger" not in int8
+    assert int8.count("MatMulInteger") >= 1 + 2 * 6  # patches + (q, k, v, out, fc1, fc2) per vision layer
+
+
 def test_tokenization_pads_truncates_and_keeps_eos(exported) -> None:
     _, out, eos = exported
     rt = OwlVitRuntime(out / "owlvit_fp32.onnx", threads=1)

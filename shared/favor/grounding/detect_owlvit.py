@@ -80,7 +80,10 @@ class OwlVitRuntime:
                 raise _model_error(f"{what} not found at {p}; export one with `make export-owlvit MODEL_DIR=…`")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
+        opts.inter_op_num_threads = 1  # one chain of large GEMMs: nothing to run side by side
+        # idle workers sleep instead of spinning between ops: the service shares its few cores with
+        # rendering and other workers, and a spinning pool steals them (~7 % per call with 2 cores, one busy)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(str(model), sess_options=opts, providers=["CPUExecutionProvider"])
             self.tokenizer = Tokenizer.from_file(str(tok_path))

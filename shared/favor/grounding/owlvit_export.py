@@ -6,6 +6,8 @@ weights, tokenizer files); nothing is downloaded.  ``OUT_DIR`` receives:
 
 - ``owlvit_fp32.onnx`` and ``owlvit_int8.onnx`` (weights of linear layers
   quantized to int8, activations dynamic — onnxruntime's ``quantize_dynamic``);
+  the patch embedding is exported as a MatMul (see :func:`_patch_matmul`), so
+  int8 covers it too;
 - ``tokenizer.json`` (the checkpoint's fast tokenizer, loaded at run time with
   the ``tokenizers`` package only);
 - ``owlvit.json``: image size, patch size, text length, normalization and the
@@ -16,6 +18,14 @@ Graph: ``pixel_values (B, 3, S, S)``, ``input_ids (Q, L)`` and
 (cxcywh in [0, 1] of the square input).  Unlike transformers' forward, which
 takes ``B × Q`` text rows, the text is encoded once and shared by every image:
 all views are asked the same queries.
+
+Where the int8 time goes (ViT-B/32 at 768 px, 6 views, onnxruntime profile,
+docs/rendering.md): int8 MatMuls ~35 %, attention's fp32 activation products
+~35 %, Softmax / GELU / LayerNorm / Transposes ~20 %, the patch Conv ~7 % (fp32:
+a Conv is not dynamically quantized).  Measured and rejected on this CPU:
+onnxruntime's transformer fusion (``Attention`` → ``QAttention``, ~10 % slower
+per CPU-second) and int8 attention products (``MatMulConstBOnly=False``,
+~10 % slower, and less accurate).
 
 Only this module imports torch/transformers/onnx; the runtime needs onnxruntime,
 tokenizers, numpy and pillow.
@@ -68,8 +78,12 @@ def _wrapper(model: Any) -> Any:
     return OwlVitDetectionGraph(model).eval()
 
 
-def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 17) -> Path:
-    """Trace ``model`` (an ``OwlViTForObjectDetection``) into ``out_dir/owlvit_fp32.onnx``."""
+def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 17, patch_matmul: bool = True) -> Path:
+    """Trace ``model`` (an ``OwlViTForObjectDetection``) into ``out_dir/owlvit_fp32.onnx``.
+
+    ``patch_matmul``: trace the patch embedding as patchify + MatMul (the same
+    function as the stride-``p`` Conv) so that int8 quantization reaches it.
+    """
     import torch
 
     cfg = model.config
@@ -80,40 +94,81 @@ def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 
     pixel = torch.zeros(2, 3, size, size)
     ids = torch.ones(3, text_len, dtype=torch.int64)
     mask = torch.ones(3, text_len, dtype=torch.int64)
-    # tracing warns about shape-dependent Python branches in transformers' mask code; the text length is
-    # fixed (text_len) and the mask is always passed, so the traced branch is the one used at run time
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        warnings.filterwarnings("ignore", message=".*aten::index.*")
-        # the TorchScript exporter is deprecated but still the one that needs no onnxscript and traces
-        # OWL-ViT in seconds; switch to dynamo=True when onnxscript is a dependency anyway
-        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.onnx.*|favor\.grounding.*")
-        torch.onnx.export(
-            graph,
-            (pixel, ids, mask),
-            str(path),
-            input_names=list(INPUT_NAMES),
-            output_names=list(OUTPUT_NAMES),
-            dynamic_axes={
-                "pixel_values": {0: "images"},
-                "input_ids": {0: "queries"},
-                "attention_mask": {0: "queries"},
-                "logits": {0: "images", 2: "queries"},
-                "pred_boxes": {0: "images"},
-            },
-            opset_version=opset,
-            dynamo=False,
-            external_data=False,
-        )
+    embeddings = model.owlvit.vision_model.embeddings
+    conv = embeddings.patch_embedding
+    if patch_matmul:  # swapped for the trace only; the caller's model is handed back unchanged
+        embeddings.patch_embedding = _patch_matmul(conv)
+    try:
+        # tracing warns about shape-dependent Python branches in transformers' mask code; the text length is
+        # fixed (text_len) and the mask is always passed, so the traced branch is the one used at run time
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            warnings.filterwarnings("ignore", message=".*aten::index.*")
+            # the TorchScript exporter is deprecated but still the one that needs no onnxscript and traces
+            # OWL-ViT in seconds; switch to dynamo=True when onnxscript is a dependency anyway
+            warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.onnx.*|favor\.grounding.*")
+            torch.onnx.export(
+                graph,
+                (pixel, ids, mask),
+                str(path),
+                input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+                dynamic_axes={
+                    "pixel_values": {0: "images"},
+                    "input_ids": {0: "queries"},
+                    "attention_mask": {0: "queries"},
+                    "logits": {0: "images", 2: "queries"},
+                    "pred_boxes": {0: "images"},
+                },
+                opset_version=opset,
+                dynamo=False,
+                external_data=False,
+            )
+    finally:
+        embeddings.patch_embedding = conv
     return path
 
 
-def quantize_int8(fp32: Path, out: Path) -> Path:
-    """Dynamic int8 quantization of ``fp32``: weights of MatMul/Gemm int8, activations quantized at run time.
+def _patch_matmul(conv: Any) -> Any:
+    """A stride = kernel = ``p`` ``Conv2d`` without bias as patchify + MatMul: ``(B, C, H, W)`` → ``(B, D, H/p, W/p)``.
 
-    Only matmuls with a constant weight are quantized (``MatMulConstBOnly``):
-    attention's activation × activation products stay fp32, which is both more
-    accurate and, on CPU, faster than quantizing them on the fly.
+    The Conv costs ~7 % of the int8 base model in fp32 and ``quantize_dynamic``
+    leaves Convs alone; as a MatMul with a constant ``(C·p·p, D)`` weight it is
+    quantized like every other linear layer.  Its input is the normalized 8-bit
+    image, which the per-tensor u8 activation quantization represents almost
+    exactly (step ≈ one grey level).
+    """
+    import torch
+
+    d, c, p, _ = conv.weight.shape
+
+    class PatchMatMul(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            # transformers reads the embedding's dtype from ``.weight``
+            self.weight = torch.nn.Parameter(conv.weight.detach().reshape(d, c * p * p).t().contiguous())
+
+        def forward(self, x: Any) -> Any:
+            gh, gw = x.shape[2] // p, x.shape[3] // p
+            patches = x.reshape(-1, c, gh, p, gw, p).permute(0, 2, 4, 1, 3, 5).reshape(-1, gh, gw, c * p * p)
+            return (patches @ self.weight).permute(0, 3, 1, 2)
+
+    if conv.bias is not None or tuple(conv.stride) != (p, p) or tuple(conv.kernel_size) != (p, p):
+        raise ValueError("patch_matmul expects a bias-free Conv2d with stride == kernel size (OWL-ViT's)")
+    return PatchMatMul()
+
+
+def quantize_int8(fp32: Path, out: Path) -> Path:
+    """Dynamic int8 quantization of ``fp32``: weights int8 (signed, per tensor), activations uint8 at run time.
+
+    Quantized: MatMul/Gemm with a constant weight (``MatMulConstBOnly``), the
+    patch embedding included when exported as a MatMul.  Attention's
+    activation × activation products, Softmax, LayerNorm and GELU stay fp32:
+    more accurate, and on CPU faster than quantizing them on the fly.  u8
+    activations × s8 weights is the pair MLAS runs on AVX512-VNNI / AVX-VNNI;
+    weights are not ``reduce_range``-d, which only AVX2-without-VNNI CPUs need
+    against saturation.  Weight scales are per tensor (``quantize_dynamic``'s
+    default).
     """
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
@@ -180,14 +235,20 @@ def _copy_tokenizer(model_dir: Path, out_dir: Path) -> Path | None:
 
 
 def export_owlvit(
-    model_dir: str | Path, out_dir: str | Path, *, quantize: bool = True, text_len: int = 16, opset: int = 17
+    model_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    quantize: bool = True,
+    patch_matmul: bool = True,
+    text_len: int = 16,
+    opset: int = 17,
 ) -> ExportResult:
     """Export the checkpoint in ``model_dir`` (local files only) into ``out_dir``; the paths written."""
     from transformers import OwlViTForObjectDetection
 
     model_dir, out_dir = Path(model_dir), Path(out_dir)
     model = OwlViTForObjectDetection.from_pretrained(str(model_dir), local_files_only=True).eval()
-    fp32 = export_model(model, out_dir, text_len=text_len, opset=opset)
+    fp32 = export_model(model, out_dir, text_len=text_len, opset=opset, patch_matmul=patch_matmul)
     int8 = quantize_int8(fp32, out_dir / "owlvit_int8.onnx") if quantize else None
     tok = _copy_tokenizer(model_dir, out_dir)
     meta = write_meta(model, out_dir, text_len=text_len, source=str(model_dir.name), pad_token=_pad_token(model_dir))
