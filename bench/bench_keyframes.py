@@ -1,9 +1,10 @@
 """Keyframe optimizer benchmark and evaluation on generated configurations (issue 4).
 
-    .venv/bin/python bench/bench_keyframes.py --count 200 --budget 900 --out keyframes_eval.json
+    .venv/bin/python bench/bench_keyframes.py --count 200 --seeds 10 --out keyframes_eval.json
 
 Prints one JSON report (CR, SIV, penetration, feet, hand-object distance, seconds per keyframe
-p50 / p95, iterations) on stdout.  Single-threaded torch, as on the 2-core target.
+p50 / p95, iterations, APD over ``--seeds`` seeds on the first ``--diversity-count``
+configurations) on stdout.  Single-threaded torch, as on the 2-core target.
 """
 
 from __future__ import annotations
@@ -15,20 +16,28 @@ import sys
 import torch
 
 from favor.keyframes import KeyframeOptions
-from favor.keyframes.evaluate import evaluate, generate_configurations
+from favor.keyframes.evaluate import evaluate_keyframes
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the generated configurations")
+    parser.add_argument("--seeds", type=int, default=10, help="solver seeds per configuration for APD (< 2: no APD)")
+    parser.add_argument("--diversity-count", type=int, default=20, help="configurations of the APD run")
     parser.add_argument("--budget", type=float, default=None, help="stop starting new cases after this many seconds")
     parser.add_argument("--hand", default="auto", choices=["right", "left", "auto"])
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    configs = generate_configurations(args.count, args.seed)
-    report, _ = evaluate(configs, KeyframeOptions(hand=args.hand), time_budget_s=args.budget)
+    report = evaluate_keyframes(
+        args.count,
+        args.seeds,
+        seed=args.seed,
+        diversity_count=args.diversity_count,
+        options=KeyframeOptions(hand=args.hand),
+        time_budget_s=args.budget,
+    )
     text = json.dumps(report.as_dict(), indent=2)
     if args.out:
         with open(args.out, "w") as f:

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from favor.keyframes import KeyframeOptions
-from favor.keyframes.evaluate import evaluate, generate_configurations
+from favor.keyframes.evaluate import evaluate, evaluate_keyframes, generate_configurations
 
 pytestmark = pytest.mark.unit
 
@@ -34,3 +34,12 @@ def test_evaluate_reports_what_issue_4_asks() -> None:
     assert report.seconds_per_keyframe_p50 > 0 and report.iterations_p50 >= 1
     assert report.siv_cm3_max >= 0.0
     assert set(report.contact_ratio_by_grasp) == {steps[0].grasp_type}
+
+
+def test_eval_entry_point_reports_apd_over_seeds() -> None:
+    report = evaluate_keyframes(count=1, seeds=2, diversity_count=1, options=KeyframeOptions().fast())
+    d = report.as_dict()
+    assert d["configurations"] == 1 and d["apd_seeds"] == 2 and d["apd_configurations"] == 1
+    assert d["apd_grasp_m_mean"] > 0.005  # seeds give different grasps (metres, mean per-vertex)
+    assert 0.0 <= d["apd_contact_ratio"] <= 1.0
+    assert evaluate_keyframes(count=1, seeds=1, options=KeyframeOptions().fast()).apd_seeds == 0

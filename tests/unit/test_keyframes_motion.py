@@ -85,6 +85,40 @@ def test_place_keyframe_carries_the_hand_with_the_object(bottle_motion: Motion) 
     np.testing.assert_allclose(wrist[2] - wrist[1], [0.40, 0.05, 0.0], atol=0.04)
 
 
+def test_place_holds_the_object_exactly_as_the_grasp_did(bottle_motion: Motion) -> None:
+    from favor.geometry.transforms import T_from_pose, apply_T, invert_T
+
+    model = get_body_model()
+    params = BodyParams.from_frames(bottle_motion.frames.model_dump(), bottle_motion.body.betas)
+    with torch.no_grad():
+        v = model(params).vertices.double().numpy()
+    track = bottle_motion.objects["wine_bottle"]
+    hand = model.regions.right_hand.vertices
+    in_object = [
+        apply_T(invert_T(T_from_pose(track.position[f], track.rotation[f])), v[f, hand]) for f in (1, 2)
+    ]  # fmt: skip
+    assert np.abs(in_object[0] - in_object[1]).max() < 1e-3  # metres: the hand is carried rigidly
+    # so contact at the place is the grasp's contact, and the measure agrees
+    assert bottle_motion.metrics["place_contact_ratio"] == bottle_motion.metrics["contact_ratio"] == 1.0
+
+
+def test_seeds_pick_different_grasps_that_all_touch() -> None:
+    scene = _scene()
+    grounding = _grounding(scene, "mug", [0.25, -0.2, 0.9])
+    model = get_body_model()
+    hand = model.regions.right_hand.vertices
+    mug = world_mesh(scene.object("mug"))
+    verts = []
+    for seed in (0, 1):
+        step = grasp_keyframes(scene, grounding, KeyframeOptions(hand="right", seed=seed).fast())[0]
+        with torch.no_grad():
+            v = model(step.grasp).vertices[0].numpy()
+        assert hand_object_distance(v[hand], mug) < 0.005
+        verts.append(v[hand])
+    # a different palm pose on the mug, not the same pose jittered
+    assert np.linalg.norm(verts[0] - verts[1], axis=1).mean() > 0.01
+
+
 def test_left_hand_is_solved_by_mirroring() -> None:
     scene = _scene()
     steps = grasp_keyframes(scene, _grounding(scene, "apple", [-0.1, 0.1, 0.9]), KeyframeOptions(hand="left").fast())

@@ -48,6 +48,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     m.add_argument("--min-pass-rate", type=float, default=0.0, help="exit 2 below this share of passing cases")
     m.set_defaults(handler=cmd_eval_motion)
+    k = ev.add_parser("keyframes", help="grasp/place keyframe quality over generated configurations")
+    k.add_argument("--count", type=int, default=200, help="object/pose configurations (default 200)")
+    k.add_argument("--seeds", type=int, default=10, help="seeds for APD (diversity); < 2 skips it")
+    k.add_argument("--diversity-count", type=int, default=20, help="configurations the APD pass uses")
+    k.add_argument("--seed", type=int, default=0, help="generator seed")
+    k.set_defaults(handler=cmd_eval_keyframes)
 
     p = sub.add_parser("render-motion", help="MP4 or GIF plus a contact-sheet PNG of a favor.motion/v1 file")
     p.add_argument("motion", type=Path, help="motion JSON (from favor rearrange)")
@@ -57,6 +63,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=int, default=480, help="image height in pixels (width is 4:3)")
     p.add_argument("--every", type=int, default=1, help="render every Nth frame")
     p.set_defaults(handler=cmd_render_motion)
+
+    p = sub.add_parser("render-pose", help="PNG views of each keyframe of a favor.motion/v1 file with the scene")
+    p.add_argument("motion", type=Path, help="motion JSON (from favor keyframes or favor rearrange)")
+    p.add_argument("--scene", type=Path, required=True, help="the scene the motion was made for")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.set_defaults(handler=cmd_render_pose)
 
     p = sub.add_parser("render", help="render the scene's virtual camera views as PNG (colour, depth, masks)")
     p.add_argument("scene", type=Path, help="scene JSON file")
@@ -217,3 +229,20 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
     report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
     emit(report)
     return EXIT_OK if report["pass_rate"] >= args.min_pass_rate else EXIT_PROBLEM
+
+
+def cmd_render_pose(args: argparse.Namespace) -> int:
+    from favor.keyframes.render_pose import render_pose_command
+
+    paths = render_pose_command(args.motion, args.scene, args.out)
+    emit({"out": str(args.out), "files": sorted(p.name for p in paths)})
+    return EXIT_OK
+
+
+def cmd_eval_keyframes(args: argparse.Namespace) -> int:
+    from favor.keyframes.evaluate import evaluate_keyframes
+
+    progress(f"solving {args.count} configurations (+ APD over {args.seeds} seeds on {args.diversity_count})")
+    report = evaluate_keyframes(args.count, args.seeds, seed=args.seed, diversity_count=args.diversity_count)
+    emit(report.as_dict())
+    return EXIT_OK

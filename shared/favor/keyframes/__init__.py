@@ -7,9 +7,11 @@
 Modules: :mod:`~favor.keyframes.standing` (where the avatar stands),
 :mod:`~favor.keyframes.grasp_choice` (side / top / pinch, palm target, pre-shape),
 :mod:`~favor.keyframes.losses` (the objective's terms), :mod:`~favor.keyframes.optimize`
-(L-BFGS reach + Adam refinement), :mod:`~favor.keyframes.mirror` (left hands),
+(batched candidate reach, Adam refinement, place), :mod:`~favor.keyframes.closing` (fingers and
+hand onto the surface, exact wrist moves), :mod:`~favor.keyframes.mirror` (left hands),
 :mod:`~favor.keyframes.solve` (per step), :mod:`~favor.keyframes.motion` (the motion document),
-:mod:`~favor.keyframes.stage` (pipeline stage), :mod:`~favor.keyframes.evaluate` (test sets).
+:mod:`~favor.keyframes.stage` (pipeline stage), :mod:`~favor.keyframes.evaluate` (test sets, APD,
+``favor eval keyframes``), :mod:`~favor.keyframes.render_pose` (PNG views, ``favor render-pose``).
 """
 
 from favor.keyframes.config import KeyframeOptions, LossWeights

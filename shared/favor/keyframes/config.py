@@ -53,19 +53,41 @@ class KeyframeOptions:
     hand: HandChoice = "auto"
     """Grasping hand; ``auto`` takes the hand nearer the object."""
     seed: int = 0
-    """Seeds the object surface sample and the small palm-target jitter used for diversity."""
-    reach_iters: int = 60
-    """L-BFGS iterations of the reach phase (palm to its target, no object terms)."""
+    """Picks the set of palm-pose candidates (seed 0 holds the canonical one) and the surface sample."""
+    palm_candidates: int = 4
+    """Palm poses on the object surface tried at once in the reach phase; the best is refined."""
+    rank_iters: int = 30
+    """Reach iterations that all candidates get before the best is kept (the rest go to it alone)."""
+    reach_iters: int = 80
+    """Adam iterations of the reach phase at most (palm to its target, no object terms)."""
+    reach_lr: float = 0.04
+    """Reach phase learning rate of the joints (radians per step, roughly)."""
+    reach_lr_end: float = 0.3
+    """The reach learning rate decays exponentially to this fraction (per stage: ranking, then the best)."""
+    root_lr_scale: float = 0.3
+    """The root's (global orientation, translation) learning rate relative to the joints'."""
     max_iters: int = 80
-    """Adam iterations per keyframe at most."""
-    min_iters: int = 40
-    """Iterations before early stopping may trigger."""
+    """Adam iterations of the refine phase (all terms) at most."""
+    min_iters: int = 30
+    """Refine iterations before early stopping may trigger."""
     lr: float = 0.01
-    """Adam learning rate (radians / metres per step, roughly)."""
+    """Refine phase learning rate of the joints."""
+    lr_end: float = 0.2
+    """The refine learning rate decays exponentially to this fraction of ``lr``."""
     tol: float = 1e-3
     """Early stop when the loss improved by less than this fraction over ``patience`` iterations."""
     patience: int = 15
     """Window of the early-stop test, iterations."""
+    close_contact: bool = True
+    """Run the closing phase (fingers onto the object, the hand along the SDF gradient)."""
+    closing_gap_mm: float = 1.0
+    """Closing phase: the hand's nearest vertex ends this far from the surface, millimetres."""
+    closing_rounds: int = 2
+    """Closing phase: hand translations at most (each followed by the fingers)."""
+    place_iters: int = 100
+    """Place keyframe (and closing moves): Adam iterations of the body to the wrist target at most."""
+    place_lr: float = 0.02
+    """Place keyframe learning rate of the joints."""
     contact_radius: float = 0.03
     """eq. 2's indicator: anchor-object pairs within this distance, metres."""
     balance_radius: float = 0.08

@@ -3,7 +3,8 @@
 :func:`generate_configurations` draws tables of random size and height with one graspable object
 (primitives and the asset library) at a random reachable spot and a random target on the same
 table; :func:`evaluate` solves each and :class:`EvalReport` summarizes CR, SIV, penetration,
-feet, hand-object distance, time per keyframe (p50 / p95) and iterations.
+feet, hand-object distance, time per keyframe (p50 / p95) and iterations; :func:`diversity`
+measures APD over seeds; :func:`evaluate_keyframes` is ``favor eval keyframes``.
 """
 
 from __future__ import annotations
@@ -11,15 +12,17 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
+import torch
 
 from favor.body import BodyModel, get_body_model
 from favor.errors import FavorError
 from favor.geometry.assets import SPECS
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.solve import StepKeyframes, grasp_keyframes
+from favor.metrics import average_pairwise_distance
 from favor.schemas.motion import Grounding
 from favor.schemas.scene import Scene
 
@@ -113,6 +116,14 @@ class EvalReport:
     iterations_p50: float = float("nan")
     iterations_p95: float = float("nan")
     contact_ratio_by_grasp: dict[str, float] = field(default_factory=dict)
+    apd_seeds: int = 0
+    """Seeds per configuration of the diversity run (0: not measured)."""
+    apd_configurations: int = 0
+    apd_grasp_m_mean: float = float("nan")
+    """Mean over configurations of the APD (paper: mean per-vertex distance over seed pairs) of the grasp keyframe."""
+    apd_place_m_mean: float = float("nan")
+    apd_contact_ratio: float = float("nan")
+    """Contact ratio over every seeded solve of the diversity run (diversity must not cost contact)."""
     wall_seconds: float = 0.0
 
     def as_dict(self) -> dict[str, object]:
@@ -142,6 +153,81 @@ def summarize(steps: list[StepKeyframes], configurations: int, unreachable: int,
     for kind in sorted({s.grasp_type for s in steps}):
         r.contact_ratio_by_grasp[kind] = float(np.mean([s.metrics.contact for s in steps if s.grasp_type == kind]))
     return r
+
+
+def diversity(
+    configurations: Iterable[Configuration],
+    seeds: int,
+    options: KeyframeOptions | None = None,
+    model: BodyModel | None = None,
+    time_budget_s: float | None = None,
+) -> dict[str, float]:
+    """APD of the grasp and place keyframes over ``seeds`` seeds (0 .. seeds-1) per configuration.
+
+    Returns ``apd_grasp_m_mean``, ``apd_place_m_mean`` (metres, the mean over configurations),
+    ``apd_contact_ratio`` (over all seeded solves) and ``apd_configurations``.
+    """
+    options = options or KeyframeOptions()
+    model = model or get_body_model()
+    t0 = time.perf_counter()
+    grasp_apd, place_apd, contacts = [], [], []
+    for config in configurations:
+        if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:
+            break
+        grasps, places = [], []
+        try:
+            for k in range(seeds):
+                step = grasp_keyframes(config.scene, config.grounding, replace(options, seed=k), model)[0]
+                with torch.no_grad():
+                    grasps.append(model(step.grasp).vertices[0].double().numpy())
+                    places.append(model(step.place).vertices[0].double().numpy())
+                contacts.append(step.metrics.contact)
+        except FavorError as e:
+            if e.type != "unreachable":
+                raise
+            continue
+        grasp_apd.append(average_pairwise_distance(np.stack(grasps)))
+        place_apd.append(average_pairwise_distance(np.stack(places)))
+    nan = float("nan")
+    return {
+        "apd_configurations": len(grasp_apd),
+        "apd_grasp_m_mean": float(np.mean(grasp_apd)) if grasp_apd else nan,
+        "apd_place_m_mean": float(np.mean(place_apd)) if place_apd else nan,
+        "apd_contact_ratio": float(np.mean(contacts)) if contacts else nan,
+    }
+
+
+def evaluate_keyframes(
+    count: int = 200,
+    seeds: int = 10,
+    *,
+    seed: int = 0,
+    diversity_count: int = 20,
+    options: KeyframeOptions | None = None,
+    model: BodyModel | None = None,
+    time_budget_s: float | None = None,
+) -> EvalReport:
+    """What ``favor eval keyframes [--count N] [--seeds K]`` prints (``report.as_dict()``).
+
+    ``count`` generated configurations (:func:`generate_configurations` with ``seed``) are solved
+    once each for the quality and timing numbers; the first ``diversity_count`` of them are solved
+    again with seeds ``0 .. seeds-1`` for APD (``seeds < 2`` skips the diversity run).
+    ``time_budget_s`` bounds the quality run (the diversity run gets the same budget again).
+    """
+    options = options or KeyframeOptions()
+    model = model or get_body_model()
+    configs = generate_configurations(count, seed)
+    report, _ = evaluate(configs, options, model, time_budget_s)
+    if seeds >= 2 and diversity_count > 0:
+        t0 = time.perf_counter()
+        apd = diversity(configs[:diversity_count], seeds, options, model, time_budget_s)
+        report.apd_seeds = seeds
+        report.apd_configurations = int(apd["apd_configurations"])
+        report.apd_grasp_m_mean = apd["apd_grasp_m_mean"]
+        report.apd_place_m_mean = apd["apd_place_m_mean"]
+        report.apd_contact_ratio = apd["apd_contact_ratio"]
+        report.wall_seconds += time.perf_counter() - t0
+    return report
 
 
 def evaluate(

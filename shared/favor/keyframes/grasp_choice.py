@@ -65,16 +65,49 @@ def _turn(v: np.ndarray, angle: float) -> np.ndarray:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], 0.0])
 
 
+@dataclass(frozen=True)
+class Variation:
+    """How a seeded plan departs from the canonical one (seed 0: all zero)."""
+
+    turn: float = 0.0
+    """Approach direction turned about the vertical, radians (side: around the object; top: the finger axis)."""
+    height: float = 0.0
+    """Side grasps: palm height offset as a fraction of the object height."""
+    shift: tuple[float, float] = (0.0, 0.0)
+    """Top and pinch grasps: palm offset along the reach and across it, metres."""
+
+    @classmethod
+    def of_seed(cls, seed: int) -> Variation:
+        """Seed 0 is the canonical plan; other seeds draw an approach within :data:`MAX_TURN_DEG`."""
+        if seed == 0:
+            return cls()
+        rng = np.random.default_rng(seed)
+        turn, height, du, dv = rng.uniform(-1.0, 1.0, 4)
+        return cls(float(np.radians(MAX_TURN_DEG) * turn), 0.15 * float(height), (0.02 * float(du), 0.02 * float(dv)))
+
+
+MAX_TURN_DEG = 35.0
+"""Largest turn of a seeded approach from the canonical one, degrees."""
+
+
 def plan_grasp(
-    obj: SceneObject, shoulder: np.ndarray, side: str, rng: np.random.Generator | None = None, jitter: float = 0.0
+    obj: SceneObject,
+    shoulder: np.ndarray,
+    side: str,
+    rng: np.random.Generator | None = None,
+    jitter: float = 0.0,
+    seed: int = 0,
 ) -> GraspPlan:
     """Grasp plan for ``obj`` reached from the ``shoulder`` (world point) of the grasping ``side``.
 
     Directions follow the horizontal reach direction (shoulder to object), so an object across
     the body is approached the way an arm swings there.
 
-    ``jitter`` (metres) moves the palm target at random along the object, for diverse seeds.
-    Left-hand plans mirror the right-hand directions about the body's sagittal plane.
+    ``seed`` picks a different palm pose on the object surface (:meth:`Variation.of_seed`: the
+    approach turned around a side-grasped object or the fingers turned over a top-grasped one,
+    the palm higher or lower, shifted on the top), for diverse seeds.  ``jitter`` (metres) adds
+    a small random move of the palm target drawn from ``rng``.  Left-hand plans mirror the
+    right-hand directions about the body's sagittal plane.
     """
     box = world_aabb(obj)
     extents = box[1] - box[0]
@@ -85,22 +118,38 @@ def plan_grasp(
     # medial (toward the body's midline) is left of the reach for a right hand
     medial = 1.0 if side == "right" else -1.0
     noise = rng.uniform(-1.0, 1.0, 3) * jitter if rng is not None and jitter > 0 else np.zeros(3)
+    var = Variation.of_seed(seed)
     if kind == "side":
         # palm facing medially-forward, fingers wrapping forward, thumb up
+        f = _turn(f, medial * var.turn)
         normal = _turn(f, medial * np.radians(60.0))
         axis = _turn(f, -medial * np.radians(30.0))
         radius = 0.5 * float(min(extents[:2]))
-        height = box[0, 2] + 0.45 * extents[2] + noise[2] * 0.5
+        height = box[0, 2] + (0.45 + var.height) * extents[2] + noise[2] * 0.5
         palm = np.array([centre[0], centre[1], height]) - normal * (radius + PALM_GAP)
     else:
         normal = -up
-        axis = f
+        axis = _turn(f, medial * var.turn)
         top = box[1, 2]
         # over the near part of a wide object, over the centre of a small one
         near = max(0.0, 0.5 * float(abs(extents[:2] @ np.abs(f[:2]))) - 0.06)
+        across = _turn(f, np.pi / 2)
         palm = centre - f * near + noise * np.array([1.0, 1.0, 0.0])
+        du, dv = var.shift
+        palm = palm + f * du + across * dv
+        half = 0.5 * extents[:2]
+        palm[:2] = np.clip(palm[:2], centre[:2] - half, centre[:2] + half)
         palm[2] = top + PALM_GAP + (PINCH_LIFT if kind == "pinch" else 0.0)
     return GraspPlan(kind, palm, normal, axis, centre)
+
+
+def grasp_candidates(
+    obj: SceneObject, shoulder: np.ndarray, side: str, seed: int = 0, count: int = 4
+) -> list[GraspPlan]:
+    """``count`` palm-pose candidates for ``seed``: :func:`plan_grasp` with variations
+    ``seed * count .. seed * count + count - 1``, so seed 0 holds the canonical plan and every
+    seed its own, disjoint set (the optimizer keeps the best of a set; seeds stay diverse)."""
+    return [plan_grasp(obj, shoulder, side, seed=seed * count + j) for j in range(max(count, 1))]
 
 
 def preshape(kind: GraspType, hand_mean: np.ndarray, side: str) -> torch.Tensor:

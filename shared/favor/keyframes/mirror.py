@@ -10,6 +10,8 @@ local x-z plane); a mesh or asset that is not symmetric is approximated by its o
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
@@ -17,6 +19,9 @@ from favor.body import BodyModel, BodyParams, mirror_params
 from favor.geometry.transforms import T_from_pose, pose_from_T
 from favor.keyframes.standing import StandingSpot
 from favor.schemas.scene import Scene
+
+if TYPE_CHECKING:
+    import trimesh
 
 _LOCAL_FLIP = np.diag([1.0, -1.0, 1.0, 1.0])
 
@@ -40,6 +45,13 @@ class SagittalMirror:
     def pose(self, T: np.ndarray) -> np.ndarray:
         """Reflect a ``(4, 4)`` rigid object pose (proper rotation kept, see the module docstring)."""
         return self.M @ np.asarray(T, dtype=np.float64) @ _LOCAL_FLIP
+
+    def mesh(self, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+        """The exact reflection of a world-frame mesh (faces re-wound so normals stay outward)."""
+        import trimesh as tm
+
+        faces = np.asarray(mesh.faces)[:, ::-1]
+        return tm.Trimesh(self.point_(np.asarray(mesh.vertices)), faces, process=False)
 
     def scene(self, scene: Scene) -> Scene:
         """The scene with every object reflected (``human`` is on the plane and unchanged)."""

@@ -10,19 +10,30 @@ Both are side-generic; left-hand requests go through :mod:`favor.keyframes.mirro
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyOutput, BodyParams, standing_at
-from favor.keyframes import losses
+from favor.keyframes import closing, losses
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.grasp_choice import GraspPlan
 from favor.keyframes.standing import StandingSpot
 
 _J = SMPLX_JOINT_NAMES.index
+REACHED_M = 0.002
+"""Reach phase: done once the palm centre is this close to its target, metres ..."""
+REACHED_ROTATION = 0.005
+"""... and the palm orientation misfit below this (1 - cos, summed over normal and axis)."""
+SETTLED_FEET_M = 0.002
+"""The reach and place phases stop early only once the soles are this close (RMS, metres) to the stance."""
+_LEGS = [f"{s}_{n}" for s in ("left", "right") for n in ("hip", "knee", "ankle", "foot")]
+_UPPER_BODY = torch.tensor([[0.0 if name in _LEGS else 1.0] for name in SMPLX_JOINT_NAMES[1:22]])
+"""``(21, 1)`` mask of the body-pose rows that the refine phase moves (all but the legs)."""
+ARRIVED_M = 0.003
+"""Wrist following (place): Adam stops once the wrist is this close (metres); damped least squares finishes."""
 
 
 @dataclass(frozen=True)
@@ -36,6 +47,8 @@ class HandFrame:
     wrist: int
     normal_c: torch.Tensor
     axis_c: torch.Tensor
+    collision: torch.Tensor
+    """The body's collision vertices on this hand (the static-collision term's density)."""
 
     @classmethod
     def of(cls, model: BodyModel, side: str) -> HandFrame:
@@ -50,6 +63,7 @@ class HandFrame:
             wrist=_J(f"{side}_wrist"),
             normal_c=torch.as_tensor(hand.palm_normal, dtype=torch.float32),
             axis_c=torch.as_tensor(axis / np.linalg.norm(axis), dtype=torch.float32),
+            collision=torch.as_tensor(np.intersect1d(model.regions.collision_vertices, hand.vertices)),
         )
 
     def palm_pose(self, out: BodyOutput) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -67,6 +81,8 @@ class Solution:
     seconds: float
     loss: float
     terms: dict[str, float] = field(default_factory=dict)
+    candidate: int = 0
+    """Grasp keyframes: the index of the palm-pose candidate kept."""
 
 
 def body_reg_weights(side: str) -> torch.Tensor:
@@ -90,46 +106,45 @@ class Scenery:
     """Static objects' SDF (world)."""
     gaze_target: torch.Tensor
     """``(3,)`` world point the head turns to."""
+    carry: torch.Tensor | None = None
+    """``(4, 4)`` the grasped object's move ``T_world_object_target @ inv(T_world_object_start)``: the
+    grasp's hand, carried by it, must clear the static objects at the place too."""
 
 
 Objective = Callable[[], tuple[torch.Tensor, dict[str, torch.Tensor]]]
 
 
-def _reach(variables: list[torch.Tensor], objective: Objective, options: KeyframeOptions) -> int:
-    """L-BFGS (strong Wolfe) on a smooth objective: gets the hand from the rest pose to its target."""
-    opt = torch.optim.LBFGS(
-        variables,
-        lr=1.0,
-        max_iter=options.reach_iters,
-        history_size=20,
-        line_search_fn="strong_wolfe",
-        tolerance_change=1e-7,
-    )
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss, _ = objective()
-        loss.backward()
-        return loss
-
-    opt.step(closure)
-    return int(opt.state[opt._params[0]].get("func_evals", 0))
+Groups = list[tuple[list[torch.Tensor], float]]
+"""Adam parameter groups: (tensors, learning rate)."""
 
 
-def _run(
-    variables: list[torch.Tensor], objective: Objective, options: KeyframeOptions
+def _adam(
+    groups: Groups,
+    objective: Objective,
+    iters: int,
+    options: KeyframeOptions,
+    lr_end: float = 1.0,
+    done: Callable[[dict[str, torch.Tensor]], bool] | None = None,
 ) -> tuple[int, float, dict[str, float]]:
-    """Adam with early stop on convergence; returns (iterations, final loss, final terms)."""
-    opt = torch.optim.Adam(variables, lr=options.lr)
+    """Adam with an exponential lr decay to ``lr_end`` x the start and an early stop; (iterations, loss, terms).
+
+    Stops when the loss improved by less than ``options.tol`` over ``options.patience`` iterations
+    (after ``options.min_iters``), or as soon as ``done(terms)`` holds.
+    """
+    opt = torch.optim.Adam([{"params": v, "lr": lr} for v, lr in groups])
+    decay = lr_end ** (1.0 / max(iters, 1))
     history: list[float] = []
-    terms: dict[str, torch.Tensor] = {}
     it = 0
-    for it in range(1, options.max_iters + 1):
+    for it in range(1, iters + 1):
         opt.zero_grad()
         loss, terms = objective()
         loss.backward()
         opt.step()
+        for g in opt.param_groups:
+            g["lr"] *= decay
         history.append(float(loss.detach()))
+        if done is not None and done(terms):
+            break
         if it >= max(options.min_iters, options.patience + 1):
             old = history[-options.patience - 1]
             if old - history[-1] <= options.tol * max(abs(old), 1e-9):
@@ -137,6 +152,12 @@ def _run(
     with torch.no_grad():
         loss, terms = objective()
     return it, float(loss), {k: float(v) for k, v in terms.items()}
+
+
+def _groups(params: BodyParams, options: KeyframeOptions, lr: float, hand_field: str | None = None) -> Groups:
+    """Root (orientation, translation) at ``options.root_lr_scale`` x ``lr``, the joints at ``lr``."""
+    joints = [params.body_pose] + ([getattr(params, hand_field)] if hand_field else [])
+    return [([params.global_orient, params.transl], lr * options.root_lr_scale), (joints, lr)]
 
 
 def _body_terms(
@@ -173,10 +194,102 @@ def _soles(model: BodyModel, params: BodyParams) -> torch.Tensor:
         return model(params).vertices[0, torch.as_tensor(model.regions.soles)].clone()
 
 
+def _settled(num_soles: int) -> Callable[[dict[str, torch.Tensor]], bool]:
+    """Early-stop test of the reach and place phases: the soles back within :data:`SETTLED_FEET_M` (RMS).
+
+    Adam's first steps kick every parameter, the root included; stopping as soon as the hand
+    arrives would leave the feet where the kick put them.
+    """
+    limit = num_soles * SETTLED_FEET_M**2
+    return lambda terms: float(terms["feet"].detach()) < limit
+
+
+def _item(out: BodyOutput, b: int) -> BodyOutput:
+    return BodyOutput(out.vertices[b : b + 1], out.joints[b : b + 1], out.joint_rotmats[b : b + 1])
+
+
+def _targets(plan: GraspPlan) -> list[torch.Tensor]:
+    return [torch.as_tensor(a, dtype=torch.float32) for a in (plan.palm_position, plan.palm_normal, plan.hand_axis)]
+
+
+def _reach_candidates(
+    model: BodyModel,
+    rest: BodyParams,
+    plans: Sequence[GraspPlan],
+    hand: HandFrame,
+    start: BodyParams,
+    scenery: Scenery,
+    options: KeyframeOptions,
+    side: str,
+    iters: int,
+) -> tuple[int, BodyParams, int]:
+    """The reach phase for every candidate palm pose at once (one batched body), the best kept.
+
+    Adam's update is elementwise, so a batch of candidates is as many independent problems for
+    the price of one batched forward pass; ``iters`` iterations at most.  The best candidate has
+    the lowest reach objective plus its static collision at the grasp and, carried with the
+    object, at the place.
+    Returns (index of the best plan, its parameters (batch 1, detached), iterations).
+    """
+    w = options.weights
+    soles_ref = _soles(model, rest)
+    n = len(plans)
+    params = start.index([0] * n)
+    for v in params.tensors().values():
+        v.requires_grad_(False)
+    for v in (params.global_orient, params.transl, params.body_pose):
+        v.requires_grad_(True)
+    targets = [_targets(p) for p in plans]
+
+    def item_terms(out: BodyOutput, b: int) -> dict[str, torch.Tensor]:
+        one = _item(out, b)
+        centre, normal, axis = hand.palm_pose(one)
+        palm_pos, palm_rot = losses.palm_target(centre, normal, axis, *targets[b])
+        terms = {"palm": palm_pos, "palm_rotation": palm_rot}
+        terms |= _body_terms(model, one, params.index(b), rest, side, soles_ref, scenery, options)
+        terms.pop("gaze")
+        terms.pop("collision")  # from the rest pose the hand starts below the table top: let it pass
+        return terms
+
+    def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        out = model(params)
+        per = [item_terms(out, b) for b in range(n)]
+        loss = torch.stack([sum(getattr(w, k) * v for k, v in t.items()) for t in per]).sum()
+        worst = {k: torch.stack([t[k] for t in per]).max() for k in ("palm", "palm_rotation", "feet")}
+        return loss, worst
+
+    settled = _settled(len(soles_ref))
+
+    def reached(terms: dict[str, torch.Tensor]) -> bool:
+        palm, rot = float(terms["palm"].detach()), float(terms["palm_rotation"].detach())
+        return palm < REACHED_M**2 and rot < REACHED_ROTATION and settled(terms)
+
+    iters, _, _ = _adam(
+        _groups(params, options, options.reach_lr), objective, iters, replace(options, min_iters=iters),
+        options.reach_lr_end, done=reached,
+    )  # fmt: skip
+    if n == 1:
+        return 0, params.detach(), iters
+    with torch.no_grad():
+        out = model(params)
+        scores = []
+        collision_ids = torch.as_tensor(model.regions.collision_vertices)
+        for b in range(n):
+            terms = item_terms(out, b)
+            score = sum(getattr(w, k) * float(v) for k, v in terms.items())
+            clash = losses.static_collision(out.vertices[b, collision_ids], scenery.obstacles, margin=0.004)
+            if scenery.carry is not None:
+                carried = out.vertices[b, hand.collision] @ scenery.carry[:3, :3].T + scenery.carry[:3, 3]
+                clash = clash + losses.static_collision(carried, scenery.obstacles, margin=0.004)
+            scores.append(score + w.collision * float(clash))
+    best = int(np.argmin(scores))
+    return best, params.index(best).detach(), iters
+
+
 def solve_grasp(
     model: BodyModel,
     rest: BodyParams,
-    plan: GraspPlan,
+    plan: GraspPlan | Sequence[GraspPlan],
     object_sdf: losses.SdfFn,
     object_points: torch.Tensor,
     scenery: Scenery,
@@ -184,32 +297,31 @@ def solve_grasp(
     options: KeyframeOptions,
     side: str = "right",
 ) -> Solution:
-    """Grasp keyframe from the rest pose ``rest`` (batch 1, world frame, standing at the spot)."""
+    """Grasp keyframe from the rest pose ``rest`` (batch 1, world frame, standing at the spot).
+
+    Three phases: *reach* (Adam on the smooth terms: palm to its target, L_reg, limits, feet,
+    balance; every candidate ``plan`` at once, the best kept), *refine* (Adam on everything,
+    eq. 1-4 included, decaying lr) and *close* (:mod:`favor.keyframes.closing`: the hand onto
+    the surface, then the fingers).  ``Solution.candidate`` is the index of the plan kept.
+    """
     t0 = time.perf_counter()
     w = options.weights
+    plans = [plan] if isinstance(plan, GraspPlan) else list(plan)
     hand = HandFrame.of(model, side)
     hand_field = f"{side}_hand_pose"
     soles_ref = _soles(model, rest)
-    params = replace(rest.clone(), **{hand_field: hand_preshape[None].clone().to(rest.dtype)})
-    variables = [params.global_orient, params.transl, params.body_pose, getattr(params, hand_field)]
-    for v in variables:
+    start = replace(rest.clone(), **{hand_field: hand_preshape[None].clone().to(rest.dtype)})
+    # every candidate for a few iterations (enough to rank them), then the best one to the end
+    rank = options.rank_iters if len(plans) > 1 else 0
+    best, params, evals = _reach_candidates(model, rest, plans, hand, start, scenery, options, side, rank)
+    if options.reach_iters > rank:
+        _, params, more = _reach_candidates(
+            model, rest, [plans[best]], hand, params, scenery, options, side, options.reach_iters - rank
+        )
+        evals += more
+    for v in (params.global_orient, params.transl, params.body_pose, getattr(params, hand_field)):
         v.requires_grad_(True)
-    target = [torch.as_tensor(a, dtype=torch.float32) for a in (plan.palm_position, plan.palm_normal, plan.hand_axis)]
-
-    def reach_objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = model(params)
-        centre, normal, axis = hand.palm_pose(out)
-        palm_pos, palm_rot = losses.palm_target(centre, normal, axis, *target)
-        terms = {
-            "palm": palm_pos,
-            "palm_rotation": palm_rot,
-            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
-        }
-        terms.pop("gaze")
-        terms.pop("collision")  # from the rest pose the hand starts below the table top: let it pass
-        return sum(getattr(w, k) * v for k, v in terms.items()), terms
-
-    evals = _reach(variables[:3], reach_objective, options)
+    target = _targets(plans[best])
 
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = model(params)
@@ -227,10 +339,54 @@ def solve_grasp(
             "reg_hand": (getattr(params, hand_field)[0] - hand_preshape).abs().sum(),
             **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
         }
+        if scenery.carry is not None:
+            carried = out.vertices[0, hand.collision] @ scenery.carry[:3, :3].T + scenery.carry[:3, 3]
+            terms["collision"] = terms["collision"] + losses.static_collision(carried, scenery.obstacles, margin=0.004)
         return sum(getattr(w, k) * v for k, v in terms.items()), terms
 
-    iters, loss, terms = _run(variables, objective, options)
-    return Solution(params.detach(), iters + evals, time.perf_counter() - t0, loss, terms)
+    # the stance is settled by the reach: refining moves the upper body and the hand, so the feet
+    # stay where the reach left them instead of drifting to buy millimetres at the hand
+    hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
+    joints = [params.body_pose, getattr(params, hand_field)]
+    iters, loss, terms = _adam([(joints, options.lr)], objective, options.max_iters, options, options.lr_end)
+    hook.remove()
+    result = params.detach()
+    closing_evals = 0
+    if options.close_contact:
+        result, closing_evals = close_contact(model, rest, result, object_sdf, scenery, options, side)
+    return Solution(result, iters + evals + closing_evals, time.perf_counter() - t0, loss, terms, best)
+
+
+def close_contact(
+    model: BodyModel,
+    rest: BodyParams,
+    params: BodyParams,
+    object_sdf: losses.SdfFn,
+    scenery: Scenery,
+    options: KeyframeOptions,
+    side: str = "right",
+) -> tuple[BodyParams, int]:
+    """The closing phase: fingers curl onto the object; if the hand still misses (or sinks in), the
+    arm carries the rigid hand along the SDF gradient and the fingers close again.  (params, evaluations)."""
+    fingers = closing.FingerSets.of(model, side)
+    mean = np.asarray(model.hand_mean, dtype=np.float64).reshape(30, 3)
+    curl = torch.as_tensor(mean[15:] if side == "right" else mean[:15], dtype=params.dtype)
+    hand_ids = torch.as_tensor(model.regions.hand(side).vertices)  # type: ignore[arg-type]
+    gap = 1e-3 * options.closing_gap_mm
+    params, evals = closing.close_fingers(model, params, fingers, curl, object_sdf, side)
+    for _ in range(options.closing_rounds):
+        with torch.no_grad():
+            points = model(params).vertices[0, hand_ids]
+            hand_sdf = object_sdf(points)
+        shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
+        if float(np.linalg.norm(shift)) < 0.5 * gap:
+            break
+        T = wrist_pose(model, params, side)
+        moved, k = closing.move_wrist(model, params, T[:3, 3] + shift, side)
+        moved = set_wrist_rotation(model, moved, T[:3, :3], side)
+        params, n = closing.close_fingers(model, moved, fingers, curl, object_sdf, side)
+        evals += k + n
+    return params, evals
 
 
 def wrist_pose(model: BodyModel, params: BodyParams, side: str) -> np.ndarray:
@@ -244,22 +400,40 @@ def wrist_pose(model: BodyModel, params: BodyParams, side: str) -> np.ndarray:
     return T
 
 
-def solve_place(
+def set_wrist_rotation(model: BodyModel, params: BodyParams, R_world_wrist: np.ndarray, side: str) -> BodyParams:
+    """``params`` with the wrist joint's local rotation chosen so its world frame is ``R_world_wrist`` ``(3, 3)``.
+
+    The wrist is a leaf of the arm chain: its world rotation is its parent's times its own, so
+    this is exact and moves nothing but the hand (the wrist joint's position stays).
+    """
+    from scipy.spatial.transform import Rotation
+
+    j = _J(f"{side}_wrist")
+    with torch.no_grad():
+        R_parent = model(params).joint_rotmats[0, model.parents[j]].double().numpy()
+    local = Rotation.from_matrix(R_parent.T @ np.asarray(R_world_wrist, dtype=np.float64)).as_rotvec()
+    out = params.detach().clone()
+    out.body_pose[0, j - 1] = torch.as_tensor(local, dtype=out.dtype)
+    return out
+
+
+def follow_wrist(
     model: BodyModel,
     rest: BodyParams,
-    grasp: BodyParams,
+    start: BodyParams,
     T_world_wrist: np.ndarray,
     scenery: Scenery,
     options: KeyframeOptions,
     side: str = "right",
+    iters: int | None = None,
 ) -> Solution:
-    """Place keyframe: the body (not the hand) moves so the wrist reaches ``T_world_wrist`` ``(4, 4)``."""
+    """The body (not the hand) from ``start`` so the wrist reaches ``T_world_wrist`` ``(4, 4)``, then the
+    wrist rotation set exactly (:func:`set_wrist_rotation`)."""
     t0 = time.perf_counter()
     w = options.weights
     soles_ref = _soles(model, rest)
-    params = grasp.clone()
-    variables = [params.global_orient, params.transl, params.body_pose]
-    for v in variables:
+    params = start.clone()
+    for v in (params.global_orient, params.transl, params.body_pose):
         v.requires_grad_(True)
     j = _J(f"{side}_wrist")
     R_t = torch.as_tensor(T_world_wrist[:3, :3], dtype=torch.float32)
@@ -274,6 +448,43 @@ def solve_place(
         }
         return sum(getattr(w, k) * v for k, v in terms.items()), terms
 
-    evals = _reach(variables, objective, options)
-    iters, loss, terms = _run(variables, objective, replace(options, lr=options.lr / 5))
-    return Solution(params.detach(), iters + evals, time.perf_counter() - t0, loss, terms)
+    settled = _settled(len(soles_ref))
+
+    def arrived(terms: dict[str, torch.Tensor]) -> bool:
+        return float(terms["wrist"].detach()) < ARRIVED_M**2 and settled(terms)
+
+    n = options.place_iters if iters is None else iters
+    done = 0
+    for attempt in range(2):
+        # the arm alone cannot finish when it is stretched out: then the whole body gets another go
+        it, loss, terms = _adam(
+            _groups(params, options, options.place_lr), objective, n // (1 + attempt),
+            replace(options, min_iters=n), 0.2, done=arrived,
+        )  # fmt: skip
+        result, k = closing.move_wrist(model, params.detach(), T_world_wrist[:3, 3], side)
+        done += it + k
+        residual = float(np.linalg.norm(wrist_pose(model, result, side)[:3, 3] - T_world_wrist[:3, 3]))
+        if residual < 1e-3:
+            break
+        with torch.no_grad():
+            for name, value in result.tensors().items():
+                getattr(params, name).copy_(value)
+    result = set_wrist_rotation(model, result, T_world_wrist[:3, :3], side)
+    return Solution(result, done, time.perf_counter() - t0, loss, terms)
+
+
+def solve_place(
+    model: BodyModel,
+    rest: BodyParams,
+    grasp: BodyParams,
+    T_world_wrist: np.ndarray,
+    scenery: Scenery,
+    options: KeyframeOptions,
+    side: str = "right",
+) -> Solution:
+    """Place keyframe: the body (not the hand) moves so the wrist reaches ``T_world_wrist`` ``(4, 4)``.
+
+    The hand pose is the grasp's and the wrist rotation is set exactly, so the hand-to-object
+    transform differs from the grasp's only by the wrist position's residual.
+    """
+    return follow_wrist(model, rest, grasp, T_world_wrist, scenery, options, side)

@@ -9,7 +9,8 @@ the place keyframe, and measure the result.  Left hands are solved mirrored
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,13 +21,25 @@ from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
-from favor.keyframes.grasp_choice import GraspPlan, plan_grasp, preshape
+from favor.keyframes.grasp_choice import GraspPlan, grasp_candidates, preshape
 from favor.keyframes.losses import SdfFn
 from favor.keyframes.mirror import SagittalMirror
-from favor.keyframes.optimize import Scenery, Solution, solve_grasp, solve_place, start_params, wrist_pose
+from favor.keyframes.optimize import (
+    Scenery,
+    Solution,
+    close_contact,
+    follow_wrist,
+    solve_grasp,
+    solve_place,
+    start_params,
+    wrist_pose,
+)
 from favor.keyframes.standing import StandingSpot, choose_standing_spot
 from favor.schemas.motion import Grounding, GroundingStep
 from favor.schemas.scene import Scene, SceneObject
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 @dataclass
@@ -73,20 +86,27 @@ def _solve_right(
     spot: StandingSpot,
     betas: torch.Tensor | None,
     options: KeyframeOptions,
+    mesh: trimesh.Trimesh | None = None,
 ) -> tuple[GraspPlan, BodyParams, Solution, Solution]:
-    """Right-handed grasp and place for ``obj`` at its pose in ``scene``."""
-    rng = np.random.default_rng(options.seed)
-    plan = plan_grasp(obj, spot.shoulder("right"), "right", rng, jitter=0.01 if options.seed else 0.0)
-    mesh = world_mesh(obj)
+    """Right-handed grasp and place for ``obj`` at its pose in ``scene``.
+
+    ``mesh`` (world frame) replaces the object's own surface when given: the exact reflection of
+    an asymmetric asset in the mirrored problem.
+    """
+    plans = grasp_candidates(obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates)
+    sdf: SdfFn = object_sdf(obj) if mesh is None else MeshSDF(mesh)
+    mesh = world_mesh(obj) if mesh is None else mesh
     points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     rest = start_params(model, spot, betas)
-    centre = torch.as_tensor(plan.object_centre, dtype=torch.float32)
-    grasp = solve_grasp(
-        model, rest, plan, object_sdf(obj), points, Scenery(obstacles, centre),
-        preshape(plan.type, model.hand_mean, "right"), options, "right",
-    )  # fmt: skip
+    centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
     T_obj = T_from_pose(obj.position, obj.rotation)
+    carry = torch.as_tensor(T_target @ invert_T(T_obj), dtype=torch.float32)
+    grasp = solve_grasp(
+        model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
+        preshape(plans[0].type, model.hand_mean, "right"), options, "right",
+    )  # fmt: skip
+    plan = plans[grasp.candidate]
     T_object_wrist = invert_T(T_obj) @ wrist_pose(model, grasp.params, "right")
     target_centre = torch.as_tensor(
         T_target[:3, :3] @ (invert_T(T_obj)[:3, :3] @ plan.object_centre + invert_T(T_obj)[:3, 3]) + T_target[:3, 3],
@@ -96,6 +116,34 @@ def _solve_right(
         model, rest, grasp.params, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
     )
     return plan, rest, grasp, place
+
+
+def _settle_left(
+    model: BodyModel,
+    scene: Scene,
+    obj: SceneObject,
+    T_target: np.ndarray,
+    start: BodyParams,
+    grasp: BodyParams,
+    place: BodyParams,
+    options: KeyframeOptions,
+) -> tuple[BodyParams, BodyParams]:
+    """Mirrored-back left-hand keyframes, finished in the original scene.
+
+    Joint mirroring of the body model is not exact to the millimetre (the skin is not perfectly
+    symmetric), which is what contact is about: the closing phase runs again on the left hand,
+    and the place follows the object rigidly from the settled grasp.
+    """
+    obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
+    centre = torch.as_tensor(_centre(obj), dtype=torch.float32)
+    if options.close_contact:
+        grasp, _ = close_contact(model, start, grasp, object_sdf(obj), Scenery(obstacles, centre), options, "left")
+    T_obj = T_from_pose(obj.position, obj.rotation)
+    T_wrist = T_target @ invert_T(T_obj) @ wrist_pose(model, grasp, "left")
+    target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
+    place = replace(place.clone(), left_hand_pose=grasp.left_hand_pose.clone())
+    settled = follow_wrist(model, start, place, T_wrist, Scenery(obstacles, target_centre), options, "left")
+    return grasp, settled.params
 
 
 def _side_for(
@@ -123,8 +171,12 @@ def solve_step(
         mirror = SagittalMirror(spot)
         m_obj = _posed(obj, mirror.pose(T_start))
         m_scene = mirror.scene(scene)
-        plan, rest, grasp, place = _solve_right(model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options)
+        m_mesh = None if obj.shape.type in ("box", "cylinder", "sphere") else mirror.mesh(world_mesh(obj))
+        plan, rest, grasp, place = _solve_right(
+            model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options, m_mesh
+        )
         start, g, p = (mirror.params(x, model) for x in (rest, grasp.params, place.params))
+        g, p = _settle_left(model, scene, obj, T_target, start, g, p, options)
     metrics = measure(model, scene, obj, T_target, start, g, p, hand)
     return StepKeyframes(step.object, hand, spot, plan.type, start, g, p, T_start, T_target, grasp, place, metrics)
 

@@ -1,0 +1,155 @@
+"""Contact closing after the grasp optimization: the last millimetres, by construction.
+
+Adam on the full objective stops a few millimetres short of the surface or a little inside it
+(the touch, contact and penetration terms fight the palm target and L_reg to a standstill).
+Two cheap, nearly analytic steps finish the job:
+
+- :func:`hand_offset` — the rigid hand translation along the object's SDF gradient that puts the
+  nearest hand vertex ``gap`` from the surface (or lifts the deepest one out).  The SDF is
+  1-Lipschitz, so translating the whole hand by less than its clearance cannot push another
+  vertex inside; the arm realizes the translation (:func:`favor.keyframes.optimize.follow_wrist`).
+- :func:`close_fingers` — each finger curls (or opens) along the mean hand's curl direction until
+  its nearest vertex touches: one batched forward pass over :data:`CURL_STEPS` curl amounts, the
+  fingers being independent in the skin (a finger's vertices follow only its three joints).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams
+from favor.body.regions import FINGERS
+from favor.keyframes.losses import SdfFn
+
+CURL_STEPS = np.linspace(-0.6, 1.6, 23)
+"""Curl amounts tried per finger, in units of the mean hand's curl (0 = as optimized)."""
+TOUCH_MM = 1.5
+"""A finger (or the hand) counts as touching once its nearest vertex is this close, millimetres."""
+MAX_DEPTH_MM = 1.5
+"""A finger may not sink deeper than this into the object, millimetres."""
+
+
+@dataclass(frozen=True)
+class FingerSets:
+    """Per finger of one hand: its vertices (dominant skin weight on one of its joints) and pose rows."""
+
+    vertices: tuple[torch.Tensor, ...]
+    """Five ``(N_f,)`` int64 vertex indices, in :data:`favor.body.regions.FINGERS` order."""
+    rows: tuple[slice, ...]
+    """The finger's three rows of the ``(15, 3)`` hand pose."""
+
+    @classmethod
+    def of(cls, model: BodyModel, side: str) -> FingerSets:
+        weights = np.asarray(model.skin_weights)
+        names = list(SMPLX_JOINT_NAMES)
+        wrist = names.index(f"{side}_wrist")
+        first = names.index(f"{side}_index1")  # the side's 15 finger joints follow in FINGERS order
+        hand = model.regions.hand(side).vertices  # type: ignore[arg-type]
+        joints = [wrist, *range(first, first + 15)]
+        dominant = np.asarray(joints)[np.argmax(weights[hand][:, joints], axis=1)]
+        sets = []
+        for f in range(len(FINGERS)):
+            own = range(first + 3 * f, first + 3 * f + 3)
+            sets.append(torch.as_tensor(hand[np.isin(dominant, own)], dtype=torch.long))
+        return cls(tuple(sets), tuple(slice(3 * f, 3 * f + 3) for f in range(len(FINGERS))))
+
+
+def hand_offset(hand_sdf: torch.Tensor, gradient_at: SdfFn, hand_points: torch.Tensor, gap: float) -> np.ndarray:
+    """``(3,)`` world translation (metres) of the hand that brings it ``gap`` from the object.
+
+    Outside (nearest vertex farther than ``gap``): along minus the SDF gradient at the nearest
+    vertex, by its clearance minus ``gap``.  Inside by more than ``gap``: along the gradient at the
+    deepest vertex, by its depth minus ``gap``.  Zero when the hand is already within ``gap``.
+    """
+    k = int(torch.argmin(hand_sdf))
+    d = float(hand_sdf[k])
+    if abs(d) <= gap:
+        return np.zeros(3)
+    p = hand_points[k : k + 1].detach().clone().requires_grad_(True)
+    with torch.enable_grad():
+        (grad,) = torch.autograd.grad(gradient_at(p).sum(), p)
+    g = grad[0].double().numpy()
+    g /= max(float(np.linalg.norm(g)), 1e-9)
+    return -(d - np.sign(d) * gap) * g
+
+
+def close_fingers(
+    model: BodyModel,
+    params: BodyParams,
+    fingers: FingerSets,
+    curl: torch.Tensor,
+    object_sdf: SdfFn,
+    side: str,
+) -> tuple[BodyParams, int]:
+    """Curl each finger of ``side`` along ``curl`` ``(15, 3)`` until it touches the object.
+
+    Per finger the chosen amount is the smallest of :data:`CURL_STEPS` at or beyond which the
+    finger's nearest vertex is within :data:`TOUCH_MM` and no vertex deeper than
+    :data:`MAX_DEPTH_MM`; a finger that cannot touch keeps its pose, one that is inside at every
+    amount takes the shallowest.  Returns the new parameters and the number of poses evaluated.
+    """
+    field = f"{side}_hand_pose"
+    base = getattr(params, field)[0].detach()
+    steps = torch.as_tensor(CURL_STEPS, dtype=base.dtype)
+    batch = params.detach().index([0] * len(steps))
+    setattr(batch, field, base[None] + steps[:, None, None] * curl[None].to(base))
+    with torch.no_grad():
+        verts = model(batch).vertices
+    chosen = base.clone()
+    zero = int(np.argmin(np.abs(CURL_STEPS)))
+    for f, ids in enumerate(fingers.vertices):
+        sdf = object_sdf(verts[:, ids].reshape(-1, 3)).reshape(len(steps), -1)
+        near_mm, deep_mm = 1e3 * sdf.min(dim=1).values, 1e3 * torch.relu(-sdf).max(dim=1).values
+        ok = (near_mm <= TOUCH_MM) & (deep_mm <= MAX_DEPTH_MM)
+        if bool(ok.any()):
+            # closest to the as-optimized pose among the touching amounts: a curl, or an opening
+            candidates = torch.nonzero(ok).flatten().tolist()
+            k = min(candidates, key=lambda i: abs(i - zero))
+        elif bool((deep_mm > MAX_DEPTH_MM).all()):
+            k = int(torch.argmin(deep_mm))
+        else:
+            continue
+        chosen[fingers.rows[f]] = base[fingers.rows[f]] + float(steps[k]) * curl[fingers.rows[f]].to(base)
+    out = replace(params.detach().clone(), **{field: chosen[None].clone()})
+    return out, len(steps)
+
+
+ARM_JOINTS = ("collar", "shoulder", "elbow")
+"""The joints :func:`move_wrist` turns (the wrist joint itself only sets the hand's rotation)."""
+
+
+def move_wrist(
+    model: BodyModel, params: BodyParams, target: np.ndarray, side: str, steps: int = 10, tol: float = 2e-4
+) -> tuple[BodyParams, int]:
+    """The arm (collar, shoulder, elbow of ``side``) turned so the wrist joint is at ``target`` ``(3,)``.
+
+    Damped least squares on the 9 arm angles, Jacobian by autograd, until within ``tol`` metres:
+    a small, local move that leaves the rest of the body (feet, balance) exactly where it was,
+    where a first-order optimizer would kick every joint by its step size first.  Returns the
+    parameters (wrist world rotation not yet restored) and the number of evaluations.
+    """
+    names = list(SMPLX_JOINT_NAMES)
+    wrist = names.index(f"{side}_wrist")
+    rows = [names.index(f"{side}_{n}") - 1 for n in ARM_JOINTS]
+    out = params.detach().clone()
+    goal = torch.as_tensor(target, dtype=out.dtype)
+    evaluations = 0
+    for evaluations in range(1, steps + 1):  # noqa: B007 -- the count is returned
+        angles = out.body_pose[0, rows].clone().requires_grad_(True)
+        pose = out.body_pose.clone()
+        pose[0, rows] = angles
+        with torch.enable_grad():
+            joint = model(replace(out, body_pose=pose)).joints[0, wrist]
+            error = goal - joint.detach()
+            if float(error.norm()) < tol:
+                break
+            J = torch.stack(
+                [torch.autograd.grad(joint[c], angles, retain_graph=c < 2)[0].reshape(-1) for c in range(3)]
+            )
+        damping = 1e-4 * torch.eye(3, dtype=J.dtype)
+        step = J.T @ torch.linalg.solve(J @ J.T + damping, error)
+        out.body_pose[0, rows] = angles.detach() + step.reshape(len(rows), 3)
+    return out, evaluations
