@@ -52,8 +52,17 @@ def main() -> None:
     base = measure(scene, "off")
     full = measure(scene, "on")
     print(json.dumps({"bench": "grounding", "case": "parser+placement (baseline)", **base}))
-    print(json.dumps({"bench": "grounding", "case": "label path: parser+placement+render+detect+lift", **full,
-                      "ratio_vs_baseline": round(full["p50_ms"] / base["p50_ms"], 2), "target_p50_ms": 150}))
+    print(
+        json.dumps(
+            {
+                "bench": "grounding",
+                "case": "label path: parser+placement+render+detect+lift",
+                **full,
+                "ratio_vs_baseline": round(full["p50_ms"] / base["p50_ms"], 2),
+                "target_p50_ms": 150,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
