@@ -1,20 +1,23 @@
-"""Service benchmark: end-to-end latency, throughput per replica count, queue+gateway overhead.
+"""Service benchmark: queue+gateway overhead per job, end-to-end latency, throughput per replica count.
 
-    .venv/bin/python bench/bench_services.py [--jobs 200] [--out bench/services.json]
+    PYTHONPATH=. .venv/bin/python bench/bench_services.py [--jobs 200] [--out bench/services.json]
 
-Runs the real stack through scripts/localrun.py (own Redis on a free port, loopback only) with the
-fake stages of tests/integration/fake_stages.py, so it measures the services, not the science:
+Runs the real stack through scripts/localrun.py (own Redis on a free port, loopback only, the queue
+settings of a deployment) with the fake stages of tests/integration/fake_stages.py, so it measures
+the services, not the science.  A client job is what a client does: POST, follow the SSE events to
+the end, GET the motion and decode it.
 
-- latency p50/p95 (POST → the SSE event that says succeeded) at 1, 4 and 16 concurrent clients;
-- throughput (jobs/s) with 1 and 2 replicas per stage, each stage sleeping ``--stage-ms``;
-- overhead per job: end-to-end latency with instant stages minus the same stage functions
-  called in-process (target ≤ 5 ms in total).
+- overhead per job (target ≤ 5 ms in total): job by job, the same stage functions with the same
+  request called in-process, then through the stack; medians of both side by side, the median of
+  the per-job differences, and the CPU time per job of every process (the client's included), for
+  a small result and a realistic one (``--profile``);
+- latency p50/p95 at 1, 4 and 16 concurrent clients (instant stages);
+- throughput (jobs/s) with 1 and 2 replicas per stage, each stage sleeping ``--stage-ms``.
 
-``--overhead-only --variant before=/path/to/other/checkout`` measures only the overhead, for this
-checkout and each variant side by side: every stack is up at once and they take turns, a batch of
-sequential jobs each per round (medians and ratios, because the machine is shared and noisy).  A
-variant is ``NAME=ROOT[:EXTRA_PYTHONPATH...]`` (e.g. a folder with uvloop/httptools/hiredis).
-Every loop is bounded by a job count and a deadline.
+``--overhead-only --variant before=/path/to/other/checkout --variant after=.`` measures only the
+overhead, the variants' stacks up at once and taking turns job by job.  A variant is
+``NAME=ROOT[:EXTRA_PYTHONPATH...]``; it runs its own checkout's fake stages.  Every loop is
+bounded by a job count and a deadline; the load average is recorded with each measurement.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from typing import Any
 import httpx
 
 from tests.integration.fake_stages import reference
-from tests.integration.payloads import body
+from tests.integration.payloads import body, without_job_id
 from tests.integration.stack import Stack
 
 
@@ -41,19 +44,8 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
 
-async def one_job(c: httpx.AsyncClient, b: dict[str, Any]) -> float:
-    t0 = time.perf_counter()
-    resp = await c.post("/rearrange", json=b)
-    resp.raise_for_status()
-    job = resp.json()
-    async with c.stream("GET", f"/jobs/{job['job_id']}/events") as events:
-        async for line in events.aiter_lines():
-            if line.startswith("data: ") and json.loads(line[6:])["status"] in ("succeeded", "failed"):
-                break
-    return time.perf_counter() - t0
-
-
 async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline_s: float) -> tuple[list[float], float]:
+    """``jobs`` client flows (:func:`client_job`) over ``clients`` concurrent clients."""
     latencies: list[float] = []
     queue: asyncio.Queue[int] = asyncio.Queue()
     for i in range(jobs):
@@ -68,7 +60,7 @@ async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline
                     i = queue.get_nowait()
                 except asyncio.QueueEmpty:
                     return
-                latencies.append(await one_job(c, body(instruction, seed=i)))
+                latencies.append((await client_job(c, body(instruction, seed=i)))[0])
 
         t0 = time.perf_counter()
         await asyncio.gather(*(client() for _ in range(clients)))
@@ -76,17 +68,9 @@ async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline
     return latencies, wall
 
 
-def in_process_ms(n: int = 200) -> float:
-    reference(body(seed=0))  # warm imports
-    t0 = time.perf_counter()
-    for i in range(n):
-        reference(body(seed=i))
-    return (time.perf_counter() - t0) / n * 1000
-
-
 def with_stack(scale: dict[str, int], fn: Any) -> Any:
     with tempfile.TemporaryDirectory() as d:
-        stack = Stack(Path(d), scale=scale, FAVOR_QUEUE_BLOCK_MS="1000")
+        stack = Stack(Path(d), scale=scale, **PRODUCTION_QUEUE)
         stack.up()
         try:
             return fn(stack)
@@ -102,56 +86,142 @@ def parse_variant(text: str) -> tuple[str, Path, tuple[str, ...]]:
     return name, Path(root).resolve(), tuple(str(Path(p).resolve()) for p in extra)
 
 
-def overhead_side_by_side(variants: list[tuple[str, Path, tuple[str, ...]]], rounds: int, batch: int) -> dict[str, Any]:
-    """Per variant: 1-client latency of instant-stage jobs, the POST alone and the overhead over the
-    in-process stage time, with every stack up at once and the stacks taking turns per round."""
-    body_ = "put it on the table"
+PROFILES = {
+    # the fakes' default: a 12-frame bare motion document (13 kB), as the service tests use
+    "small": "put it on the table",
+    # a realistic result: 300 frames (10 s at 30 fps, ~0.8 MB of JSON), answered as the library's
+    # stage does ({"motion": ...})
+    "library": "put it on the table frames=300 wrap",
+}
+
+PRODUCTION_QUEUE = {
+    # the queue settings a deployment runs with (QueueConfig's defaults), not the test stack's short
+    # leases and fast rescans, which add background round trips a deployment does not make
+    "FAVOR_QUEUE_BLOCK_MS": "1000",
+    "FAVOR_QUEUE_LEASE_S": "30",
+    "FAVOR_QUEUE_RECLAIM_INTERVAL_S": "1",
+    "FAVOR_QUEUE_RETRY_BACKOFF_S": "0.2",
+}
+
+
+def loadavg() -> list[float]:
+    return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+
+
+async def client_job(c: httpx.AsyncClient, b: dict[str, Any]) -> tuple[float, float, Any]:
+    """What a client does for one motion: POST, follow the events until the job ends, GET the motion
+    and decode it.  Returns (seconds in all, seconds of the POST, the motion)."""
+    t0 = time.perf_counter()
+    resp = await c.post("/rearrange", json=b)
+    t_post = time.perf_counter() - t0
+    resp.raise_for_status()
+    job = resp.json()
+    async with c.stream("GET", f"/jobs/{job['job_id']}/events") as events:
+        async for line in events.aiter_lines():
+            if line.startswith("data: ") and json.loads(line[6:])["status"] in ("succeeded", "failed"):
+                break
+    got = await c.get(job["motion_url"])
+    got.raise_for_status()
+    motion = got.json()
+    return time.perf_counter() - t0, t_post, motion
+
+
+def overhead_side_by_side(
+    variants: list[tuple[str, Path, tuple[str, ...]]], rounds: int, batch: int, profile: str
+) -> dict[str, Any]:
+    """Per variant: what a job costs through gateway + Redis + workers over the same stage functions
+    called in-process, job by job.
+
+    Every stack is up at once; job ``i`` runs in-process, then through each stack in turn (same
+    body, same fakes), so each pair shares the machine's load of that moment.  Both sides end with the
+    motion in hand as Python objects: in-process the stage outputs, through the stack the decoded
+    ``GET /motion`` (so fetching and decoding the result counts, as it does for a client).  The
+    in-process side validates the request once and runs the three stage functions (what
+    ``favor rearrange`` does); building the request body is outside both timings.
+    """
+    instruction = PROFILES[profile]
     stacks: dict[str, Stack] = {}
+    load = {"start": loadavg()}
     with tempfile.TemporaryDirectory() as d:
         try:
             for name, root, extra in variants:
-                stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, FAVOR_QUEUE_BLOCK_MS="1000").up()
-            for s in stacks.values():
-                asyncio.run(run_load(s.url, 1, 20, body_, 60))  # warm-up
-            cpu: dict[str, dict[str, float]] = {n: {} for n in stacks}
+                stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, **PRODUCTION_QUEUE).up()
+            base: list[float] = []
+            base_cpu = 0.0
             lat: dict[str, list[float]] = {n: [] for n in stacks}
             post: dict[str, list[float]] = {n: [] for n in stacks}
-            base: list[float] = []
-            per_round: dict[str, list[float]] = {n: [] for n in stacks}
-            for _ in range(rounds):
-                base.append(in_process_ms(batch))
-                for n, s in stacks.items():
-                    cpu0 = cpu_seconds(s)
-                    got, posts = asyncio.run(sequential(s.url, batch, body_))
-                    for proc, sec in cpu_seconds(s).items():
-                        cpu[n][proc] = cpu[n].get(proc, 0.0) + sec - cpu0.get(proc, sec)
-                    lat[n] += got
-                    post[n] += posts
-                    per_round[n].append(pct(got, 0.5) * 1000 - base[-1])
+            paired: dict[str, list[float]] = {n: [] for n in stacks}
+            cpu: dict[str, dict[str, float]] = {n: {} for n in stacks}
+            client_cpu = dict.fromkeys(stacks, 0.0)
+
+            async def go(warm: bool) -> None:
+                nonlocal base_cpu
+                clients = {n: httpx.AsyncClient(base_url=s.url, timeout=60) for n, s in stacks.items()}
+                try:
+                    for i in range(batch if warm else rounds * batch):
+                        b = body(instruction, seed=i)
+                        c0, t0 = time.process_time(), time.perf_counter()
+                        want = reference(b)["inbetween"]
+                        t_in = time.perf_counter() - t0
+                        if not warm:
+                            base.append(t_in)
+                            base_cpu += time.process_time() - c0
+                        for n, s in stacks.items():
+                            before = cpu_seconds(s)
+                            c0 = time.process_time()
+                            t_all, t_post, got = await client_job(clients[n], b)
+                            if warm:
+                                continue
+                            client_cpu[n] += time.process_time() - c0
+                            for proc, sec in cpu_seconds(s).items():
+                                cpu[n][proc] = cpu[n].get(proc, 0.0) + sec - before.get(proc, sec)
+                            if without_job_id(got) != without_job_id(want.get("motion", want)):
+                                raise SystemExit(f"{n}: the stack's motion differs from the in-process one")
+                            lat[n].append(t_all)
+                            post[n].append(t_post)
+                            paired[n].append(t_all - t_in)
+                finally:
+                    for c in clients.values():
+                        await c.aclose()
+
+            asyncio.run(go(warm=True))
+            asyncio.run(go(warm=False))
         finally:
             for s in stacks.values():
                 s.down()
-    base_ms = pct(base, 0.5)
-    out: dict[str, Any] = {"in_process_stage_ms_per_job": round(base_ms, 3), "jobs_per_variant": rounds * batch}
+    load["end"] = loadavg()
+    jobs = len(base)
+    base_ms = pct(base, 0.5) * 1000
+    out: dict[str, Any] = {
+        "profile": profile,
+        "instruction": instruction,
+        "jobs": jobs,
+        "loadavg": load,
+        "in_process_p50_ms": round(base_ms, 3),
+        "in_process_cpu_ms_per_job": round(base_cpu / jobs * 1000, 3),
+    }
     for n in stacks:
+        stack_cpu = sum(cpu[n].values()) + client_cpu[n]
+        e2e = pct(lat[n], 0.5) * 1000
         out[n] = {
-            "e2e_p50_ms": round(pct(lat[n], 0.5) * 1000, 2),
+            "e2e_p50_ms": round(e2e, 2),
+            "e2e_p95_ms": round(pct(lat[n], 0.95) * 1000, 2),
             "post_p50_ms": round(pct(post[n], 0.5) * 1000, 2),
-            "overhead_p50_ms": round(pct(lat[n], 0.5) * 1000 - base_ms, 2),
-            "overhead_median_of_rounds_ms": round(pct(per_round[n], 0.5), 2),
-            # CPU time the stack's processes spent per job: what contention on a shared machine
-            # blurs in the latencies (waiting for a core) does not show up here
-            "cpu_ms_per_job": {k: round(v / len(lat[n]) * 1000, 3) for k, v in sorted(cpu[n].items())},
-            "cpu_ms_per_job_total": round(sum(cpu[n].values()) / len(lat[n]) * 1000, 3),
+            "overhead_p50_ms": round(e2e - base_ms, 2),
+            "overhead_paired_p50_ms": round(pct(paired[n], 0.5) * 1000, 2),
+            "ratio_e2e_to_in_process": round(e2e / base_ms, 2) if base_ms > 0 else None,
+            # CPU time per job of every process involved (the client's too): contention on a shared
+            # machine stretches the latencies (waiting for a core), not these
+            "cpu_ms_per_job": {
+                **{k: round(v / jobs * 1000, 3) for k, v in sorted(cpu[n].items())},
+                "client": round(client_cpu[n] / jobs * 1000, 3),
+            },
+            "cpu_overhead_ms_per_job": round((stack_cpu - base_cpu) / jobs * 1000, 3),
         }
     first = next(iter(stacks))
     for n in list(stacks)[1:]:
-        ratios = [b / a for a, b in zip(per_round[first], per_round[n], strict=True) if a > 0]
-        out[n][f"overhead_ratio_to_{first}_median_of_rounds"] = round(pct(ratios, 0.5), 3)
-        if out[first]["cpu_ms_per_job_total"] > 0:
-            out[n][f"cpu_ratio_to_{first}"] = round(
-                out[n]["cpu_ms_per_job_total"] / out[first]["cpu_ms_per_job_total"], 3
-            )
+        ratios = [b / a for a, b in zip(paired[first], paired[n], strict=True) if a > 0]
+        out[n][f"overhead_ratio_to_{first}_p50"] = round(pct(ratios, 0.5), 3)
     return out
 
 
@@ -168,77 +238,58 @@ def cpu_seconds(stack: Stack) -> dict[str, float]:
     return out
 
 
-async def sequential(url: str, n: int, instruction: str) -> tuple[list[float], list[float]]:
-    """``n`` jobs one after another: (POST → succeeded event, POST alone), in seconds."""
-    totals, posts = [], []
-    async with httpx.AsyncClient(base_url=url, timeout=60) as c:
-        for i in range(n):
-            b = body(instruction, seed=i)
-            t0 = time.perf_counter()
-            resp = await c.post("/rearrange", json=b)
-            posts.append(time.perf_counter() - t0)
-            resp.raise_for_status()
-            async with c.stream("GET", f"/jobs/{resp.json()['job_id']}/events") as events:
-                async for line in events.aiter_lines():
-                    if line.startswith("data: ") and json.loads(line[6:])["status"] in ("succeeded", "failed"):
-                        break
-            totals.append(time.perf_counter() - t0)
-    return totals, posts
-
-
 def main() -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("--jobs", type=int, default=200, help="jobs per measurement")
+    p.add_argument("--jobs", type=int, default=200, help="jobs per latency and throughput measurement")
     p.add_argument("--stage-ms", type=float, default=50.0, help="sleep per stage in the throughput runs")
     p.add_argument("--out", type=Path)
     p.add_argument("--overhead-only", action="store_true", help="only the overhead, side by side with --variant")
     p.add_argument("--variant", action="append", default=[], metavar="NAME=ROOT[:PATH...]")
-    p.add_argument("--rounds", type=int, default=10, help="turns per stack in --overhead-only")
-    p.add_argument("--batch", type=int, default=20, help="sequential jobs per turn in --overhead-only")
+    p.add_argument("--profile", action="append", choices=sorted(PROFILES), help="result size (default: both)")
+    p.add_argument("--rounds", type=int, default=10, help="overhead: rounds of --batch jobs")
+    p.add_argument("--batch", type=int, default=20, help="overhead: jobs per round")
     args = p.parse_args()
-    if args.overhead_only:
-        variants = [parse_variant(v) for v in args.variant] or [("this", Path(__file__).resolve().parents[1], ())]
-        report = overhead_side_by_side(variants, args.rounds, args.batch)
-        text = json.dumps(report, indent=2)
-        print(text)
-        if args.out:
-            args.out.write_text(text + "\n")
-        return 0
-    report: dict[str, Any] = {"jobs_per_run": args.jobs}
-    base_ms = in_process_ms()
-    report["in_process_stage_ms_per_job"] = round(base_ms, 3)
+    profiles = args.profile or sorted(PROFILES, reverse=True)
+    this = ("this", Path(__file__).resolve().parents[1], ())
+    variants = [parse_variant(v) for v in args.variant] or [this]
+    report: dict[str, Any] = {
+        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr) for pr in profiles}
+    }
+    if not args.overhead_only:
 
-    def latency_runs(stack: Stack) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        asyncio.run(run_load(stack.url, 1, 20, "put it on the table", 60))  # warm-up
-        for clients in (1, 4, 16):
-            lat, wall = asyncio.run(run_load(stack.url, clients, args.jobs, "put it on the table", 300))
-            out[f"clients_{clients}"] = {
-                "p50_ms": round(pct(lat, 0.5) * 1000, 2),
-                "p95_ms": round(pct(lat, 0.95) * 1000, 2),
-                "jobs_per_s": round(len(lat) / wall, 1),
-                "n": len(lat),
-            }
-        return out
+        def latency_runs(stack: Stack) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60))  # warm-up
+            for clients in (1, 4, 16):
+                load = loadavg()
+                lat, wall = asyncio.run(run_load(stack.url, clients, args.jobs, PROFILES["small"], 300))
+                out[f"clients_{clients}"] = {
+                    "p50_ms": round(pct(lat, 0.5) * 1000, 2),
+                    "p95_ms": round(pct(lat, 0.95) * 1000, 2),
+                    "jobs_per_s": round(len(lat) / wall, 1),
+                    "n": len(lat),
+                    "loadavg": [load, loadavg()],
+                }
+            return out
 
-    report["latency_instant_stages"] = with_stack({}, latency_runs)
-    one = report["latency_instant_stages"]["clients_1"]
-    report["overhead_ms_per_job"] = {"p50": round(one["p50_ms"] - base_ms, 2), "target": 5.0}
+        report["latency_instant_stages"] = with_stack({}, latency_runs)
+        slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
+        for replicas in (1, 2):
+            scale = {s: replicas for s in ("grounding", "keyframe", "inbetween")}
 
-    slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
-    for replicas in (1, 2):
-        scale = {s: replicas for s in ("grounding", "keyframe", "inbetween")}
+            def throughput(stack: Stack) -> dict[str, Any]:
+                load = loadavg()
+                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300))
+                return {
+                    "jobs_per_s": round(len(lat) / wall, 2),
+                    "p50_ms": round(pct(lat, 0.5) * 1000, 1),
+                    "p95_ms": round(pct(lat, 0.95) * 1000, 1),
+                    "n": len(lat),
+                    "loadavg": [load, loadavg()],
+                }
 
-        def throughput(stack: Stack) -> dict[str, Any]:
-            lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300))
-            return {
-                "jobs_per_s": round(len(lat) / wall, 2),
-                "p50_ms": round(pct(lat, 0.5) * 1000, 1),
-                "p95_ms": round(pct(lat, 0.95) * 1000, 1),
-                "n": len(lat),
-            }
-
-        report[f"throughput_{replicas}_replica_per_stage_{int(args.stage_ms)}ms_stages"] = with_stack(scale, throughput)
+            key = f"throughput_{replicas}_replica_per_stage_{int(args.stage_ms)}ms_stages"
+            report[key] = with_stack(scale, throughput)
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

@@ -24,6 +24,7 @@ from redis.exceptions import RedisError
 import favor
 from favor.errors import FavorError, invalid_request
 from favor.queue import QueueConfig
+from favor.queue.store import motion_slice
 from favor.schemas.api import JobAccepted, JobStatus, Problem, RearrangeRequest
 from favor.schemas.validate import parse_json, request_from_obj
 from gateway import problems
@@ -211,7 +212,9 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     )
     async def job_motion(job_id: str, _: Caller) -> Response:
         """The motion when the job succeeded; 409 while it runs; the job's problem when it failed."""
-        st = await _status(job_id)
+        st, blob, span = await store.result(job_id) if JOB_ID.match(job_id) else (None, None, None)
+        if st is None:
+            raise _job_not_found(job_id)
         if st.status == "failed" and st.error:
             return problems.raw_problem_response(st.error)
         if st.status != "succeeded":
@@ -222,11 +225,12 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
                 "Job not finished",
                 extra={"job_status": st.status, "stage": st.stage},
             )
-        last = await store.last_stage(job_id)
-        blob = await store.output_bytes(job_id, last) if last else None
         if blob is None:
             raise FavorError("job-expired", f"the motion of job {job_id} is no longer stored", 410)
-        motion = await _motion_document(blob)
+        last = list(st.stages)[-1]
+        motion = motion_slice(blob, span)
+        if motion is None:
+            motion = await _motion_document(blob)  # an output stored without a span (older workers)
         if motion is None:
             raise FavorError(
                 "motion-not-produced",

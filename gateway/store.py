@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,8 +10,10 @@ from redis.exceptions import ResponseError
 
 from favor.queue import CreateResult, Keys, QueueConfig, scripts
 from favor.queue.store import (
+    canonical_json,
     create_args,
     fingerprint,
+    fingerprint_of,
     histogram_from_hash,
     new_job_id,
     status_from_hash,
@@ -28,11 +29,13 @@ class AsyncJobStore:
         self.cfg = cfg
         self.keys = Keys(cfg.prefix)
         self._create = client.register_script(scripts.CREATE)
+        self._result = client.register_script(scripts.RESULT)
 
     async def create(self, request_obj: Any, stages: Sequence[str], idempotency: str | None) -> CreateResult:
         job_id = new_job_id()
-        body = json.dumps(request_obj, separators=(",", ":"))
-        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint(request_obj), idempotency)
+        # stored in canonical form, so one encoding serves as the request and its fingerprint
+        body = canonical_json(request_obj)
+        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency)
         outcome, jid = await self._create(keys=k, args=a)
         return CreateResult(outcome.decode(), jid.decode())
 
@@ -42,9 +45,16 @@ class AsyncJobStore:
     async def exists(self, job_id: str) -> bool:
         return bool(await self.r.exists(self.keys.job(job_id)))
 
-    async def last_stage(self, job_id: str) -> str | None:
-        raw = await self.r.hget(self.keys.job(job_id), "stages")
-        return raw.decode().split(",")[-1] if raw else None
+    async def result(self, job_id: str) -> tuple[JobStatus | None, bytes | None, str | None]:
+        """The job's status and, when it succeeded, its last stage's output and that output's
+        motion span (see :func:`favor.queue.store.encode_output`), in one round trip."""
+        flat, blob = await self._result(keys=[self.keys.job(job_id)], args=[self.keys.output(job_id, "")])
+        raw = dict(zip(flat[::2], flat[1::2], strict=True))
+        st = status_from_hash(raw)
+        if st is None or not blob or not st.stages:
+            return st, None, None
+        span = raw.get(f"{list(st.stages)[-1]}.motion_span".encode())
+        return st, blob, span.decode() if span else None
 
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
         return await self.r.get(self.keys.output(job_id, stage))

@@ -8,7 +8,9 @@ give the same motion as an undisturbed one.  The instruction steers behaviour:
 
 - ``slow=<seconds>``: every stage sleeps that long (to be killed mid-stage);
 - ``poison=<stage>``: that stage kills its own process (a payload that crashes the worker);
-- ``missing``: grounding raises ``object-not-found``.
+- ``missing``: grounding raises ``object-not-found``;
+- ``frames=<n>``: the motion has ``n`` frames (default 12; the benchmark asks for realistic sizes);
+- ``wrap``: inbetween answers ``{"motion": <document>}``, as the library's stage does.
 """
 
 from __future__ import annotations
@@ -68,14 +70,25 @@ def fake_keyframe(inp: StageInput) -> dict[str, Any]:
     return {"grasp_body_pose": [round(rng.uniform(-1, 1), 6) for _ in range(63)], "seed": inp.options.seed}
 
 
+def _rows(rng: random.Random, n: int, width: int, scale: float) -> list[list[float]]:
+    """``n`` rows of ``width`` full-precision floats: a random first row, then a cheap drift (a motion
+    of hundreds of frames must not cost the fake more than the services it is meant to measure)."""
+    first = [rng.uniform(-scale, scale) for _ in range(width)]
+    return [[v + 1e-3 * i for v in first] for i in range(n)]
+
+
 def fake_inbetween(inp: StageInput) -> dict[str, Any]:
     _behave("inbetween", inp)
-    n = 12
+    n = max(2, int(_knobs(inp).get("frames", "12").split(".")[0]))
     rng = random.Random(f"{inp.options.seed}-{_digest(inp.previous)}")
     step = inp.previous["grounding"]["steps"][0]
     a, b = step["start_pose"]["position"], step["target_pose"]["position"]
     track = [[a[k] + (b[k] - a[k]) * i / (n - 1) for k in range(3)] for i in range(n)]
-    return {
+    body_pose = (
+        [[round(rng.uniform(-0.2, 0.2), 6) for _ in range(63)] for _ in range(n)] if n == 12 else _rows(rng, n, 63, 0.2)
+    )
+    hands = [[0.0] * 45] * n if n == 12 else _rows(rng, n, 45, 0.5)
+    motion = {
         "schema": "favor.motion/v1",
         "job_id": inp.job_id,
         "fps": inp.options.fps,
@@ -83,9 +96,9 @@ def fake_inbetween(inp: StageInput) -> dict[str, Any]:
         "frames": {
             "transl": [[0.0, -0.9, 0.0]] * n,
             "global_orient": [[1.5708, 0.0, 0.0]] * n,
-            "body_pose": [[round(rng.uniform(-0.2, 0.2), 6) for _ in range(63)] for _ in range(n)],
-            "left_hand_pose": [[0.0] * 45] * n,
-            "right_hand_pose": [[0.0] * 45] * n,
+            "body_pose": body_pose,
+            "left_hand_pose": hands,
+            "right_hand_pose": hands,
             "jaw_pose": [[0.0] * 3] * n,
             "leye_pose": [[0.0] * 3] * n,
             "reye_pose": [[0.0] * 3] * n,
@@ -98,6 +111,7 @@ def fake_inbetween(inp: StageInput) -> dict[str, Any]:
         "grounding": {"program": inp.previous["grounding"]["program"], "steps": inp.previous["grounding"]["steps"]},
         "metrics": {"keyframe_digest_len": len(inp.previous["keyframe"]["grasp_body_pose"])},
     }
+    return {"motion": motion} if "wrap" in inp.instruction.split() else motion
 
 
 FAKES = {"grounding": fake_grounding, "keyframe": fake_keyframe, "inbetween": fake_inbetween}

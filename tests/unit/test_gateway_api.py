@@ -390,3 +390,37 @@ def test_sse_sends_stored_events_in_one_chunk_and_a_finished_job_closes_at_once(
             await client.aclose()
 
     run(go())
+
+
+def test_motion_is_served_from_its_stored_span_without_decoding(queue: QueueConfig, monkeypatch: Any) -> None:
+    import gateway.app
+
+    motion = {
+        "schema": "favor.motion/v1",
+        "fps": 30,
+        "num_frames": 200,
+        "frames": {"transl": [[0.25, -0.9, 1.0]] * 200},
+    }
+
+    def refuse(blob: bytes) -> None:
+        raise AssertionError("the motion was decoded: the span was not used")
+
+    async def go() -> None:
+        async with make_client(queue) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            r = redis.Redis.from_url(REDIS_URL)
+            ws = [
+                StageWorker(s, lambda j, q, p: {"motion": motion, "metrics": {"ok": 1}}, r, f"{s}-t", queue)
+                for s in STAGES
+            ]
+            for w in ws:
+                w.ensure_group()
+            while any(w.step() for w in ws):
+                pass
+            r.close()
+            monkeypatch.setattr(gateway.app, "_motion_document", refuse)
+            got = await c.get(job["motion_url"])
+            assert got.status_code == 200 and got.headers["content-type"] == "application/json"
+            assert got.json() == motion
+
+    run(go())

@@ -5,6 +5,7 @@ Stage functions are fakes passed to :class:`StageWorker` directly; no science ru
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -15,6 +16,7 @@ import pytest
 import redis
 
 from favor.queue import JobStore, QueueConfig, StageWorker
+from favor.queue.store import encode_output, motion_slice
 from favor.queue.worker import HANDBACK_CONSUMER
 
 pytestmark = pytest.mark.integration
@@ -331,3 +333,50 @@ def test_begin_hands_over_the_request_and_earlier_outputs_in_one_round_trip(r: r
     drain(ws)
     st = store.status(job2)
     assert st.status == "failed" and st.error["type"].endswith("/job-expired") and "grounding" in st.error["detail"]
+
+
+def test_a_wrapped_motion_is_stored_once_with_its_span_and_a_non_json_output_is_a_stage_error(
+    r: redis.Redis, cfg: QueueConfig
+) -> None:
+    store = JobStore(r, cfg)
+    motion = {"schema": "favor.motion/v1", "num_frames": 2, "frames": {"transl": [[0.1, -0.9, 1e-7], [2.5, 3, 4]]}}
+
+    def inbetween(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        return {"motion": motion, "note": "café", "n": float("nan")}
+
+    ws = workers(r, cfg, inbetween=inbetween)
+    job = store.create(REQUEST, STAGES).job_id
+    drain(ws)
+    assert store.status(job).status == "succeeded"
+    blob = r.get(store.keys.output(job, "inbetween"))
+    span = r.hget(store.keys.job(job), "inbetween.motion_span").decode()
+    assert motion_slice(blob, span) is not None
+    assert json.loads(motion_slice(blob, span)) == motion  # the span is exactly the motion document
+    assert json.loads(blob) == {"motion": motion, "note": "café", "n": None}  # NaN is not JSON: null
+    # outputs without a motion member carry no span
+    assert r.hget(store.keys.job(job), "keyframe.motion_span") is None
+
+    def not_json(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        return {"pose": object()}
+
+    ws = workers(r, cfg, keyframe=not_json)
+    job2 = store.create(REQUEST, STAGES).job_id
+    seen: list[str] = []
+    ws["keyframe"].on_outcome = lambda o: seen.append(o.result)
+    ws["grounding"].step()
+    assert ws["keyframe"].step()  # no exception out of the loop: an error outcome, entry still pending
+    assert seen == ["error"] and r.xpending(store.keys.stream("keyframe"), "keyframe-svc")["pending"] == 1
+    drain(ws)
+    st = store.status(job2)
+    assert st.status == "failed" and st.error["type"].endswith("/stage-failed")
+    assert st.error["stage"] == "keyframe" and st.stages["keyframe"].attempts == cfg.max_deliveries
+
+
+def test_encode_output_spans_only_motion_documents() -> None:
+    bare = {"schema": "favor.motion/v1", "fps": 30}
+    blob, span = encode_output(bare)
+    assert span == "" and motion_slice(blob, span) == blob  # a bare motion is served as it is
+    blob, span = encode_output({"motion": bare})
+    assert json.loads(motion_slice(blob, span)) == bare and json.loads(blob) == {"motion": bare}
+    blob, span = encode_output({"motion": {"schema": "other"}, "x": 1})
+    assert span == "" and motion_slice(blob, span) is None

@@ -135,7 +135,8 @@ return reply
 
 # KEYS: job, output, stream, events, stage metrics
 # ARGV: stage, group, entry id, attempt token, output json, now, ttl, events maxlen, stream prefix,
-#       duration seconds, histogram bucket label
+#       duration seconds, histogram bucket label, motion span ('<start>:<end>' of the motion
+#       document inside the output json, or '')
 # -> {'ok', next stage or ''} | {'fenced'|'duplicate'|'finished', ''}
 COMMIT = (
     _PRELUDE
@@ -154,6 +155,7 @@ end
 redis.call('SET', KEYS[2], ARGV[5], 'EX', ttl)
 redis.call('HSET', KEYS[1], stage .. '.status', 'succeeded', stage .. '.finished_at', ARGV[6])
 redis.call('HDEL', KEYS[1], stage .. '.last_error')
+if ARGV[12] ~= '' then redis.call('HSET', KEYS[1], stage .. '.motion_span', ARGV[12]) end
 local nxt = next_stage(KEYS[1], stage)
 if nxt then
   redis.call('HSET', KEYS[1], 'stage', nxt)
@@ -184,6 +186,21 @@ emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
 return 'failed'
 """
 )
+
+# KEYS: job; ARGV: output key prefix of the job ('<prefix>:job:<id>:out:')
+# -> {flat job hash, the last stage's output or false (false unless the job succeeded)}
+# (GET /jobs/{id}/motion in one round trip: the record and the result it points to.)
+RESULT = r"""
+local flat = redis.call('HGETALL', KEYS[1])
+local status, stages = nil, nil
+for i = 1, #flat, 2 do
+  if flat[i] == 'status' then status = flat[i + 1] elseif flat[i] == 'stages' then stages = flat[i + 1] end
+end
+if status ~= 'succeeded' or not stages then return {flat, false} end
+local last = nil
+for s in string.gmatch(stages, '[^,]+') do last = s end
+return {flat, redis.call('GET', ARGV[1] .. last)}
+"""
 
 # KEYS: stream; ARGV: group, consumer, entry id.  Resets the entry's idle time only while this
 # consumer still owns it: a plain XCLAIM would steal an entry that another replica reclaimed.

@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 from typing import Any, Literal
 
 import redis
+from pydantic_core import to_json
 
 from favor.errors import PROBLEM_BASE
 from favor.queue import scripts
@@ -44,10 +45,58 @@ def new_job_id() -> str:
     return uuid.uuid4().hex
 
 
+def canonical_json(obj: Any) -> str:
+    """Sorted keys, no spaces: the form a request is stored in and fingerprinted by."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+
+
 def fingerprint(obj: Any) -> str:
     """SHA-256 of the canonical JSON of a request body (key order and spacing do not matter)."""
-    canon = json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return fingerprint_of(canonical_json(obj))
+
+
+def fingerprint_of(canon: str) -> str:
+    """:func:`fingerprint` of an already canonical JSON text (:func:`canonical_json`)."""
     return hashlib.sha256(canon.encode()).hexdigest()
+
+
+MOTION_SCHEMA = "favor.motion/v1"
+_MOTION_HEAD = b'{"motion":'
+
+
+def encode_output(output: Any) -> tuple[bytes, str]:
+    """A stage output as stored JSON, and where a motion document sits inside it.
+
+    The library's last stage answers ``{"motion": <favor.motion/v1>, ...}``; its motion member is
+    written first, so ``GET /jobs/{id}/motion`` serves ``blob[start:end]`` (the span, as
+    ``"start:end"``) without parsing and re-encoding megabytes of JSON.  The span is ``""`` when
+    the output holds no such member (a bare motion document is served as it is).  pydantic-core's
+    encoder: several times faster than :mod:`json` on large float arrays; non-finite floats become
+    ``null`` (JSON has no NaN).
+    """
+    motion = output.get("motion") if isinstance(output, dict) else None
+    if not (isinstance(motion, dict) and motion.get("schema") == MOTION_SCHEMA):
+        return _to_json(output), ""
+    doc = _to_json(motion)
+    rest = _to_json({k: v for k, v in output.items() if k != "motion"})
+    end = len(_MOTION_HEAD) + len(doc)
+    tail = b"}" if rest == b"{}" else b"," + rest[1:]
+    return b"".join((_MOTION_HEAD, doc, tail)), f"{len(_MOTION_HEAD)}:{end}"
+
+
+def _to_json(obj: Any) -> bytes:
+    return to_json(obj, inf_nan_mode="null")
+
+
+def motion_slice(blob: bytes, span: str | None) -> bytes | None:
+    """The motion document in a stored output with its span (see :func:`encode_output`): the
+    output itself when it is one, the span's bytes when it has one; ``None`` when neither says."""
+    if blob.startswith(b'{"schema":"' + MOTION_SCHEMA.encode() + b'"'):
+        return blob
+    if span:
+        start, _, end = span.partition(":")
+        return blob[int(start) : int(end)]
+    return None
 
 
 def bucket_label(seconds: float) -> str:
@@ -146,8 +195,8 @@ class JobStore:
         self, request_obj: Any, stages: Sequence[str], idempotency: str | None = None, job_id: str | None = None
     ) -> CreateResult:
         job_id = job_id or new_job_id()
-        body = json.dumps(request_obj, separators=(",", ":"))
-        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint(request_obj), idempotency)
+        body = canonical_json(request_obj)
+        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency)
         outcome, jid = self._create(keys=k, args=a)
         return CreateResult(_s(outcome), _s(jid))  # type: ignore[arg-type]
 

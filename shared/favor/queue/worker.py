@@ -28,12 +28,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import redis
+from pydantic_core import from_json
 
 from favor.errors import FavorError
 from favor.queue import scripts
 from favor.queue.config import QueueConfig
 from favor.queue.keys import Keys
-from favor.queue.store import bucket_label, dead_letter_problem, now_iso
+from favor.queue.store import bucket_label, dead_letter_problem, encode_output, now_iso
 
 log = logging.getLogger("favor.queue.worker")
 
@@ -258,6 +259,9 @@ class StageWorker:
         try:
             request, previous = self._inputs(job_id, stages, blobs)
             output = self.handler(job_id, request, previous)
+            # encoded here, inside the attempt: an output that is not JSON is the stage's error
+            # (retried, then dead-lettered), not a crash of the worker loop
+            blob, motion_span = encode_output(output)
         except FavorError as e:
             problem = e.problem(instance=f"/jobs/{job_id}")
             problem.setdefault("stage", self.stage)
@@ -302,13 +306,14 @@ class StageWorker:
                 self.group,
                 entry_id,
                 attempt,
-                json.dumps(output, separators=(",", ":")),
+                blob,
                 now_iso(),
                 self.cfg.job_ttl_s,
                 self.cfg.events_maxlen,
                 self.keys.stream_prefix,
                 f"{seconds:.6f}",
                 bucket_label(seconds),
+                motion_span,
             ],
         )
         kind = _s(kind)
@@ -326,8 +331,8 @@ class StageWorker:
         for s, blob in zip(before, raw[1:], strict=True):
             if blob is None:
                 raise FavorError("job-expired", f"the {s} output of job {job_id} is no longer stored", 410)
-            previous[s] = json.loads(blob)
-        return json.loads(raw[0]), previous
+            previous[s] = from_json(blob)
+        return from_json(raw[0]), previous
 
     def _report(self, outcome: Outcome) -> Outcome:
         if self.on_outcome is not None:
