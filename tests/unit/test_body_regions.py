@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from favor.body import ANCHOR_NAMES, SMPLX_JOINT_NAMES, BodyParams, BodyRegions, MannequinBody, compute_regions
-from favor.body.regions import farthest_point_sample
+from favor.body.regions import farthest_point_sample, mannequin_joint_limits
 
 pytestmark = pytest.mark.unit
 
@@ -96,7 +96,9 @@ def test_compute_regions_rejects_a_skin_without_hands(model: MannequinBody) -> N
 
 
 def test_joint_limits_cover_every_smplx_joint(model: MannequinBody) -> None:
-    limits = model.joint_limits
+    assert model.joint_limits.lower.shape == model.joint_limits.upper.shape == (55, 3)
+    assert np.all(model.joint_limits.lower < model.joint_limits.upper)
+    limits = mannequin_joint_limits()
     assert limits.lower.shape == limits.upper.shape == (55, 3)
     assert np.all(limits.lower < limits.upper)
     assert np.allclose(limits.upper, np.pi)  # what mannequin-x 0.3.0 ships

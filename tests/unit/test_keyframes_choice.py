@@ -31,7 +31,7 @@ def _centre(obj: SceneObject) -> np.ndarray:
 
 def test_human_spot_steps_up_to_the_table_when_too_far() -> None:
     scene = _scene("kitchen_counter.json")
-    spot, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "auto", 0.9)
+    spot, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "auto")
     assert spot.yaw == pytest.approx(scene.human.yaw)
     assert spot.x == pytest.approx(0.0, abs=1e-3)
     # the counter's front edge is at y = -0.35: the avatar walks up to it but not into it
@@ -42,7 +42,7 @@ def test_human_spot_steps_up_to_the_table_when_too_far() -> None:
 def test_auto_spot_faces_the_table_from_the_nearest_side() -> None:
     scene = _scene("kitchen_counter.json").model_copy(update={"human": None})
     mug = scene.object("mug")  # at y = -0.12, near the front (-y) edge
-    spot, _ = choose_standing_spot(scene, [_centre(mug)], "right", 0.9)
+    spot, _ = choose_standing_spot(scene, [_centre(mug)], "right")
     assert spot.chosen
     assert spot.y < -0.35 and abs(spot.yaw - math.pi / 2) < 1e-6  # in front, facing +y
 
@@ -50,14 +50,14 @@ def test_auto_spot_faces_the_table_from_the_nearest_side() -> None:
 def test_far_object_is_unreachable() -> None:
     scene = _scene("kitchen_counter.json")
     with pytest.raises(FavorError) as err:
-        choose_standing_spot(scene, [np.array([0.0, 3.0, 1.0])], "right", 0.9)
+        choose_standing_spot(scene, [np.array([0.0, 3.0, 1.0])], "right")
     assert err.value.type == "unreachable"
     assert err.value.problem()["status"] == 422
 
 
 def test_explicit_hand_is_respected() -> None:
     scene = _scene("kitchen_counter.json")
-    _, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "right", 0.9)
+    _, side = choose_standing_spot(scene, [_centre(scene.object("wine_bottle"))], "right")
     assert side == "right"
 
 

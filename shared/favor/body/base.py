@@ -345,10 +345,14 @@ class BodyModel(abc.ABC):
 
     @property
     def joint_limits(self) -> JointLimits:
-        """Per-SMPL-X-joint ``(min, max)`` radians per axis-angle component (mannequin-x's, for every backend)."""
-        from favor.body.regions import mannequin_joint_limits
+        """Anatomical ``(min, max)`` radians per SMPL-X joint and axis-angle component (:mod:`favor.body.limits`).
 
-        return mannequin_joint_limits()
+        The limits bound the *absolute* pose: add :attr:`hand_mean` to the hand rows first
+        (:func:`favor.body.limits.absolute_full_pose`).
+        """
+        from favor.body.limits import anatomical_joint_limits
+
+        return anatomical_joint_limits(self.hand_mean)
 
     # posing -------------------------------------------------------------------------------------
 

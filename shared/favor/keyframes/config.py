@@ -6,8 +6,10 @@ small preset for unit tests and quick looks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
+
+from favor.keyframes.standing import ReachModel
 
 HandChoice = Literal["right", "left", "auto"]
 
@@ -94,8 +96,8 @@ class KeyframeOptions:
     """Centre of mass allowed this far (metres, horizontal) from the middle of the feet."""
     object_samples: int = 1500
     """Points sampled on the object surface for eq. 2."""
-    reach: float = 0.9
-    """Largest distance from the shoulder to a grasp or place point a standing body reaches, metres."""
+    reach: ReachModel = field(default_factory=ReachModel)
+    """What a standing body reaches (the standing-spot search; shoulder, forward bend, arm)."""
     weights: LossWeights = LossWeights()
 
     def fast(self) -> KeyframeOptions:

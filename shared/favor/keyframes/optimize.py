@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyOutput, BodyParams, standing_at
+from favor.body.limits import absolute_full_pose
 from favor.keyframes import closing, losses
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.grasp_choice import GraspPlan
@@ -176,7 +177,7 @@ def _body_terms(
     return {
         "reg_body": losses.pose_regularizer(params.body_pose[0], rest.body_pose[0], body_reg_weights(side))
         + (params.global_orient[0] - rest.global_orient[0]).abs().sum(),
-        "joint_limits": model.joint_limits.excess(params.full_pose().reshape(1, 55, 3)).sum(),
+        "joint_limits": model.joint_limits.excess(absolute_full_pose(params, model.hand_mean)).sum(),
         "feet": losses.feet_on_floor(soles, soles_ref),
         "collision": losses.static_collision(collision, scenery.obstacles, margin=0.004),
         "balance": losses.balance(out.joints[0], soles_ref[:, :2].mean(dim=0), options.balance_radius),

@@ -147,23 +147,32 @@ def _settle_left(
 
 
 def _side_for(
-    scene: Scene, obj: SceneObject, T_target: np.ndarray, options: KeyframeOptions
+    scene: Scene, obj: SceneObject, T_target: np.ndarray, options: KeyframeOptions, start: StandingSpot | None = None
 ) -> tuple[StandingSpot, str]:
     grasp_point = _centre(obj)
     place_point = _centre(_posed(obj, T_target))
-    return choose_standing_spot(scene, [grasp_point, place_point], options.hand, options.reach)
+    return choose_standing_spot(scene, [grasp_point, place_point], options.hand, options.reach, start=start)
 
 
 def solve_step(
-    model: BodyModel, scene: Scene, step: GroundingStep, options: KeyframeOptions, betas: torch.Tensor | None = None
+    model: BodyModel,
+    scene: Scene,
+    step: GroundingStep,
+    options: KeyframeOptions,
+    betas: torch.Tensor | None = None,
+    previous_spot: StandingSpot | None = None,
 ) -> StepKeyframes:
-    """The start, grasp and place keyframes of one step in ``scene`` (objects where the step starts)."""
+    """The start, grasp and place keyframes of one step in ``scene`` (objects where the step starts).
+
+    ``previous_spot``: where the avatar stands before the step (the previous step's spot); ``scene.human``
+    when None (see :func:`favor.keyframes.standing.choose_standing_spot`).
+    """
     obj = scene.object(step.object)
     T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
     T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
     obj = _posed(obj, T_start)
     scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
-    spot, hand = _side_for(scene, obj, T_target, options)
+    spot, hand = _side_for(scene, obj, T_target, options, previous_spot)
     if hand == "right":
         plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options)
         start, g, p = rest, grasp.params, place.params
@@ -198,7 +207,7 @@ def grasp_keyframes(
     out: list[StepKeyframes] = []
     with torch.inference_mode(False):
         for step in grounding.steps:
-            result = solve_step(model, scene, step, options, betas)
+            result = solve_step(model, scene, step, options, betas, out[-1].spot if out else None)
             out.append(result)
             moved = _posed(scene.object(step.object), result.T_world_object_target)
             scene = scene.model_copy(update={"objects": [moved if o.id == moved.id else o for o in scene.objects]})

@@ -1,8 +1,16 @@
-"""Where the avatar stands: from ``scene.human`` or chosen facing the table.
+"""Where the avatar stands: from ``scene.human`` or chosen facing a table side.
 
-The avatar does not walk in this version, so one floor spot must reach both the grasp and
-the place point of a step.  Reach is a sphere of :attr:`KeyframeOptions.reach` around the
-grasping shoulder at standing height (a forward lean adds some of it).
+The avatar does not walk in this version, so one floor spot must reach both the grasp and the
+place point of a step.  :class:`ReachModel` says what a spot reaches: the grasping shoulder swept
+by a forward bend at the hips (deeper over a low support), plus the arm.
+
+``scene.human`` is where the avatar *starts* (DESIGN §3).  The step is taken from the reachable
+spot cheapest to get to from there: walking (the start itself costs nothing, the spot straight
+ahead at the table edge, or any spot along a side of the supports) plus bending forward, so a
+far object is reached by stepping up to the table or around it rather than by a deep bow.  The
+step's start keyframe stands at that spot (walking there from ``scene.human`` is not synthesized
+yet).  A later step starts where the previous one stood.  Without ``scene.human`` the spot
+needing the least bend wins.  No spot reaches -> ``unreachable``.
 """
 
 from __future__ import annotations
@@ -21,8 +29,22 @@ SHOULDER_HEIGHT = 1.38
 """Shoulder joint height of the default body standing, metres."""
 SHOULDER_OFFSET = 0.16
 """Shoulder joint to the body's midline, metres."""
+HIP_HEIGHT = 0.9
+"""Height of the forward bend's pivot (between the hip joints and the pelvis joint), metres."""
 CLEARANCE = 0.2
 """Pelvis to the table edge when the spot is chosen, metres (toes just clear the edge)."""
+EDGE_STEP = 0.1
+"""Spacing of the candidate spots along a table side, metres."""
+YAW_TURNS = (0.0, 0.4, -0.4)
+"""Candidate facings relative to square-on to the side, radians (people also stand at an angle)."""
+TURN_COST_M = 0.3
+"""Walking-distance equivalent of turning one radian when ordering spots by distance, metres."""
+SIDESTEP_FACTOR = 2.0
+"""A step sideways (relative to the start's facing) counts this many times its length."""
+LEAN_COST_M = 0.5
+"""Walking-distance equivalent of bending one radian forward, metres (a 0.3 m step beats a 35 degree bow)."""
+NEARNESS_COST = 0.1
+"""Without a start spot: cost per metre between the pelvis and the points (a tie-break among easy spots)."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +74,48 @@ class StandingSpot:
         return float(np.linalg.norm(np.asarray(point, dtype=np.float64) - self.shoulder(side)))
 
 
+@dataclass(frozen=True)
+class ReachModel:
+    """What a body standing at a spot reaches with its palm (metres, radians).
+
+    The shoulder follows a forward bend of the trunk about a pivot at :data:`HIP_HEIGHT` by up to
+    ``max_lean`` (the hips going back by ``hip_shift`` x sin(lean) to keep the balance), and the
+    palm reaches ``arm`` from the shoulder.  A bend over a support is limited by the support's
+    top: ``max_lean_low`` at or below ``low_top``, ``max_lean_high`` at or above ``high_top``,
+    linear between.  Calibrated against the optimizer (``docs/keyframes.md``): from the pelvis it
+    reaches ~0.89 m forward at 0.5 m height (coffee table; the optimizer keeps contact to 0.8 m
+    and loses the feet at 0.95 m) and ~0.95 m at counter and desk heights (the optimizer keeps
+    contact at 0.95 m).
+    """
+
+    arm: float = 0.65
+    max_lean_low: float = math.radians(90.0)
+    max_lean_high: float = math.radians(60.0)
+    low_top: float = 0.55
+    high_top: float = 0.85
+    hip_shift: float = 0.1
+
+    def max_lean(self, support_top: float) -> float:
+        t = float(np.clip((support_top - self.low_top) / (self.high_top - self.low_top), 0.0, 1.0))
+        return self.max_lean_low + t * (self.max_lean_high - self.max_lean_low)
+
+    def lean_needed(self, spot: StandingSpot, point: np.ndarray, side: str, support_top: float) -> float:
+        """The smallest forward bend (radians) at which ``point`` is within ``arm`` of the shoulder; inf if none."""
+        leans = np.linspace(0.0, self.max_lean(support_top), 31)
+        shoulders = self.shoulders(spot, side, leans)
+        ok = np.flatnonzero(np.linalg.norm(shoulders - np.asarray(point, dtype=np.float64), axis=1) <= self.arm)
+        return float(leans[ok[0]]) if ok.size else float("inf")
+
+    def shoulders(self, spot: StandingSpot, side: str, leans: np.ndarray) -> np.ndarray:
+        """``(N, 3)`` world shoulder positions of ``side`` bent forward by ``leans`` ``(N,)`` radians."""
+        sign = 1.0 if side == "right" else -1.0
+        rise = SHOULDER_HEIGHT - HIP_HEIGHT
+        forward = -self.hip_shift * np.sin(leans) + rise * np.sin(leans)
+        up = HIP_HEIGHT + rise * np.cos(leans)
+        base = np.array([spot.x, spot.y, 0.0]) + sign * SHOULDER_OFFSET * spot.right
+        return base + forward[:, None] * spot.forward + up[:, None] * np.array([0.0, 0.0, 1.0])
+
+
 def unreachable(detail: str, **extra: object) -> FavorError:
     return FavorError("unreachable", detail, 422, "Unreachable", extra=dict(extra))
 
@@ -69,39 +133,51 @@ def _support_under(scene: Scene, point: np.ndarray) -> np.ndarray | None:
     return best
 
 
-def _best_side(point: np.ndarray, side: str) -> str:
-    return side if side in ("right", "left") else "right"
+def _support_top(scene: Scene, point: np.ndarray) -> float:
+    box = _support_under(scene, point)
+    return float(box[1, 2]) if box is not None else float(point[2])
+
+
+def _supports(scene: Scene, points: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """World AABBs of the supports under the points (every static object's when none is under one)."""
+    boxes: list[np.ndarray] = []
+    for p in points:
+        box = _support_under(scene, p)
+        if box is not None and not any(np.allclose(box, b) for b in boxes):
+            boxes.append(box)
+    if not boxes:
+        boxes = [world_aabb(o) for o in scene.objects if o.static and world_aabb(o)[0, 2] < 0.3]
+    return boxes
 
 
 def candidate_spots(scene: Scene, points: Sequence[np.ndarray]) -> list[StandingSpot]:
-    """Spots in front of each side of the table under the first point, facing the table, nearest first."""
-    target = np.mean(np.asarray(points, dtype=np.float64), axis=0)
-    box = _support_under(scene, np.asarray(points[0], dtype=np.float64))
-    if box is None:
-        box = np.stack([target - 0.05, target + 0.05])
-    lo, hi = box[0], box[1]
+    """Spots along every side of the supports under the points, facing the side (and turned a little).
+
+    Pelvis :data:`CLEARANCE` from the edge, every :data:`EDGE_STEP` along it; unordered.
+    """
     spots: list[StandingSpot] = []
-    for axis in (0, 1):
-        other = 1 - axis
-        for sign in (-1.0, 1.0):
-            edge = hi[axis] if sign > 0 else lo[axis]
-            pos = np.zeros(2)
-            pos[axis] = edge + sign * CLEARANCE
-            pos[other] = (
-                float(np.clip(target[other], lo[other] + 0.1, hi[other] - 0.1))
-                if hi[other] - lo[other] > 0.2
-                else target[other]
-            )
-            # face straight at the table edge (perpendicular), the way people stand at a counter
-            facing = np.zeros(2)
-            facing[axis] = -sign
-            spots.append(StandingSpot(float(pos[0]), float(pos[1]), math.atan2(facing[1], facing[0]), True))
-    spots.sort(key=lambda s: float(np.linalg.norm(np.array([s.x, s.y]) - target[:2])))
+    for box in _supports(scene, points):
+        lo, hi = box[0], box[1]
+        for axis in (0, 1):
+            other = 1 - axis
+            along = np.arange(lo[other], hi[other] + 1e-9, EDGE_STEP)
+            along = np.unique(np.concatenate([along, [hi[other], 0.5 * (lo[other] + hi[other])]]))
+            for sign in (-1.0, 1.0):
+                edge = hi[axis] if sign > 0 else lo[axis]
+                facing = np.zeros(2)
+                facing[axis] = -sign
+                square = math.atan2(facing[1], facing[0])
+                for a in along:
+                    pos = np.zeros(2)
+                    pos[axis] = edge + sign * CLEARANCE
+                    pos[other] = a
+                    for turn in YAW_TURNS:
+                        spots.append(StandingSpot(float(pos[0]), float(pos[1]), square + turn, True))
     return spots
 
 
 def _blocked(scene: Scene, spot: StandingSpot) -> bool:
-    """Whether a static object occupies the body's footprint (a 0.4 x 0.3 m box about the pelvis)."""
+    """Whether a static object occupies the body's footprint (a box of +-0.18 m about the pelvis)."""
     for obj in scene.objects:
         if not obj.static:
             continue
@@ -132,40 +208,85 @@ def advance_to_table(scene: Scene, spot: StandingSpot, step: float = 0.02, limit
     return last
 
 
+def _turn(a: float, b: float) -> float:
+    return abs(math.remainder(a - b, math.tau))
+
+
+def _walk(a: StandingSpot, b: StandingSpot) -> float:
+    """Walking-distance order of going from ``a`` to ``b``: floor distance (sideways counts double) plus turning."""
+    d = np.array([b.x - a.x, b.y - a.y, 0.0])
+    ahead, sideways = float(d @ a.forward), float(d @ a.right)
+    return math.hypot(ahead, SIDESTEP_FACTOR * sideways) + TURN_COST_M * _turn(a.yaw, b.yaw)
+
+
+def _sides(side: str) -> list[str]:
+    return [side] if side in ("right", "left") else ["right", "left"]
+
+
 def choose_standing_spot(
-    scene: Scene, points: Sequence[np.ndarray], side: str, reach: float
+    scene: Scene,
+    points: Sequence[np.ndarray],
+    side: str,
+    reach: ReachModel | None = None,
+    *,
+    start: StandingSpot | None = None,
 ) -> tuple[StandingSpot, str]:
     """The standing spot and the grasping side for a step whose grasp and place points are ``points``.
 
     Args:
-        scene: the scene (``scene.human`` fixes the spot when present).
+        scene: the scene; ``scene.human`` is where the avatar starts unless ``start`` says otherwise.
         points: ``(3,)`` world points the hand must reach (object centres at grasp and place).
-        side: ``right``, ``left`` or ``auto`` (the side whose shoulder is nearer the farther of the points).
-        reach: metres from the shoulder.
+        side: ``right``, ``left`` or ``auto`` (the side needing the smaller bend; the nearer shoulder on a tie).
+        reach: what a spot reaches (:class:`ReachModel` by default).
+        start: where the avatar stands before the step (a previous step's spot); ``scene.human`` when None.
+
+    Among the spots that reach (the start itself, the start moved straight ahead to the table edge,
+    the candidates along every support side), the cheapest: walking distance from the start
+    (turns included) plus :data:`LEAN_COST_M` per radian of forward bend; without any start, the
+    bend plus a small cost of distance to the points.  Spots whose footprint a static object
+    occupies are skipped.
 
     Raises:
-        FavorError ``unreachable`` when no candidate spot reaches every point.
+        FavorError ``unreachable`` when no spot reaches every point.
     """
+    model = reach or ReachModel()
     pts = [np.asarray(p, dtype=np.float64) for p in points]
-    if scene.human is not None:
-        given = StandingSpot(
+    tops = [_support_top(scene, p) for p in pts]
+    if start is None and scene.human is not None:
+        start = StandingSpot(
             float(scene.human.position[0]), float(scene.human.position[1]), float(scene.human.yaw), False
         )
-        spots = [given, advance_to_table(scene, given)]
-    else:
-        spots = [s for s in candidate_spots(scene, pts) if not _blocked(scene, s)]
-    for spot in spots:
-        sides = (
-            [side]
-            if side in ("right", "left")
-            else sorted(("right", "left"), key=lambda s: max(spot.reach_distance(p, s) for p in pts))
-        )
-        for s in sides:
-            if all(spot.reach_distance(p, s) <= reach for p in pts):
-                return spot, s
-    far = min((max(sp.reach_distance(p, _best_side(p, side)) for p in pts) for sp in spots), default=float("inf"))
+
+    def effort(spot: StandingSpot, s: str) -> float:
+        return max(model.lean_needed(spot, p, s, top) for p, top in zip(pts, tops, strict=True))
+
+    def best_side(spot: StandingSpot) -> tuple[float, str]:
+        options = [(effort(spot, s), max(spot.reach_distance(p, s) for p in pts), s) for s in _sides(side)]
+        e, _, s = min(options)
+        return e, s
+
+    candidates = [s for s in candidate_spots(scene, pts) if not _blocked(scene, s)]
+    centre = np.mean(pts, axis=0)
+    ordered = ([start, advance_to_table(scene, start)] if start is not None else []) + candidates
+    best: tuple[float, int, StandingSpot, str] | None = None
+    for k, spot in enumerate(ordered):
+        e, s = best_side(spot)
+        if not math.isfinite(e):
+            continue
+        if start is not None:
+            cost = _walk(start, spot) + LEAN_COST_M * e
+        else:
+            cost = LEAN_COST_M * e + NEARNESS_COST * math.hypot(spot.x - centre[0], spot.y - centre[1])
+        if best is None or cost < best[0] - 1e-9:
+            best = (cost, k, spot, s)
+    if best is not None:
+        return best[2], best[3]
+    tried = [start] if start is not None else []
+    tried += candidates
+    far = min((max(sp.reach_distance(p, s) for p in pts) for sp in tried for s in _sides(side)), default=float("inf"))
     raise unreachable(
-        f"no standing spot reaches the object: the nearest is {far:.2f} m from the shoulder, "
-        f"the reach is {reach:.2f} m",
-        reach_m=reach,
+        f"no standing spot reaches the object: from the best of {len(tried)} spots a point is {far:.2f} m "
+        f"from the shoulder; a standing body reaches {model.arm:.2f} m from the shoulder bent forward by at most "
+        f"{math.degrees(model.max_lean(min(tops))):.0f} degrees",
+        reach_m=model.arm,
     )
