@@ -16,7 +16,7 @@ from favor.motion.config import MotionOptions, Timing
 from favor.motion.ik import arm_chain, solve_chain
 from favor.motion.interpolate import interpolate_keys
 from favor.motion.kinematics import PoseKinematics
-from favor.motion.trajectories import clearance_height, frames_for, minimum_jerk, move_seconds
+from favor.motion.trajectories import clearance_path, detour_positions, frames_for, minimum_jerk, move_seconds
 
 pytestmark = pytest.mark.unit
 WRIST = SMPLX_JOINT_NAMES.index("right_wrist")
@@ -72,13 +72,39 @@ def test_arm_ik_puts_the_wrist_on_its_target(kin: PoseKinematics, rest: BodyPara
     assert float(res.position_error.max()) < 1e-3
 
 
-def test_clearance_arc_rises_over_an_obstacle_in_the_way() -> None:
+def test_clearance_path_rises_over_an_obstacle_in_the_way() -> None:
     wall = PrimitiveSet([Primitive("box", make_T(np.eye(3), [0.0, 0.0, 0.9]), (0.1, 1.0, 0.2), "wall")])
     a, b = make_T(np.eye(3), [-0.4, 0.0, 0.9]), make_T(np.eye(3), [0.4, 0.0, 0.9])
     pts = np.zeros((1, 3))
-    h = clearance_height(wall, a, b, pts, 0.05, 0.5)
-    assert 0.15 <= h <= 0.3
-    assert clearance_height(None, a, b, pts, 0.05, 0.5) == 0.0
+    path = clearance_path(wall, a, b, pts, 0.05, 0.5)
+    assert 0.15 <= path.height <= 0.3
+    assert np.allclose(path.offset, 0.0)  # the 1 m wide wall is cheaper to pass over than around
+    assert path.gap >= 0.05
+    straight = clearance_path(None, a, b, pts, 0.05, 0.5)
+    assert straight.height == 0.0 and np.allclose(straight.offset, 0.0)
+
+
+def test_clearance_path_pulls_an_object_out_from_under_a_shelf_before_raising_it() -> None:
+    """A jar under a board (bottom at 1.15 m) goes onto the board: up alone would hit it from below."""
+    board = PrimitiveSet([Primitive("box", make_T(np.eye(3), [0.0, 0.1, 1.165]), (0.8, 0.25, 0.03), "shelf")])
+    a = make_T(np.eye(3), [-0.1, 0.1, 0.98])  # the jar's bottom centre, lifted off the sideboard
+    b = make_T(np.eye(3), [0.1, 0.1, 1.26])  # above its place on the board
+    rng = np.random.default_rng(0)
+    ang = rng.uniform(0, 2 * np.pi, 200)
+    pts = np.stack([0.03 * np.cos(ang), 0.03 * np.sin(ang), rng.uniform(0.0, 0.1, 200)], axis=1)
+    body = np.array([0.0, -0.75])  # the avatar stands in front (-y)
+    back = np.array([0.0, -1.0, 0.0])
+    path = clearance_path(board, a, b, pts, 0.03, 0.45, back=back, body_xy=body)
+    assert path.gap >= 0.03
+    assert path.offset[1] < -0.2  # it swerved towards the body
+    s = np.linspace(0.0, 1.0, 101)
+    centres = detour_positions(a[:3, 3], b[:3, 3], s, path)
+    world = torch.as_tensor(centres[:, None] + pts[None], dtype=torch.float32)
+    assert float(board(world).min()) > 0.0  # never inside the board, ends included
+    assert float(np.linalg.norm(centres[:, :2] - body, axis=1).min()) >= 0.2
+    # without the swerve no rise gets it out
+    up_only = clearance_path(board, a, b, pts, 0.03, 0.45, max_offset=0.0)
+    assert up_only.gap < 0.0
 
 
 def test_obstacle_avoidance_pushes_the_arm_out_of_a_box(kin: PoseKinematics, rest: BodyParams) -> None:
@@ -100,3 +126,32 @@ def test_obstacle_avoidance_pushes_the_arm_out_of_a_box(kin: PoseKinematics, res
     assert report.frames_optimized == n and 0 < report.vertices_optimized < len(ids)
     assert after > before + 0.005
     assert report.depth_after_m < report.depth_before_m
+
+
+def test_finger_opening_is_held_back_where_the_open_hand_would_enter_a_box(kin: PoseKinematics, rest) -> None:
+    """Open (flat) fingers reach lower than curled ones: a box top just above the flat tips stops the opening."""
+    from favor.motion.fingers import MARGIN_M, limit_opening
+
+    model = get_body_model()
+    ids = model.regions.right_hand.vertices
+    n = 9
+    track = interpolate_keys(kin, BodyParams.cat([rest]), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+    curl = 1.2 * kin.hand_mean[15:].clone()  # tighter than the mean hand
+    flat = -kin.hand_mean[15:].clone()  # offsets that cancel the mean: straight fingers
+    ramp = torch.linspace(0, 1, n)[:, None, None]
+    track.right_hand[:] = curl + ramp * (flat - curl)  # a hand opening over the stretch
+    track.refresh_hands(kin.hand_mean)
+    with torch.no_grad():
+        open_low = float(kin.vertices_local(track.local[-1:], track.transl[-1:], ids)[..., 2].min())
+        curled_low = float(kin.vertices_local(track.local[:1], track.transl[:1], ids)[..., 2].min())
+    assert curled_low > open_low + 0.015  # the premise: straight fingers hang lower
+    top = open_low + 0.01  # 1 cm above the open tips, still below the curled ones
+    box = PrimitiveSet([Primitive("box", make_T(np.eye(3), [0.0, -0.65, top - 0.25]), (3.0, 3.0, 0.5), "table")])
+    report = limit_opening(kin, track, np.arange(n), "right", curl, box, ids)
+    with torch.no_grad():
+        d = box(kin.vertices_local(track.local, track.transl, ids)).min(dim=1).values
+    assert report.depth_before_m > 0.008
+    assert report.frames_limited > 0
+    assert float(-d.min()) <= MARGIN_M + 1e-4  # no frame sinks into the box any more
+    opening = (track.right_hand - curl).flatten(1).norm(dim=1)
+    assert float(opening[0]) < 1e-6 and bool((opening[1:] >= opening[:-1] - 1e-6).all())  # still opens, monotonically

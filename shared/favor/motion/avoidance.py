@@ -36,7 +36,7 @@ UPPER_BODY = tuple(
 )  # fmt: skip
 COARSE_M = 0.25
 """A frame whose joints are all farther than this from every obstacle cannot touch one (limb radius bound)."""
-WRIST_WEIGHT = 2000.0
+WRIST_WEIGHT = 20000.0
 """Per m^2 of wrist displacement from its target during avoidance."""
 
 

@@ -53,6 +53,8 @@ class MotionOptions:
     """Wanted gap between the moving hand (and carried object) and obstacles along a path, metres."""
     max_arc_m: float = 0.45
     """Highest clearance arc a path may take, metres."""
+    max_swerve_m: float = 0.4
+    """Largest horizontal detour of a path (towards the body, or sideways), metres."""
     open_hand: float = 0.6
     """Finger opening before a grasp / after a release: the share of the mean hand's curl removed."""
     ik_iters: int = 8

@@ -32,13 +32,15 @@ from favor.motion.avoidance import AvoidanceReport, avoid_obstacles
 from favor.motion.carry import CarryReport, object_frame_sdf, ramp_to, refine_binding
 from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
+from favor.motion.fingers import FingerReport, limit_opening
 from favor.motion.ik import arm_chain, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
 from favor.motion.kinematics import PoseKinematics, transform_of_joint
 from favor.motion.phases import Timeline
 from favor.motion.trajectories import (
-    arc_positions,
-    clearance_height,
+    Detour,
+    clearance_path,
+    detour_positions,
     frames_for,
     minimum_jerk,
     move_seconds,
@@ -90,6 +92,7 @@ class Synthesis:
     carry: list[CarryReport] = field(default_factory=list)
     object_tracks: dict[str, np.ndarray] = field(default_factory=dict)
     """``(T, 4, 4)`` world pose of every moved object per frame."""
+    fingers: list[FingerReport] = field(default_factory=list)
 
 
 def _posed(obj: SceneObject, T: np.ndarray) -> SceneObject:
@@ -151,11 +154,18 @@ def _with_position(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     return out
 
 
-def _wrist_path(T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, height: float) -> np.ndarray:
+def _wrist_path(T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, detour: Detour) -> np.ndarray:
     out = np.tile(np.eye(4), (len(s), 1, 1))
     out[:, :3, :3] = slerp_rotmats(T_a[:3, :3], T_b[:3, :3], s)
-    out[:, :3, 3] = arc_positions(T_a[:3, 3], T_b[:3, 3], s, height)
+    out[:, :3, 3] = detour_positions(T_a[:3, 3], T_b[:3, 3], s, detour)
     return out
+
+
+def _towards(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Horizontal unit vector from the middle of a path towards the body's axis."""
+    v = np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0])
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-6 else None
 
 
 def _plan_step(
@@ -169,6 +179,7 @@ def _plan_step(
     object_local: np.ndarray,
     reach_obstacles: PrimitiveSet,
     return_obstacles: PrimitiveSet,
+    body_xy: np.ndarray,
     options: MotionOptions,
 ) -> None:
     """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`)."""
@@ -197,8 +208,11 @@ def _plan_step(
     ) -> tuple[np.ndarray, np.ndarray]:
         n = frames_for(seconds, fps)
         s = minimum_jerk(phase_taus(n))
-        h = clearance_height(obst, Ta, Tb, points, options.clearance_m, options.max_arc_m)
-        return s, _wrist_path(Ta, Tb, s, h)
+        detour = clearance_path(
+            obst, Ta, Tb, points, options.clearance_m, options.max_arc_m,
+            back=_towards(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=options.max_swerve_m,
+        )  # fmt: skip
+        return s, _wrist_path(Ta, Tb, s, detour)
 
     # reach and approach: rest -> pre-grasp (arc) -> grasp (straight)
     d = float(np.linalg.norm(T_pre[:3, 3] - T_rest[:3, 3]))
@@ -311,8 +325,10 @@ def synthesize_detailed(
         key_wrist = {s: transform_of_joint(key_posed, kin_index(s)).double().numpy() for s in ("left", "right")}
         regions = model.regions
         objects = {o.id: o for o in scene.objects}
+        pelvis = key_posed.positions[:, 0, :2].double().numpy()
 
         tl = Timeline()
+        around: dict[int, tuple[PrimitiveSet, PrimitiveSet]] = {}
         first = steps[0]
         f0 = _fingers(keys, first.side, first.key_start)
         _hold(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
@@ -326,9 +342,10 @@ def synthesize_detailed(
             others = list(info.obstacles.primitives)
             reach = PrimitiveSet(others + PrimitiveSet.from_objects([_posed(obj, info.T_start)]).primitives)
             back = PrimitiveSet(others + PrimitiveSet.from_objects([_posed(obj, info.T_target)]).primitives)
+            around[info.index] = (reach, back)
             _plan_step(
                 tl, info, key_wrist, keys, kin, np.asarray(regions.hand(_side(info.side)).palm_normal), hand_local,
-                _object_points(obj), reach, back, options,
+                _object_points(obj), reach, back, pelvis[info.key_start], options,
             )  # fmt: skip
         last = steps[-1]
         _hold(
@@ -378,6 +395,7 @@ def synthesize_detailed(
         lap("feet")
 
         reports: list[AvoidanceReport] = []
+        finger_reports: list[FingerReport] = []
         if options.avoid:
             for info in steps:
                 frozen: set[int] = set()
@@ -392,6 +410,8 @@ def synthesize_detailed(
                         kin, track, frames, info.obstacles, regions.collision_vertices, wrist_targets, options
                     )
                 )
+        for info in steps:
+            finger_reports += _limit_fingers(kin, track, tl, info, keys, regions, around[info.index])
         lap("avoidance")
 
         object_tracks, carry_reports = _objects(tl, steps, kin, track, objects, regions, options)
@@ -403,7 +423,27 @@ def synthesize_detailed(
             motion.metrics.update(measure_motion(model, scene, motion, steps_of(steps), object_tracks))
         lap("metrics")
     seconds["total"] = sum(seconds.values())
-    return Synthesis(motion, tl, track, seconds, reports, carry_reports, object_tracks)
+    return Synthesis(motion, tl, track, seconds, reports, carry_reports, object_tracks, finger_reports)
+
+
+def _limit_fingers(
+    kin: PoseKinematics,
+    track: PoseTrack,
+    tl: Timeline,
+    info: StepInfo,
+    keys: BodyParams,
+    regions: Any,
+    around: tuple[PrimitiveSet, PrimitiveSet],
+) -> list[FingerReport]:
+    """Keep the opening hand out of the scene around the grasp (object at its start) and the release (at its target)."""
+    side = _side(info.side)
+    hand = keys.right_hand_pose if side == "right" else keys.left_hand_pose
+    ids = regions.hand(side).vertices[::2]
+    out = []
+    for phases, obstacles in ((("approach", "grasp"), around[0]), (("release", "retreat"), around[1])):
+        first, last = tl.span(phases[0], info.index).first, tl.span(phases[1], info.index).last
+        out.append(limit_opening(kin, track, np.arange(first, last + 1), side, hand[info.key_grasp], obstacles, ids))
+    return out
 
 
 def kin_index(side: str) -> int:
@@ -465,11 +505,36 @@ def _objects(
         ramp = minimum_jerk(np.linspace(0.0, 1.0, len(place_frames) + 1)[1:])
         residual = float(np.linalg.norm(poses[-1][:3, 3] - info.T_target[:3, 3]))
         poses[place_frames] = ramp_to(poses[place_frames], info.T_target, ramp)
+        samples = _object_points(objects[info.object_id], 150)
+        lift = np.arange(grasp.last, tl.span("lift", info.index).last + 1) - frames[0]
+        poses[lift] = _above_support(poses[lift], info.obstacles, samples, rest=0)
+        poses[place_frames] = _above_support(poses[place_frames], info.obstacles, samples, rest=-1)
         track_T = out[info.object_id]
         track_T[frames] = poses
         track_T[place.last :] = info.T_target
         reports.append(CarryReport(len(frames), refined, before, after, residual))
     return out, reports
+
+
+def _above_support(poses: np.ndarray, obstacles: PrimitiveSet, points_local: np.ndarray, rest: int) -> np.ndarray:
+    """Raise ``(F, 4, 4)`` object poses so the object sinks no deeper into the obstacles than at rest.
+
+    While it leaves or reaches its support the object follows the wrist, and the wrist may sit a
+    few millimetres low where the arm gave way to an obstacle (eq. 5): a hand does not press an
+    object into the table, so the object rises by the excess depth instead.  ``rest`` is the
+    row resting on the support (the grasp frame, or the release frame); it is left as it is, and
+    its own reading (a resting contact, or a mesh's primitive approximation) is the allowance.
+    """
+    if len(obstacles) == 0:
+        return poses
+    world = np.einsum("fij,kj->fki", poses[:, :3, :3], points_local) + poses[:, None, :3, 3]
+    with torch.no_grad():
+        depth = (-obstacles(torch.as_tensor(world, dtype=torch.float32)).min(dim=1).values).clamp(min=0.0)
+    excess = (depth - depth[rest]).clamp(min=0.0).double().numpy()
+    excess[rest] = 0.0
+    out = poses.copy()
+    out[:, 2, 3] += excess
+    return out
 
 
 def _quats(R: np.ndarray) -> np.ndarray:

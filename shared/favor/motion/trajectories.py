@@ -1,17 +1,19 @@
 """Timing and paths: minimum-jerk profiles, durations from distance, clearance arcs over obstacles.
 
-A wrist (or carried-object) path between two poses is a straight line lifted by a vertical
-arc, ``p(s) = a + (b - a) s + h 4 s (1 - s) z``, travelled with the minimum-jerk profile
+A wrist (or carried-object) path between two poses is a straight line bent by a parabolic
+detour, ``p(s) = a + (b - a) s + 4 s (1 - s) (h z + o)``, travelled with the minimum-jerk profile
 ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (Flash & Hogan 1985), zero velocity and acceleration
-at both ends.  The arc height ``h`` is the smallest that keeps the moving points (hand and,
-while carrying, object surface samples rigidly attached to the wrist) ``clearance`` away from
-the obstacles' SDF.
+at both ends.  The rise ``h`` and the horizontal swerve ``o`` (towards the body or sideways) are
+the shortest that keep the moving points (hand and, while carrying, object surface samples
+rigidly attached to the wrist) ``clearance`` away from the obstacles' SDF: a rise clears what
+stands in the way, a swerve towards the body pulls an object out from under a shelf first.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import roma
@@ -45,12 +47,6 @@ def move_seconds(distance_m: float, timing: Timing, carrying: bool = False) -> f
     return max(timing.min_move_s, timing.base_s + distance_m / speed)
 
 
-def arc_positions(a: np.ndarray, b: np.ndarray, s: np.ndarray, height: float) -> np.ndarray:
-    """``(N, 3)`` points of the arc path from ``a`` to ``b`` at progress ``s`` ``(N,)``, peak ``height`` metres."""
-    s = np.asarray(s, dtype=np.float64)[:, None]
-    return a + (b - a) * s + height * 4.0 * s * (1.0 - s) * UP
-
-
 def slerp_rotmats(Ra: np.ndarray, Rb: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotations from ``Ra`` to ``Rb`` (``(3, 3)`` each) at progress ``s`` ``(N,)``."""
     R0 = torch.as_tensor(Ra, dtype=torch.float64)[None]
@@ -59,53 +55,151 @@ def slerp_rotmats(Ra: np.ndarray, Rb: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out[:, 0].numpy()
 
 
-def clearance_height(
+@dataclass(frozen=True)
+class Detour:
+    """How a path leaves the straight line: its peak rise and its peak horizontal swerve (at mid-path)."""
+
+    height: float
+    """Peak rise above the straight line, metres."""
+    offset: np.ndarray
+    """``(3,)`` peak horizontal displacement (towards the body, or sideways), metres."""
+    gap: float
+    """Smallest distance of the moving points to the obstacles along the path (ends excluded), metres."""
+
+    @property
+    def vector(self) -> np.ndarray:
+        return self.height * UP + self.offset
+
+
+STRAIGHT = Detour(0.0, np.zeros(3), math.inf)
+
+
+def detour_positions(a: np.ndarray, b: np.ndarray, s: np.ndarray, detour: Detour) -> np.ndarray:
+    """``(N, 3)`` points of the path from ``a`` to ``b`` at progress ``s`` ``(N,)``, bulging by ``detour``."""
+    s = np.asarray(s, dtype=np.float64)[:, None]
+    return a + (b - a) * s + 4.0 * s * (1.0 - s) * detour.vector
+
+
+def _horizontal(v: np.ndarray) -> np.ndarray | None:
+    h = np.array([v[0], v[1], 0.0])
+    n = float(np.linalg.norm(h))
+    return h / n if n > 1e-6 else None
+
+
+def _candidates(
+    a: np.ndarray, b: np.ndarray, max_height: float, back: np.ndarray | None, max_offset: float
+) -> np.ndarray:
+    """``(C, 3)`` bulge vectors: rises alone, then with swerves towards the body and to both sides.
+
+    Sideways is across ``back`` (the body's left and right); with no body known, across the
+    travel.  A path never swerves away from the body: the arm could not follow it.
+    """
+    heights = np.arange(0.0, max_height + 1e-9, 0.02)
+    ref = back if back is not None else _horizontal(b - a)
+    dirs: list[np.ndarray] = []
+    if ref is not None:
+        side = np.cross(UP, ref)
+        dirs = [ref, side, -side] if back is not None else [side, -side]
+    radii = np.arange(0.05, max_offset + 1e-9, 0.05)
+    offsets = [np.zeros(3)] + [r * d for r in radii for d in dirs]
+    return np.asarray([h * UP + o for h in heights for o in offsets])
+
+
+def clearance_path(
     sdf: SdfFn | None,
     T_a: np.ndarray,
     T_b: np.ndarray,
     points_local: np.ndarray,
     clearance: float,
     max_height: float,
-    samples: int = 24,
-    skip_ends: float = 0.15,
-) -> float:
-    """Smallest arc height (metres, multiples of 2 cm) keeping rigid points ``clearance`` off the obstacles.
+    *,
+    back: np.ndarray | None = None,
+    body_xy: np.ndarray | None = None,
+    max_offset: float = 0.4,
+    samples: int = 28,
+    ramp: float = 0.15,
+    max_points: int = 160,
+    batch: int = 48,
+) -> Detour:
+    """The shortest detour keeping rigid points ``clearance`` off the obstacles.
+
+    Candidates rise in 2 cm steps up to ``max_height`` and may also swerve (5 cm steps up to
+    ``max_offset``) towards the body -- to pull an object out from under a shelf before raising
+    it -- or to either side; they are tried shortest first.  When none keeps the clearance the
+    one that misses it by the least is returned.
 
     Args:
         sdf: obstacle SDF (positive outside); None means no obstacles.
-        T_a, T_b: ``(4, 4)`` start and end poses of the moving frame (the wrist).
+        T_a, T_b: ``(4, 4)`` start and end poses of the moving frame (the wrist or the object).
         points_local: ``(K, 3)`` points attached to that frame (hand vertices, object samples).
         clearance: wanted gap, metres.
-        max_height: the arc never goes higher, metres.
-        samples: path samples checked.
-        skip_ends: the first and last share of the path are not checked: they start and end at
-            poses that touch things on purpose (a grasp, a placement).
+        max_height: the path never rises higher above the straight line, metres.
+        back: horizontal unit vector from the path towards the body, if known.
+        body_xy: the body's vertical axis (pelvis x, y): a swerve may not bring the path closer
+            to it than 20 cm (or than its ends already are), nor 5 cm farther than its farther end.
+        max_offset: largest swerve, metres.
+        samples: path samples checked (ends excluded).
+        ramp: share of the path at each end over which the wanted gap grows from the gap the end
+            itself has (a grasp or a placement touches things on purpose) to ``clearance``.
+        max_points: the moving points are thinned to this many for the search.
+        batch: candidates evaluated per SDF call.
     """
     if sdf is None or len(points_local) == 0:
-        return 0.0
-    s = np.linspace(skip_ends, 1.0 - skip_ends, samples)
-    Rs = slerp_rotmats(T_a[:3, :3], T_b[:3, :3], s)
-    local = torch.as_tensor(points_local, dtype=torch.float64)
-    # the gap the path has at its ends is all one may ask for near them
-    end_gap = min(
-        _gap(sdf, T_a[:3, :3][None], T_a[:3, 3][None], local), _gap(sdf, T_b[:3, :3][None], T_b[:3, 3][None], local)
-    )
-    want = min(clearance, max(end_gap, 0.0) + 0.01) if end_gap < clearance else clearance
-    height = 0.0
-    while height <= max_height + 1e-9:
-        pos = arc_positions(T_a[:3, 3], T_b[:3, 3], s, height)
-        if _gap(sdf, Rs, pos, local) >= want:
-            return height
-        height += 0.02
-    return max_height
+        return STRAIGHT
+    a, b = T_a[:3, 3], T_b[:3, 3]
+    s = np.linspace(0.0, 1.0, samples + 2)[1:-1]
+    R = torch.as_tensor(slerp_rotmats(T_a[:3, :3], T_b[:3, :3], s), dtype=torch.float64)
+    step = max(1, math.ceil(len(points_local) / max_points))
+    local = torch.as_tensor(points_local[::step], dtype=torch.float64)
+    rotated = torch.einsum("nij,kj->nki", R, local)  # (S, K, 3)
+    # near an end, ask only for a little more than the gap the end itself has
+    gap_a = max(float(_gap(sdf, T_a[:3, :3][None], a[None], local)[0]), 0.0)
+    gap_b = max(float(_gap(sdf, T_b[:3, :3][None], b[None], local)[0]), 0.0)
+    rate = clearance / ramp
+    want = np.minimum(clearance, np.minimum(gap_a + rate * s, gap_b + rate * (1.0 - s)))  # (S,)
+    vecs = _candidates(a, b, max_height, back, max_offset)
+    fine = np.linspace(0.0, 1.0, 17)[:, None]
+    base = a + (b - a) * fine  # (17, 3)
+    bulge = 4.0 * fine * (1.0 - fine)
+    paths = base[None] + bulge[None] * vecs[:, None]  # (C, 17, 3)
+    length = np.linalg.norm(np.diff(paths, axis=1), axis=-1).sum(axis=1)
+    keep = np.ones(len(vecs), dtype=bool)
+    if body_xy is not None:
+        radial = np.linalg.norm(paths[..., :2] - body_xy, axis=-1)  # (C, 17)
+        near = min(0.2, float(radial[0, 0]), float(radial[0, -1]))
+        far = max(float(radial[0, 0]), float(radial[0, -1])) + 0.05
+        keep = (radial.min(axis=1) >= near - 1e-6) & (radial.max(axis=1) <= far + 1e-6)
+        keep[0] = True  # the straight rise-free path is always allowed
+    order = [int(i) for i in np.argsort(length, kind="stable") if keep[i]]
+    mid = s[:, None]
+    best = (-math.inf, 0, -math.inf)
+    for start in range(0, len(order), batch):
+        idx = order[start : start + batch]
+        pos = a + (b - a) * mid + 4.0 * mid * (1.0 - mid) * vecs[idx][:, None]  # (B, S, 3)
+        world = rotated[None] + torch.as_tensor(pos, dtype=torch.float64)[:, :, None]  # (B, S, K, 3)
+        with torch.no_grad():
+            d = sdf(world.reshape(-1, 3).float()).reshape(len(idx), samples, -1).min(dim=2).values.double().numpy()
+        gaps = (d - want).min(axis=1)  # (B,): by how much the worst sample beats its wanted gap
+        ok = np.flatnonzero(gaps >= 0.0)
+        if len(ok):
+            return _detour(vecs[idx[ok[0]]], float(d[ok[0]].min()))
+        j = int(np.argmax(gaps))
+        if gaps[j] > best[0]:
+            best = (float(gaps[j]), idx[j], float(d[j].min()))
+    return _detour(vecs[best[1]], best[2])
 
 
-def _gap(sdf: SdfFn, Rs: np.ndarray, pos: np.ndarray, local: torch.Tensor) -> float:
+def _detour(vec: np.ndarray, gap: float) -> Detour:
+    return Detour(float(vec[2]), np.array([vec[0], vec[1], 0.0]), gap)
+
+
+def _gap(sdf: SdfFn, Rs: np.ndarray, pos: np.ndarray, local: torch.Tensor) -> np.ndarray:
+    """Per pose, the smallest SDF value of the rigid points."""
     R = torch.as_tensor(Rs, dtype=torch.float64)
     p = torch.as_tensor(pos, dtype=torch.float64)
     world = torch.einsum("nij,kj->nki", R, local) + p[:, None]
     with torch.no_grad():
-        return float(sdf(world.float()).min())
+        return sdf(world.float()).reshape(len(R), -1).min(dim=1).values.double().numpy()
 
 
 def peak_speed(distance_m: float, seconds: float) -> float:
