@@ -70,7 +70,7 @@ async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline
 
 def with_stack(scale: dict[str, int], fn: Any) -> Any:
     with tempfile.TemporaryDirectory() as d:
-        stack = Stack(Path(d), scale=scale, **PRODUCTION_QUEUE)
+        stack = Stack(Path(d), scale=scale, **PRODUCTION_ENV)
         stack.up()
         try:
             return fn(stack)
@@ -94,13 +94,16 @@ PROFILES = {
     "library": "put it on the table frames=300 wrap",
 }
 
-PRODUCTION_QUEUE = {
+PRODUCTION_ENV = {
     # the queue settings a deployment runs with (QueueConfig's defaults), not the test stack's short
     # leases and fast rescans, which add background round trips a deployment does not make
     "FAVOR_QUEUE_BLOCK_MS": "1000",
     "FAVOR_QUEUE_LEASE_S": "30",
     "FAVOR_QUEUE_RECLAIM_INTERVAL_S": "1",
     "FAVOR_QUEUE_RETRY_BACKOFF_S": "0.2",
+    # rate limiting is on by default (one Redis round trip per request): on here too, at a limit
+    # the benchmark never reaches (the test stack turns it off)
+    "FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE": "1000000000",
 }
 
 
@@ -145,7 +148,7 @@ def overhead_side_by_side(
     with tempfile.TemporaryDirectory() as d:
         try:
             for name, root, extra in variants:
-                stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, **PRODUCTION_QUEUE).up()
+                stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, **PRODUCTION_ENV).up()
             base: list[float] = []
             base_cpu = 0.0
             lat: dict[str, list[float]] = {n: [] for n in stacks}
