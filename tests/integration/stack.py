@@ -153,7 +153,7 @@ class Stack:
         os.kill(pid, sig)
         return pid
 
-    def wait_restarted(self, service: str, old_pid: int, index: int = 1, timeout: float = 30) -> int:
+    def wait_restarted(self, service: str, old_pid: int, index: int = 1, timeout: float = 90) -> int:
         if self.mode == "compose":
             return 0
         path = self.run_dir / f"{service}-{index}.pid"

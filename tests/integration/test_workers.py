@@ -77,7 +77,7 @@ def test_sigterm_lets_the_running_stage_finish_then_exits_0() -> None:
     )
     try:
         url = f"http://127.0.0.1:{health}"
-        wait_for(lambda: _ok(f"{url}/readyz"), 30, "worker health")
+        wait_for(lambda: _ok(f"{url}/readyz"), 90, "worker health")  # a cold start imports torch
         assert "favor_worker_entries" in httpx.get(f"{url}/metrics").text
         job = store.create(body("slow=1.5 put the bottle on the table"), ["grounding"]).job_id
         wait_for(lambda: store.status(job).stages["grounding"].status == "running", 20, "stage to start")
