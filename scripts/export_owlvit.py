@@ -1,6 +1,6 @@
 """`make export-owlvit MODEL_DIR=… [OUT_DIR=…]`: a local OWL-ViT checkpoint → ONNX (fp32 + int8).
 
-    python scripts/export_owlvit.py MODEL_DIR OUT_DIR [--no-int8] [--conv-patch] [--opset 17]
+    python scripts/export_owlvit.py MODEL_DIR OUT_DIR [--no-int8] [--conv-patch] [--eager-attention] [--opset 17]
 
 MODEL_DIR is a transformers checkpoint folder (config.json, weights, tokenizer
 files) that is already on this machine; nothing is downloaded.  Afterwards
@@ -33,6 +33,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="keep the patch embedding a Conv (fp32 in the int8 graph; the earlier export, for comparison)",
     )
+    ap.add_argument(
+        "--eager-attention",
+        action="store_true",
+        help="trace the vision attention as transformers writes it (MatMul/Softmax), not one MultiHeadAttention node",
+    )
     ap.add_argument("--opset", type=int, default=17)
     args = ap.parse_args(argv)
     if not (args.model_dir / "config.json").is_file():
@@ -43,7 +48,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         result = export_owlvit(
-            args.model_dir, args.out_dir, quantize=not args.no_int8, patch_matmul=not args.conv_patch, opset=args.opset
+            args.model_dir,
+            args.out_dir,
+            quantize=not args.no_int8,
+            patch_matmul=not args.conv_patch,
+            fused_attention=not args.eager_attention,
+            opset=args.opset,
         )
     except ImportError as e:  # torch / transformers / onnx are export-time dependencies only
         _say(f"export-owlvit: missing export dependency: {e.name or e}", err=True)

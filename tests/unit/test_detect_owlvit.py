@@ -165,6 +165,40 @@ def test_int8_graph_quantizes_the_patch_embedding(exported) -> None:
     assert int8.count("MatMulInteger") >= 1 + 2 * 6  # patches + (q, k, v, out, fc1, fc2) per vision layer
 
 
+def test_vision_attention_is_one_fused_node_per_layer(exported) -> None:
+    """Each vision layer's Q·Kᵀ → Softmax → ·V is one MultiHeadAttention node; the text tower keeps its Softmax."""
+    import onnx
+
+    model, out, _ = exported
+    layers = model.config.vision_config.num_hidden_layers
+    for name in ("owlvit_fp32.onnx", "owlvit_int8.onnx"):
+        nodes = onnx.load(str(out / name)).graph.node
+        mha = [n for n in nodes if n.op_type == "MultiHeadAttention"]
+        assert len(mha) == layers and all(n.domain == "com.microsoft" and "vision_model" in n.name for n in mha)
+        assert all(n.attribute[0].i == model.config.vision_config.num_attention_heads for n in mha)
+        softmax = [n.name for n in nodes if n.op_type == "Softmax"]
+        assert softmax and not any("vision_model" in s for s in softmax), softmax
+
+
+def test_eager_attention_export_gives_the_same_outputs(exported, tmp_path: Path) -> None:
+    """``--eager-attention`` (transformers' MatMul/Softmax graph) and the fused graph compute the same function."""
+    import shutil
+
+    from favor.grounding.owlvit_export import export_model
+
+    model, out, _ = exported
+    eager = export_model(model, tmp_path, text_len=TEXT_LEN, fused_attention=False)
+    rng = np.random.default_rng(2)
+    imgs = [rng.integers(0, 255, size=(IMAGE, IMAGE, 3), dtype=np.uint8) for _ in range(2)]
+    texts = ["a photo of a mug", "rack", "green glass"]
+    lf, bf, _ = OwlVitRuntime(out / "owlvit_fp32.onnx", threads=1).run(imgs, texts)
+    for name in ("tokenizer.json", "owlvit.json"):
+        shutil.copyfile(out / name, tmp_path / name)
+    le, be, _ = OwlVitRuntime(eager, threads=1).run(imgs, texts)
+    np.testing.assert_allclose(lf, le, atol=1e-4)
+    np.testing.assert_allclose(bf, be, atol=1e-5)
+
+
 def test_tokenization_pads_truncates_and_keeps_eos(exported) -> None:
     _, out, eos = exported
     rt = OwlVitRuntime(out / "owlvit_fp32.onnx", threads=1)

@@ -78,11 +78,22 @@ def _wrapper(model: Any) -> Any:
     return OwlVitDetectionGraph(model).eval()
 
 
-def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 17, patch_matmul: bool = True) -> Path:
+def export_model(
+    model: Any,
+    out_dir: Path,
+    *,
+    text_len: int = 16,
+    opset: int = 17,
+    patch_matmul: bool = True,
+    fused_attention: bool = True,
+) -> Path:
     """Trace ``model`` (an ``OwlViTForObjectDetection``) into ``out_dir/owlvit_fp32.onnx``.
 
     ``patch_matmul``: trace the patch embedding as patchify + MatMul (the same
     function as the stride-``p`` Conv) so that int8 quantization reaches it.
+    ``fused_attention``: trace the vision tower's attention core as one
+    onnxruntime ``MultiHeadAttention`` node (:func:`_fused_attention`).  Both
+    are swapped in for the trace only; the caller's model is handed back unchanged.
     """
     import torch
 
@@ -96,9 +107,14 @@ def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 
     mask = torch.ones(3, text_len, dtype=torch.int64)
     embeddings = model.owlvit.vision_model.embeddings
     conv = embeddings.patch_embedding
-    if patch_matmul:  # swapped for the trace only; the caller's model is handed back unchanged
-        embeddings.patch_embedding = _patch_matmul(conv)
+    layers = list(model.owlvit.vision_model.encoder.layers)
+    attns = [layer.self_attn for layer in layers]
     try:
+        if patch_matmul:
+            embeddings.patch_embedding = _patch_matmul(conv)
+        if fused_attention:
+            for layer in layers:
+                layer.self_attn = _fused_attention(layer.self_attn)
         # tracing warns about shape-dependent Python branches in transformers' mask code; the text length is
         # fixed (text_len) and the mask is always passed, so the traced branch is the one used at run time
         with torch.no_grad(), warnings.catch_warnings():
@@ -126,7 +142,54 @@ def export_model(model: Any, out_dir: Path, *, text_len: int = 16, opset: int = 
             )
     finally:
         embeddings.patch_embedding = conv
+        for layer, attn in zip(layers, attns, strict=True):
+            layer.self_attn = attn
     return path
+
+
+def _fused_attention(attn: Any) -> Any:
+    """OWL-ViT's vision self-attention with its core as one onnxruntime ``MultiHeadAttention`` node.
+
+    Traced, transformers' attention is 4 Transposes, two batched MatMuls and a
+    Softmax per layer; the contrib op reads ``q, k, v (B, S, D)`` as they come
+    out of the projections and runs Q·Kᵀ, Softmax and ·V per head in one kernel
+    (−2 to −3 % CPU per call on the base model; see docs/rendering.md).  The
+    projections stay ordinary Linear layers, so int8 quantization still covers
+    them.  In torch (for the trace) it is ``scaled_dot_product_attention`` with
+    OWL-ViT's scale; vision attention has no mask.  The graph then needs
+    onnxruntime (``com.microsoft`` domain), which is the only runtime used.
+    """
+    import torch
+
+    heads, scale = int(attn.num_heads), float(attn.scale)
+
+    class _MultiHeadAttention(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx: Any, q: Any, k: Any, v: Any) -> Any:
+            b, s, d = q.shape
+            qh, kh, vh = (t.reshape(b, s, heads, d // heads).transpose(1, 2) for t in (q, k, v))
+            out = torch.nn.functional.scaled_dot_product_attention(qh, kh, vh, scale=scale)
+            return out.transpose(1, 2).reshape(b, s, d)
+
+        @staticmethod
+        def symbolic(g: Any, q: Any, k: Any, v: Any) -> Any:
+            out = g.op("com.microsoft::MultiHeadAttention", q, k, v, num_heads_i=heads, scale_f=scale)
+            out.setType(q.type())
+            return out
+
+    class FusedSelfAttention(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.inner = attn
+
+        def forward(self, hidden_states: Any, attention_mask: Any = None, **kwargs: Any) -> tuple[Any, None]:
+            if attention_mask is not None:
+                raise ValueError("the fused attention is for OWL-ViT's vision tower, which has no attention mask")
+            a = self.inner
+            q, k, v = a.q_proj(hidden_states), a.k_proj(hidden_states), a.v_proj(hidden_states)
+            return a.out_proj(_MultiHeadAttention.apply(q, k, v)), None
+
+    return FusedSelfAttention()
 
 
 def _patch_matmul(conv: Any) -> Any:
@@ -240,6 +303,7 @@ def export_owlvit(
     *,
     quantize: bool = True,
     patch_matmul: bool = True,
+    fused_attention: bool = True,
     text_len: int = 16,
     opset: int = 17,
 ) -> ExportResult:
@@ -248,7 +312,14 @@ def export_owlvit(
 
     model_dir, out_dir = Path(model_dir), Path(out_dir)
     model = OwlViTForObjectDetection.from_pretrained(str(model_dir), local_files_only=True).eval()
-    fp32 = export_model(model, out_dir, text_len=text_len, opset=opset, patch_matmul=patch_matmul)
+    fp32 = export_model(
+        model,
+        out_dir,
+        text_len=text_len,
+        opset=opset,
+        patch_matmul=patch_matmul,
+        fused_attention=fused_attention,
+    )
     int8 = quantize_int8(fp32, out_dir / "owlvit_int8.onnx") if quantize else None
     tok = _copy_tokenizer(model_dir, out_dir)
     meta = write_meta(model, out_dir, text_len=text_len, source=str(model_dir.name), pad_token=_pad_token(model_dir))
