@@ -13,10 +13,16 @@ Scene: examples/kitchen_counter.json (6 objects), 6 views at 512 px.
   (model only), and render (colour) → OWL-ViT → lift (whole path), per call,
   with random weights of the base/32 size (timing only; built and exported once
   into out/bench/, ~0.5 GB, ~2 min).  Two graphs of the same weights run
-  interleaved: ``before`` (the earlier export: patch Conv left fp32) and
-  ``after`` (:mod:`favor.grounding.owlvit_export` now: the patch embedding a
-  quantized MatMul); a ``…_before_after`` line gives both medians / p95 and
-  their ratio, with the load average (the numbers move with other jobs).  ``--owlvit tiny`` uses a tiny config.
+  interleaved: ``before`` (the earlier export: vision attention as transformers
+  traces it, MatMul/Softmax/Transposes) and ``after``
+  (:mod:`favor.grounding.owlvit_export` now: one ``MultiHeadAttention`` node per
+  vision layer); a ``…_before_after`` line gives both medians / p95 and their
+  ratio.  ``--owlvit tiny`` uses a tiny config.
+
+Every line carries ``cpu_s_p50`` (CPU-seconds of this process per call or
+view, all threads: ``time.process_time``) and the load average.  On a shared
+machine wall time moves with other jobs; CPU-seconds barely do, and CPU-seconds
+÷ cores is the wall time two otherwise idle cores would give at best.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,13 +45,25 @@ SCENE = ROOT / "examples" / "kitchen_counter.json"
 CACHE = ROOT / "out" / "bench"
 
 
-def timed(fn: Callable[[], object], reps: int) -> list[float]:
-    fn()  # warm-up: contexts, shader compilation, ORT session arenas
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
+@dataclass
+class Timing:
+    """Per call: wall milliseconds and CPU-seconds of this process (all its threads)."""
+
+    ms: list[float] = field(default_factory=list)
+    cpu_s: list[float] = field(default_factory=list)
+
+    def add(self, fn: Callable[[], object]) -> None:
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        out.append((time.perf_counter() - t0) * 1000.0)
+        self.ms.append((time.perf_counter() - t0) * 1000.0)
+        self.cpu_s.append(time.process_time() - c0)
+
+
+def timed(fn: Callable[[], object], reps: int) -> Timing:
+    fn()  # warm-up: contexts, shader compilation, ORT session arenas
+    out = Timing()
+    for _ in range(reps):
+        out.add(fn)
     return out
 
 
@@ -53,14 +72,16 @@ def p95(xs: list[float]) -> float:
     return xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]
 
 
-def emit(case: str, ms: list[float], per: float = 1.0, **extra: object) -> None:
+def emit(case: str, t: Timing, per: float = 1.0, **extra: object) -> None:
     line = {
         "bench": "grounding_vision",
         "case": case,
-        "p50_ms": round(statistics.median(ms) / per, 2),
-        "p95_ms": round(p95(ms) / per, 2),
-        "n": len(ms),
+        "p50_ms": round(statistics.median(t.ms) / per, 2),
+        "p95_ms": round(p95(t.ms) / per, 2),
+        "cpu_s_p50": round(statistics.median(t.cpu_s) / per, 3),
+        "n": len(t.ms),
         "cpus": os.cpu_count(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
         **extra,
     }
     print(json.dumps(line), flush=True)
@@ -152,8 +173,9 @@ def _owlvit_config(size: str) -> Any:  # an OwlViTConfig; transformers is import
 
 
 def _owlvit_models(size: str) -> dict[str, Path]:
-    """Random-weights OWL-ViT int8 graphs (cached): ``before`` (patch Conv left fp32) and ``after`` (the export)."""
-    dirs = {"before": CACHE / f"owlvit-{size}-random-conv-patch", "after": CACHE / f"owlvit-{size}-random"}
+    """Random-weights OWL-ViT int8 graphs (cached): ``before`` (eager vision attention) and ``after`` (the export)."""
+    # the folder names say which export options made them, so a cache of an older export is never timed as ``after``
+    dirs = {"before": CACHE / f"owlvit-{size}-random-eager-attention", "after": CACHE / f"owlvit-{size}-random-mha"}
     paths = {k: d / "owlvit_int8.onnx" for k, d in dirs.items()}
     if all(p.is_file() for p in paths.values()):
         return paths
@@ -168,7 +190,7 @@ def _owlvit_models(size: str) -> dict[str, Path]:
     _timing_tokenizer(src / "tokenizer.json")
     for key, out in dirs.items():
         if not paths[key].is_file():
-            export_owlvit(src, out, patch_matmul=key == "after")
+            export_owlvit(src, out, fused_attention=key == "after")
             (out / "owlvit_fp32.onnx").unlink()  # only the int8 graphs are timed; keep the cache small
     for f in src.iterdir():
         f.unlink()
@@ -192,22 +214,21 @@ def _timing_tokenizer(path: Path) -> None:
     tok.save(str(path))
 
 
-def timed_pair(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, list[float]]:
+def timed_pair(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, Timing]:
     """Like :func:`timed` for several variants, interleaved call by call: load from other jobs hits all alike."""
     for fn in fns.values():
         fn()
-    out: dict[str, list[float]] = {k: [] for k in fns}
+    out = {k: Timing() for k in fns}
     for _ in range(reps):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            out[k].append((time.perf_counter() - t0) * 1000.0)
+            out[k].add(fn)
     return out
 
 
-def emit_comparison(case: str, ms: dict[str, list[float]]) -> None:
+def emit_comparison(case: str, t: dict[str, Timing]) -> None:
     """``before`` / ``after`` p50 and p95 side by side and their ratio (before / after, > 1 is faster)."""
-    b, a = ms["before"], ms["after"]
+    b, a = t["before"].ms, t["after"].ms
+    cb, ca = statistics.median(t["before"].cpu_s), statistics.median(t["after"].cpu_s)
     line = {
         "bench": "grounding_vision",
         "case": case,
@@ -217,6 +238,9 @@ def emit_comparison(case: str, ms: dict[str, list[float]]) -> None:
         "before_p95_ms": round(p95(b), 1),
         "after_p95_ms": round(p95(a), 1),
         "speedup_p95": round(p95(b) / p95(a), 2),
+        "before_cpu_s_p50": round(cb, 3),
+        "after_cpu_s_p50": round(ca, 3),
+        "cpu_ratio_p50": round(cb / ca, 3),
         "n": len(a),
         "cpus": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
@@ -225,7 +249,7 @@ def emit_comparison(case: str, ms: dict[str, list[float]]) -> None:
 
 
 def bench_owlvit(reps: int, size: str) -> None:
-    """``before``: patch Conv in fp32 (the earlier export); ``after``: the current export.  Same runtime."""
+    """``before``: eager vision attention (the earlier export); ``after``: the current export.  Same runtime."""
     try:
         models = _owlvit_models(size)
     except ImportError as e:
@@ -245,10 +269,10 @@ def bench_owlvit(reps: int, size: str) -> None:
     queries = [DetectionQuery("wine bottle"), DetectionQuery("rack")]
     views = render_views(scene, s)
     model_only = timed_pair({k: (lambda d=d: d.detect(views, queries)) for k, d in dets.items()}, reps)
-    for k, ms in model_only.items():
+    for k, t in model_only.items():
         emit(
             f"owlvit_int8_model_only_{size}_{k}",
-            ms,
+            t,
             unit="per call (6 views)",
             image_size=getattr(dets[k], "runtime").meta.image_size,  # noqa: B009 - OwlVitDetector only
         )
@@ -262,8 +286,8 @@ def bench_owlvit(reps: int, size: str) -> None:
         return run
 
     whole = timed_pair({k: path(d) for k, d in dets.items()}, reps)
-    for k, ms in whole.items():
-        emit(f"owlvit_int8_path_{size}_{k}", ms, unit="per call", views=s.num_views, weights="random")
+    for k, t in whole.items():
+        emit(f"owlvit_int8_path_{size}_{k}", t, unit="per call", views=s.num_views, weights="random")
     emit_comparison(f"owlvit_int8_path_{size}_before_after", whole)
 
 
