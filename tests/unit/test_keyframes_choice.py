@@ -90,3 +90,77 @@ def test_top_grasp_is_palm_down_above_the_object() -> None:
     assert plan.type == "top"
     np.testing.assert_allclose(plan.palm_normal, [0, 0, -1])
     assert plan.palm_position[2] > world_aabb(plate)[1, 2]
+
+
+def _step_points(scene: Scene, oid: str, target: list[float]) -> list[np.ndarray]:
+    obj = scene.object(oid)
+    moved = obj.model_copy(update={"position": target})
+    return [_centre(obj), _centre(moved)]
+
+
+def test_far_side_object_is_reached_from_a_spot_that_reaches_both_points() -> None:
+    """breakfast_table: the green mug at the far right corner, placed next to the bowl.
+
+    The old model (a 0.9 m sphere at the shoulder, the human spot or straight ahead) called this
+    unreachable; the spot found must reach both points and stand clear of every static object.
+    """
+    from favor.keyframes.standing import ReachModel, _blocked, _support_top
+
+    scene = _scene("breakfast_table.json")
+    points = _step_points(scene, "mug_green", [0.135, -0.064, 0.75])
+    spot, side = choose_standing_spot(scene, points, "auto")
+    assert not _blocked(scene, spot)
+    model = ReachModel()
+    assert all(math.isfinite(model.lean_needed(spot, p, side, _support_top(scene, p))) for p in points)
+
+
+def test_low_coffee_table_is_reached_with_a_deeper_bend() -> None:
+    from favor.keyframes.standing import ReachModel, _support_top
+
+    scene = _scene("coffee_table.json")
+    points = _step_points(scene, "can", [0.25, 0.12, 0.51])
+    spot, side = choose_standing_spot(scene, points, "auto")
+    model = ReachModel()
+    leans = [model.lean_needed(spot, p, side, _support_top(scene, p)) for p in points]
+    assert max(leans) > math.radians(30)  # the can is 0.9 m below the shoulder: a bow, not a standing reach
+    assert max(leans) <= model.max_lean(0.45)
+    assert model.max_lean(0.45) > model.max_lean(0.9)
+
+
+def test_a_static_obstacle_in_front_moves_the_spot_elsewhere() -> None:
+    from favor.keyframes.standing import _blocked
+
+    scene = _scene("kitchen_counter.json").model_copy(update={"human": None})
+    mug = scene.object("mug")
+    free, _ = choose_standing_spot(scene, [_centre(mug)], "right")
+    crate = SceneObject.model_validate({
+        "id": "crate", "category": "crate", "static": True, "shape": {"type": "box", "size": [0.5, 0.4, 0.6]},
+        "position": [free.x, free.y, 0.0],
+    })  # fmt: skip
+    blocked = scene.model_copy(update={"objects": [*scene.objects, crate]})
+    spot, _ = choose_standing_spot(blocked, [_centre(mug)], "right")
+    assert _blocked(blocked, free) and not _blocked(blocked, spot)
+    assert math.hypot(spot.x - free.x, spot.y - free.y) > 0.2
+
+
+def test_both_ends_of_a_long_table_are_unreachable_from_one_spot() -> None:
+    scene = Scene.model_validate({
+        "schema": "favor.scene/v1", "name": "long",
+        "objects": [
+            {"id": "table", "category": "table", "static": True, "shape": {"type": "box", "size": [4.0, 0.7, 0.75]},
+             "position": [0.0, 0.0, 0.0]},
+            {"id": "cup", "category": "cup", "shape": {"type": "cylinder", "radius": 0.04, "height": 0.1},
+             "position": [-1.8, 0.0, 0.75]},
+        ],
+    })  # fmt: skip
+    with pytest.raises(FavorError) as err:
+        choose_standing_spot(scene, _step_points(scene, "cup", [1.8, 0.0, 0.75]), "auto")
+    assert err.value.type == "unreachable"
+
+
+def test_a_later_step_stays_where_the_previous_one_stood() -> None:
+    scene = _scene("breakfast_table.json")
+    first, _ = choose_standing_spot(scene, _step_points(scene, "mug_green", [0.135, -0.064, 0.75]), "auto")
+    again, _ = choose_standing_spot(scene, _step_points(scene, "bowl", [0.05, -0.1, 0.75]), "auto", start=first)
+    # at most the last couple of centimetres up to the table edge, no walk around the table
+    assert math.hypot(again.x - first.x, again.y - first.y) < 0.05 and again.yaw == pytest.approx(first.yaw)

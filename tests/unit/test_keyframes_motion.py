@@ -147,3 +147,31 @@ def test_keyframe_stage_is_registered_and_reads_the_grounding() -> None:
     with pytest.raises(FavorError):
         stage(inp)  # no grounding yet
     assert callable(stage)
+
+
+def test_left_hand_side_grasp_touches_at_grasp_and_place_within_5mm() -> None:
+    """Mirroring alone leaves the left hand ~2 cm off (the template skeleton is not symmetric: the
+    left elbow sits 3 cm from the reflected right one); the settle step must close that gap."""
+    scene = _scene()
+    bottle = scene.object("wine_bottle")
+    target = [bottle.position[0] + 0.1, bottle.position[1] - 0.05, bottle.position[2]]
+    steps = grasp_keyframes(scene, _grounding(scene, "wine_bottle", target), KeyframeOptions(hand="left").fast())
+    step = steps[0]
+    assert step.hand == "left" and step.grasp_type == "side"
+    assert step.metrics.hand_object_distance_mm <= 5.0
+    assert step.metrics.place_hand_object_distance_mm <= 5.0
+
+
+def test_solved_keyframes_respect_the_anatomical_joint_limits() -> None:
+    from favor.body.limits import absolute_full_pose
+
+    scene = _scene()
+    model = get_body_model()
+    limits = model.joint_limits
+    for oid, hand in (("mug", "right"), ("apple", "left")):
+        obj = scene.object(oid)
+        target = [obj.position[0] + 0.15, obj.position[1], obj.position[2]]
+        step = grasp_keyframes(scene, _grounding(scene, oid, target), KeyframeOptions(hand=hand).fast())[0]
+        for params in (step.grasp, step.place):
+            excess = limits.excess(absolute_full_pose(params, model.hand_mean))[0, 1:]  # the root is not a joint
+            assert float(excess.max()) <= np.radians(5.0), (oid, hand)

@@ -88,8 +88,9 @@ def close_fingers(
 
     Per finger the chosen amount is the smallest of :data:`CURL_STEPS` at or beyond which the
     finger's nearest vertex is within :data:`TOUCH_MM` and no vertex deeper than
-    :data:`MAX_DEPTH_MM`; a finger that cannot touch keeps its pose, one that is inside at every
-    amount takes the shallowest.  Returns the new parameters and the number of poses evaluated.
+    :data:`MAX_DEPTH_MM`, among the amounts that keep the finger inside its anatomical range
+    (:attr:`BodyModel.joint_limits`; no further out than the as-optimized pose); a finger that cannot
+    touch keeps its pose, one that is inside at every amount takes the shallowest.  Returns the new parameters and the number of poses evaluated.
     """
     field = f"{side}_hand_pose"
     base = getattr(params, field)[0].detach()
@@ -98,18 +99,30 @@ def close_fingers(
     setattr(batch, field, base[None] + steps[:, None, None] * curl[None].to(base))
     with torch.no_grad():
         verts = model(batch).vertices
+    # the anatomical range of each curl amount, per finger (absolute pose = offsets + mean hand)
+    limits = model.joint_limits
+    first = SMPLX_JOINT_NAMES.index(f"{side}_index1")
+    lower = torch.as_tensor(limits.lower[first : first + 15], dtype=base.dtype)
+    upper = torch.as_tensor(limits.upper[first : first + 15], dtype=base.dtype)
+    mean = torch.as_tensor(np.asarray(model.hand_mean).reshape(30, 3)[: 15] if side == "left" else
+                           np.asarray(model.hand_mean).reshape(30, 3)[15:], dtype=base.dtype)  # fmt: skip
+    absolute = getattr(batch, field) + mean[None]
+    excess = (torch.relu(lower - absolute) + torch.relu(absolute - upper)).amax(dim=2)  # (steps, 15)
     chosen = base.clone()
     zero = int(np.argmin(np.abs(CURL_STEPS)))
     for f, ids in enumerate(fingers.vertices):
         sdf = object_sdf(verts[:, ids].reshape(-1, 3)).reshape(len(steps), -1)
         near_mm, deep_mm = 1e3 * sdf.min(dim=1).values, 1e3 * torch.relu(-sdf).max(dim=1).values
-        ok = (near_mm <= TOUCH_MM) & (deep_mm <= MAX_DEPTH_MM)
+        # an amount may not take the finger further out of its range than the as-optimized pose is
+        finger_excess = excess[:, fingers.rows[f]].amax(dim=1)
+        inside = finger_excess <= finger_excess[zero] + 1e-6
+        ok = (near_mm <= TOUCH_MM) & (deep_mm <= MAX_DEPTH_MM) & inside
         if bool(ok.any()):
             # closest to the as-optimized pose among the touching amounts: a curl, or an opening
             candidates = torch.nonzero(ok).flatten().tolist()
             k = min(candidates, key=lambda i: abs(i - zero))
-        elif bool((deep_mm > MAX_DEPTH_MM).all()):
-            k = int(torch.argmin(deep_mm))
+        elif bool((deep_mm[inside] > MAX_DEPTH_MM).all()):
+            k = int(torch.argmin(torch.where(inside, deep_mm, torch.full_like(deep_mm, float("inf")))))
         else:
             continue
         chosen[fingers.rows[f]] = base[fingers.rows[f]] + float(steps[k]) * curl[fingers.rows[f]].to(base)
@@ -126,7 +139,8 @@ def move_wrist(
 ) -> tuple[BodyParams, int]:
     """The arm (collar, shoulder, elbow of ``side``) turned so the wrist joint is at ``target`` ``(3,)``.
 
-    Damped least squares on the 9 arm angles, Jacobian by autograd, until within ``tol`` metres:
+    Damped least squares on the 9 arm angles, Jacobian by autograd, each step projected into the
+    joints' anatomical limits (:attr:`BodyModel.joint_limits`), until within ``tol`` metres:
     a small, local move that leaves the rest of the body (feet, balance) exactly where it was,
     where a first-order optimizer would kick every joint by its step size first.  Returns the
     parameters (wrist world rotation not yet restored) and the number of evaluations.
@@ -136,6 +150,9 @@ def move_wrist(
     rows = [names.index(f"{side}_{n}") - 1 for n in ARM_JOINTS]
     out = params.detach().clone()
     goal = torch.as_tensor(target, dtype=out.dtype)
+    limits = model.joint_limits
+    lower = torch.as_tensor(limits.lower[[r + 1 for r in rows]], dtype=out.dtype)
+    upper = torch.as_tensor(limits.upper[[r + 1 for r in rows]], dtype=out.dtype)
     evaluations = 0
     for evaluations in range(1, steps + 1):  # noqa: B007 -- the count is returned
         angles = out.body_pose[0, rows].clone().requires_grad_(True)
@@ -151,5 +168,7 @@ def move_wrist(
             )
         damping = 1e-4 * torch.eye(3, dtype=J.dtype)
         step = J.T @ torch.linalg.solve(J @ J.T + damping, error)
-        out.body_pose[0, rows] = angles.detach() + step.reshape(len(rows), 3)
+        moved = angles.detach() + step.reshape(len(rows), 3)
+        # projected: the arm stays inside its anatomical range (the next step corrects the wrist)
+        out.body_pose[0, rows] = torch.minimum(torch.maximum(moved, lower), upper)
     return out, evaluations

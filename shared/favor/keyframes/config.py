@@ -32,8 +32,9 @@ class LossWeights:
     """L_reg (eq. 4): L1 of the body pose to the rest pose, per radian (weighted per joint)."""
     reg_hand: float = 0.1
     """L1 of the hand pose to its pre-shape, per radian."""
-    joint_limits: float = 10.0
-    """Per radian outside the body model's joint limits."""
+    joint_limits: float = 300.0
+    """Per radian outside the body model's anatomical joint limits (summed; strong enough that the bend
+    goes to the hips rather than past the spine's range)."""
     feet: float = 3000.0
     """Soles on the floor at the standing spot, per m^2 (summed over sole vertices)."""
     collision: float = 3000.0

@@ -34,6 +34,10 @@ _LEGS = [f"{s}_{n}" for s in ("left", "right") for n in ("hip", "knee", "ankle",
 _UPPER_BODY = torch.tensor([[0.0 if name in _LEGS else 1.0] for name in SMPLX_JOINT_NAMES[1:22]])
 """``(21, 1)`` mask of the body-pose rows that the refine phase moves (all but the legs)."""
 ARRIVED_M = 0.003
+FOLLOW_ATTEMPTS = 3
+"""Wrist following: Adam + damped least squares rounds at most (each with fewer iterations)."""
+FOLLOW_BOOST = 10.0
+"""Wrist following: each further round multiplies the wrist weights by this."""
 """Wrist following (place): Adam stops once the wrist is this close (metres); damped least squares finishes."""
 
 
@@ -440,6 +444,9 @@ def follow_wrist(
     R_t = torch.as_tensor(T_world_wrist[:3, :3], dtype=torch.float32)
     p_t = torch.as_tensor(T_world_wrist[:3, 3], dtype=torch.float32)
 
+    boost = [1.0]
+    """Wrist weight multiplier of the current attempt (raised when an attempt ends short)."""
+
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = model(params)
         terms = {
@@ -447,7 +454,8 @@ def follow_wrist(
             "wrist_rotation": losses.rotation_misfit(out.joint_rotmats[0, j], R_t),
             **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
         }
-        return sum(getattr(w, k) * v for k, v in terms.items()), terms
+        scale = {"wrist": boost[0], "wrist_rotation": boost[0]}
+        return sum(scale.get(k, 1.0) * getattr(w, k) * v for k, v in terms.items()), terms
 
     settled = _settled(len(soles_ref))
 
@@ -456,8 +464,11 @@ def follow_wrist(
 
     n = options.place_iters if iters is None else iters
     done = 0
-    for attempt in range(2):
-        # the arm alone cannot finish when it is stretched out: then the whole body gets another go
+    for attempt in range(FOLLOW_ATTEMPTS):
+        # the arm alone cannot finish when it is stretched out: then the whole body gets another go,
+        # with the wrist weighted up (at the first attempt's weight a far target ends centimetres short,
+        # the body terms holding it back)
+        boost[0] = FOLLOW_BOOST**attempt
         it, loss, terms = _adam(
             _groups(params, options, options.place_lr), objective, n // (1 + attempt),
             replace(options, min_iters=n), 0.2, done=arrived,

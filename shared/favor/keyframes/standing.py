@@ -41,8 +41,8 @@ TURN_COST_M = 0.3
 """Walking-distance equivalent of turning one radian when ordering spots by distance, metres."""
 SIDESTEP_FACTOR = 2.0
 """A step sideways (relative to the start's facing) counts this many times its length."""
-LEAN_COST_M = 0.5
-"""Walking-distance equivalent of bending one radian forward, metres (a 0.3 m step beats a 35 degree bow)."""
+LEAN_COST_M = 1.0
+"""Walking-distance equivalent of bending one radian forward, metres (a 0.3 m step beats a 17 degree bow)."""
 NEARNESS_COST = 0.1
 """Without a start spot: cost per metre between the pelvis and the points (a tie-break among easy spots)."""
 
