@@ -128,6 +128,33 @@ def test_obstacle_avoidance_pushes_the_arm_out_of_a_box(kin: PoseKinematics, res
     assert report.depth_after_m < report.depth_before_m
 
 
+def test_obstacle_avoidance_eases_a_correction_in_and_out_over_time(kin: PoseKinematics, rest: BodyParams) -> None:
+    """The body walks sideways past a post that only the middle frames touch: no frame-to-frame jump."""
+    model = get_body_model()
+    fps, n = 30, 61
+    track = interpolate_keys(kin, BodyParams.cat([rest]), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+    shift = torch.zeros(n, 3)
+    shift[:, 1] = torch.linspace(-0.45, 0.45, n)  # 1.5 cm a frame along the facing (+y): 0.45 m/s
+    track.transl = track.transl + shift.to(track.transl)
+    with torch.no_grad():
+        wrist = kin.pose(rest).positions[0, WRIST].double().numpy()
+    centre = wrist + np.array([-0.055, 0.0, 0.05])  # ~1.5 cm into the forearm as the body passes y = 0
+    post = PrimitiveSet([Primitive("box", make_T(np.eye(3), centre), (0.06, 0.03, 0.2), "post")])
+    ids = model.regions.collision_vertices
+    with torch.no_grad():
+        before = kin.vertices_local(track.local, track.transl, ids)
+    touching = (post(before).min(dim=1).values < 0).numpy()
+    assert 0 < touching.sum() < n // 2  # the premise: only the middle frames touch
+    options = MotionOptions(fps=fps, avoid_iters=60)
+    report = avoid_obstacles(kin, track, np.arange(n), post, ids, {}, options)
+    with torch.no_grad():
+        after = kin.vertices_local(track.local, track.transl, ids)
+    assert report.depth_before_m > 0.01 and report.depth_after_m < 0.002
+    # per-frame vertex speed beyond the walk's own 0.45 m/s (without the smoothness term: ~6 m/s)
+    extra = ((after[1:] - after[:-1]) - (before[1:] - before[:-1])).norm(dim=-1) * fps
+    assert float(extra.max()) < 2.5, f"a correction jumps between frames: {float(extra.max()):.2f} m/s"
+
+
 def test_finger_opening_is_held_back_where_the_open_hand_would_enter_a_box(kin: PoseKinematics, rest) -> None:
     """Open (flat) fingers reach lower than curled ones: a box top just above the flat tips stops the opening."""
     from favor.motion.fingers import MARGIN_M, limit_opening

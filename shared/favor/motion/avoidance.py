@@ -34,6 +34,11 @@ UPPER_BODY = tuple(
         "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
     )
 )  # fmt: skip
+TRUNK_REG = 10.0
+"""How much more eq. 5's L1 term costs on the spine, neck and head than on the collars and arms.
+
+The penetration term sums over vertices and a spine rotation moves every vertex above it, so
+without this a forearm grazing the table is escaped by bending the whole torso."""
 COARSE_M = 0.25
 """A frame whose joints are all farther than this from every obstacle cannot touch one (limb radius bound)."""
 WRIST_WEIGHT = 20000.0
@@ -89,9 +94,10 @@ def avoid_obstacles(
         frame_sel = near.any(dim=1)
         if not bool(frame_sel.any()):
             return AvoidanceReport(len(frames), 0, 0, depth_before, depth_before)
-        opt_frames = cand[frame_sel]
         vert_sel = torch.as_tensor(np.asarray(vertex_ids))[near[frame_sel].any(dim=0)]
         penetrating = bool((d[frame_sel] < options.avoid_margin_m).any())
+        # the frames near obstacles, widened so a correction can ease in and out over time
+        opt_frames = torch.as_tensor(_dilate(cand[frame_sel].numpy(), frames, options.avoid_ease_frames(options.fps)))
     if not penetrating:
         return AvoidanceReport(len(frames), 0, len(vert_sel), depth_before, depth_before)
 
@@ -101,13 +107,17 @@ def avoid_obstacles(
     delta = torch.zeros(len(opt_frames), len(UPPER_BODY), 3, dtype=base.dtype, requires_grad=True)
     targets = {side: t[opt_frames] for side, t in wrist_targets.items()}
     wrist_ids = {side: SMPLX_JOINT_NAMES.index(f"{side}_wrist") for side in targets}
+    joint_reg = torch.as_tensor([TRUNK_REG if j < 5 else 1.0 for j in range(len(UPPER_BODY))], dtype=base.dtype)
     adam = torch.optim.Adam([delta], lr=options.avoid_lr)
+    runs = _runs(opt_frames.numpy())
     for _ in range(options.avoid_iters):
         local = base.clone()
         local[:, joints] = base[:, joints] @ roma.rotvec_to_rotmat(delta)
         posed = kin.pose_rotmats(local, transl)
         v = kin.skin(posed, vert_sel)
-        loss = torch.relu(options.avoid_margin_m - obstacles(v)).sum() + options.avoid_reg * delta.abs().sum()
+        reg = options.avoid_reg * (delta.abs().sum(dim=-1) * joint_reg).sum()
+        loss = torch.relu(options.avoid_margin_m - obstacles(v)).sum() + reg
+        loss = loss + options.avoid_smooth * _roughness(delta, runs)
         for side, target in targets.items():
             keep = ~torch.isnan(target[:, 0])
             if bool(keep.any()):
@@ -123,3 +133,35 @@ def avoid_obstacles(
         after = obstacles(kin.vertices_local(track.local[cand], track.transl[cand], vertex_ids))
         depth_after = float((-after.min()).clamp(min=0.0))
     return AvoidanceReport(len(frames), len(opt_frames), len(vert_sel), depth_before, depth_after)
+
+
+def _dilate(selected: np.ndarray, allowed: np.ndarray, radius: int) -> np.ndarray:
+    """``selected`` frames widened by ``radius`` frames on each side, within ``allowed``, sorted."""
+    if radius <= 0 or len(selected) == 0:
+        return np.sort(selected)
+    near = (np.abs(allowed[:, None] - selected[None, :]) <= radius).any(axis=1)
+    return np.sort(allowed[near])
+
+
+def _runs(frames: np.ndarray) -> list[tuple[int, int]]:
+    """``[first, last]`` row ranges of consecutive frame numbers in sorted ``frames``."""
+    if len(frames) == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(frames) != 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(frames) - 1]])
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
+
+
+def _roughness(delta: torch.Tensor, runs: list[tuple[int, int]]) -> torch.Tensor:
+    """Sum of squared frame-to-frame changes of the corrections, the frames beside each run held at 0.
+
+    A correction that appears from one frame to the next moves vertices at metres per second;
+    this term makes it ease in and out instead (the frames beside a run are not corrected).
+    """
+    total = delta.new_zeros(())
+    for a, b in runs:
+        seq = delta[a : b + 1]
+        padded = torch.cat([torch.zeros_like(seq[:1]), seq, torch.zeros_like(seq[:1])])
+        total = total + (padded[1:] - padded[:-1]).pow(2).sum()
+    return total

@@ -73,10 +73,18 @@ class MotionOptions:
     """Spatial culling: only vertices within this distance of an obstacle take part in eq. 5, metres."""
     avoid_reg: float = 0.02
     """Weight of eq. 5's L1 term to the predicted pose, per radian (penetration per metre is 1)."""
+    avoid_smooth: float = 2.0
+    """Weight of the frame-to-frame change of eq. 5's corrections, per radian^2."""
+    avoid_ease_s: float = 0.2
+    """Frames this close (seconds) to one near an obstacle join eq. 5, so corrections ease in and out."""
     carry_refine: bool = True
     """Run eq. 6 (hand-to-object transform against hand penetration) per carried frame."""
     carry_iters: int = 20
     """Adam iterations of eq. 6."""
+
+    def avoid_ease_frames(self, fps: int) -> int:
+        """:attr:`avoid_ease_s` in frames at ``fps``."""
+        return round(self.avoid_ease_s * fps)
 
     def fast(self) -> MotionOptions:
         """A smaller optimizer budget for tests."""

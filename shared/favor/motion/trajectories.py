@@ -136,7 +136,8 @@ def clearance_path(
         max_height: the path never rises higher above the straight line, metres.
         back: horizontal unit vector from the path towards the body, if known.
         body_xy: the body's vertical axis (pelvis x, y): a swerve may not bring the path closer
-            to it than 20 cm (or than its ends already are), nor 5 cm farther than its farther end.
+            to it than 20 cm (or than the straight line comes), nor take it more than 5 cm
+            farther than the straight line goes.
         max_offset: largest swerve, metres.
         samples: path samples checked (ends excluded).
         ramp: share of the path at each end over which the wanted gap grows from the gap the end
@@ -166,8 +167,8 @@ def clearance_path(
     keep = np.ones(len(vecs), dtype=bool)
     if body_xy is not None:
         radial = np.linalg.norm(paths[..., :2] - body_xy, axis=-1)  # (C, 17)
-        near = min(0.2, float(radial[0, 0]), float(radial[0, -1]))
-        far = max(float(radial[0, 0]), float(radial[0, -1])) + 0.05
+        near = min(0.2, float(radial[0].min()))  # candidate 0 is the straight line
+        far = float(radial[0].max()) + 0.05
         keep = (radial.min(axis=1) >= near - 1e-6) & (radial.max(axis=1) <= far + 1e-6)
         keep[0] = True  # the straight rise-free path is always allowed
     order = [int(i) for i in np.argsort(length, kind="stable") if keep[i]]
