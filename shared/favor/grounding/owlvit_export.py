@@ -19,13 +19,12 @@ Graph: ``pixel_values (B, 3, S, S)``, ``input_ids (Q, L)`` and
 takes ``B × Q`` text rows, the text is encoded once and shared by every image:
 all views are asked the same queries.
 
-Where the int8 time goes (ViT-B/32 at 768 px, 6 views, onnxruntime profile,
-docs/rendering.md): int8 MatMuls ~35 %, attention's fp32 activation products
-~35 %, Softmax / GELU / LayerNorm / Transposes ~20 %, the patch Conv ~7 % (fp32:
-a Conv is not dynamically quantized).  Measured and rejected on this CPU:
-onnxruntime's transformer fusion (``Attention`` → ``QAttention``, ~10 % slower
-per CPU-second) and int8 attention products (``MatMulConstBOnly=False``,
-~10 % slower, and less accurate).
+The vision tower's attention core is one onnxruntime ``MultiHeadAttention``
+node per layer (see :func:`_fused_attention`); the text tower is traced as
+transformers writes it.  Where the int8 time goes and what was measured and
+rejected (transformer fusion, QDQ static quantization, reduce_range,
+per-channel scales, a separate text graph, one run per view): the performance
+section of docs/rendering.md.
 
 Only this module imports torch/transformers/onnx; the runtime needs onnxruntime,
 tokenizers, numpy and pillow.
@@ -226,12 +225,14 @@ def quantize_int8(fp32: Path, out: Path) -> Path:
 
     Quantized: MatMul/Gemm with a constant weight (``MatMulConstBOnly``), the
     patch embedding included when exported as a MatMul.  Attention's
-    activation × activation products, Softmax, LayerNorm and GELU stay fp32:
-    more accurate, and on CPU faster than quantizing them on the fly.  u8
-    activations × s8 weights is the pair MLAS runs on AVX512-VNNI / AVX-VNNI;
-    weights are not ``reduce_range``-d, which only AVX2-without-VNNI CPUs need
-    against saturation.  Weight scales are per tensor (``quantize_dynamic``'s
-    default).
+    activation × activation products (inside ``MultiHeadAttention``), Softmax,
+    LayerNorm and GELU stay fp32: more accurate, and on CPU faster than
+    quantizing them on the fly.  u8 activations × s8 weights is MLAS's fastest
+    pair on every x86 CPU (AVX2: ``vpmaddubsw``, ~2× its fp32 GEMM; VNNI
+    CPUs: ``vpdpbusd``).  On AVX2 without VNNI ``vpmaddubsw`` saturates a pair
+    of products at ±32767, which ``reduce_range`` (7-bit weights) avoids; on the
+    random base model it cost more accuracy than the saturation does (logit
+    correlation with fp32 0.991 vs 0.996), so weights keep the full 8 bits.
     """
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
