@@ -221,6 +221,27 @@ def test_preprocess_pads_to_square_and_normalizes(exported) -> None:
     np.testing.assert_allclose(px[0, :, -5, 5], (np.round(mean * 255) / 255 - mean) / std, atol=1e-5)
 
 
+def test_preprocess_matches_the_reference_formula(exported) -> None:
+    """Square and padded inputs: ``(bicubic(img) / 255 - mean) / std`` as (3, S, S), image by image in the batch."""
+    from favor.grounding.detect_owlvit import _resize_bicubic
+
+    _, out, _ = exported
+    rt = OwlVitRuntime(out / "owlvit_fp32.onnx", threads=1)
+    rng = np.random.default_rng(3)
+    square = rng.integers(0, 255, size=(96, 96, 4), dtype=np.uint8)  # RGBA: alpha is dropped
+    wide = rng.integers(0, 255, size=(40, 80, 3), dtype=np.uint8)
+    px, sides = rt.preprocess([square, wide])
+    mean = np.asarray(rt.meta.image_mean, np.float32)
+    std = np.asarray(rt.meta.image_std, np.float32)
+    padded = np.empty((80, 80, 3), np.uint8)
+    padded[...] = np.round(mean * 255).astype(np.uint8)
+    padded[:40] = wide
+    for b, img in enumerate((np.ascontiguousarray(square[..., :3]), padded)):
+        ref = (_resize_bicubic(img, IMAGE).astype(np.float64) / 255.0 - mean) / std
+        np.testing.assert_allclose(px[b], ref.transpose(2, 0, 1), atol=1e-5)
+    np.testing.assert_array_equal(sides, [96, 80])
+
+
 def test_decoding_scales_grid_boxes_to_pixels(exported) -> None:
     """With a zero box head the boxes are the grid prior; decoded xyxy must be that prior in pixels."""
     _, out, _ = exported
