@@ -157,3 +157,36 @@ def test_inbetween_stage_consumes_the_keyframe_stage_output(case) -> None:  # ty
     assert m.job_id == "job-1" and len(m.events) == 2
     with pytest.raises(FavorError):
         get_stage("inbetween")(StageInput(scene, "x", Options()))
+
+
+def test_the_avatar_walks_from_where_the_scene_puts_it_to_its_standing_spot(case) -> None:  # type: ignore[no-untyped-def]
+    """scene.human 1.1 m to the side, facing away from the table: the motion starts there and walks over."""
+    scene, grounding, doc = case
+    start = {"position": [-1.1, -0.9], "yaw": 0.0, "betas": [0.0] * 10}
+    away = scene.model_copy(update={"human": scene.human.model_copy(update=start)})
+    syn = synthesize_detailed(away, grounding, doc, FAST)
+    names = [p.name for p in syn.timeline.phases]
+    assert names[:2] == ["hold", "walk"] and names.count("walk") == 1
+    model = get_body_model()
+    params = BodyParams.from_frames(syn.motion.frames.model_dump(), syn.motion.body.betas)
+    kin = PoseKinematics(model)
+    with torch.no_grad():
+        posed = kin.pose(params)
+    pelvis = posed.positions[:, 0].double().numpy()
+    assert np.allclose(pelvis[0, :2], start["position"], atol=1e-3)  # where the scene says it starts
+    walk = next(p for p in syn.timeline.phases if p.name == "walk")
+    assert np.linalg.norm(pelvis[walk.last, :2] - pelvis[walk.last + 1, :2]) < 0.01  # arrives at the spot
+    m = syn.motion.metrics
+    assert m["foot_skating_cm_per_s"] <= 1.0  # planted feet do not slide while it walks
+    assert abs(m["floor_offset_mm"]) <= 20.0
+    assert m["max_vertex_speed_m_s"] <= 3.0
+    assert m["hand_object_distance_grasp_mm"] <= 5.0
+    # the feet really step: each sole leaves the floor during the walk, and both end planted
+    with torch.no_grad():
+        soles = {
+            s: kin.skin(posed, getattr(model.regions, f"{s}_sole")).double().numpy()[..., 2].min(axis=1)
+            for s in ("left", "right")
+        }
+    for side, z in soles.items():
+        assert z[walk.first : walk.last + 1].max() > 0.03, side
+        assert abs(z[walk.last]) < 0.005, side

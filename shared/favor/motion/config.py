@@ -35,6 +35,24 @@ class Timing:
 
 
 @dataclass(frozen=True)
+class Gait:
+    """How the avatar walks."""
+
+    step_m: float = 0.25
+    """Longest distance a foot may land ahead of the other; a stride is twice this, metres."""
+    turn_rad: float = 0.6
+    """Largest turn of a foot in one step, radians."""
+    swing_s: float = 0.6
+    """One foot in the air, seconds."""
+    double_support_s: float = 0.12
+    """Both feet on the floor between steps, seconds."""
+    lift_m: float = 0.07
+    """Peak height of a swinging foot above its path, metres."""
+    min_move_m: float = 0.02
+    """Spots closer than this (and turns under 3 degrees) need no walk, metres."""
+
+
+@dataclass(frozen=True)
 class MotionOptions:
     """How the in-between motion is synthesized."""
 
@@ -43,6 +61,8 @@ class MotionOptions:
     start_pose: StartPose = "rest"
     """Pose the avatar starts (and ends) in: arms relaxed, or the paper's T-pose."""
     timing: Timing = Timing()
+    gait: Gait = Gait()
+    """How the avatar walks between standing spots (from ``scene.human`` to the first, between steps)."""
     approach_m: float = 0.08
     """Pre-grasp offset of the wrist from the grasp, against the palm normal, metres."""
     approach_rise_m: float = 0.04

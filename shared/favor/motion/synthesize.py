@@ -17,7 +17,7 @@ frames per step: start, grasp, place, and the grasp / release events).  Output: 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -35,7 +35,7 @@ from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
 from favor.motion.ik import arm_chain, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
-from favor.motion.kinematics import PoseKinematics, transform_of_joint
+from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
 from favor.motion.phases import Timeline
 from favor.motion.trajectories import (
     Detour,
@@ -47,6 +47,7 @@ from favor.motion.trajectories import (
     phase_taus,
     slerp_rotmats,
 )
+from favor.motion.walk import ANKLE, SIDES, WalkPlan, needs_walk, plan_walk, solve_legs
 from favor.schemas.motion import Event, Frames, Grounding, Motion, ObjectTrack
 from favor.schemas.scene import Scene, SceneObject
 
@@ -275,11 +276,60 @@ def _plan_step(
     )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Walk:
+    """A walk phase of the timeline: its frames, its footsteps, the key it starts from."""
+
+    frames: np.ndarray
+    plan: WalkPlan
+    key_from: int
+
+
+def _with_human(model: BodyModel, scene: Scene, keys: BodyParams) -> tuple[BodyParams, int | None]:
+    """``keys`` plus the first key's pose standing where ``scene.human`` puts the avatar (its index), if given."""
+    if scene.human is None:
+        return keys, None
+    x, y = scene.human.position
+    first = keys.index(0)
+    start = standing_at(model, keys.betas[0], float(x), float(y), float(scene.human.yaw), pose=first)
+    return BodyParams.cat([keys, start]), keys.batch_size
+
+
+def _walk(
+    tl: Timeline,
+    step: int,
+    key_a: int,
+    key_b: int,
+    key_posed: Posed,
+    side: str,
+    fingers: np.ndarray,
+    options: MotionOptions,
+) -> Walk:
+    """Append a walk from key ``key_a``'s spot to ``key_b``'s (:mod:`favor.motion.walk`)."""
+    ankles = {s: transform_of_joint(key_posed, ANKLE[s]).double().numpy() for s in SIDES}
+    plan = plan_walk(
+        {s: ankles[s][key_a] for s in SIDES}, {s: ankles[s][key_b] for s in SIDES}, options.fps, options.gait
+    )
+    n = plan.num_frames
+    span = tl.add(
+        "walk", step, key_a, key_b, plan.progress, fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=False
+    )
+    return Walk(np.arange(span.first, span.last + 1), plan, key_a)
+
+
 def _hold(
-    tl: Timeline, name: str, step: int, key: int, seconds: float, fps: int, side: str, fingers: np.ndarray
+    tl: Timeline,
+    name: str,
+    step: int,
+    key: int,
+    seconds: float,
+    fps: int,
+    side: str,
+    fingers: np.ndarray,
+    pinned: bool = True,
 ) -> None:
     n = frames_for(seconds, fps)
-    tl.add(name, step, key, key, np.zeros(n), fingers=np.repeat(fingers[None], n, axis=0), side=side)
+    tl.add(name, step, key, key, np.zeros(n), fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=pinned)
 
 
 def _object_points(obj: SceneObject, count: int = 200) -> np.ndarray:
@@ -319,6 +369,7 @@ def synthesize_detailed(
     with torch.inference_mode(False):
         steps = _steps(scene, g, kf)
         keys = _keys(model, kf, len(steps), options)
+        keys, human_key = _with_human(model, scene, keys)
         kin = PoseKinematics(model, keys.betas[0])
         key_local = kin.local_rotmats(keys)
         key_posed = kin.pose(keys)
@@ -329,10 +380,20 @@ def synthesize_detailed(
 
         tl = Timeline()
         around: dict[int, tuple[PrimitiveSet, PrimitiveSet]] = {}
+        walks: list[Walk] = []
+        pelvis_T = transform_of_joint(key_posed, 0).double().numpy()
         first = steps[0]
         f0 = _fingers(keys, first.side, first.key_start)
-        _hold(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
+        if human_key is not None and needs_walk(pelvis_T[human_key], pelvis_T[first.key_start], options.gait):
+            # the avatar starts where the scene puts it and walks to the first standing spot
+            _hold(tl, "hold", 0, human_key, options.timing.hold_s, options.fps, first.side, f0, pinned=False)
+            walks.append(_walk(tl, 0, human_key, first.key_start, key_posed, first.side, f0, options))
+        else:
+            _hold(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
         for info in steps:
+            walk_after = info.index < len(steps) - 1 and needs_walk(
+                pelvis_T[info.key_start], pelvis_T[info.key_end], options.gait
+            )
             obj = objects[info.object_id]
             hand_ids = regions.hand(_side(info.side)).vertices[::8]
             with torch.no_grad():
@@ -344,9 +405,13 @@ def synthesize_detailed(
             back = PrimitiveSet(others + PrimitiveSet.from_objects([_posed(obj, info.T_target)]).primitives)
             around[info.index] = (reach, back)
             _plan_step(
-                tl, info, key_wrist, keys, kin, np.asarray(regions.hand(_side(info.side)).palm_normal), hand_local,
-                _object_points(obj), reach, back, pelvis[info.key_start], options,
+                tl, replace(info, key_end=info.key_start) if walk_after else info, key_wrist, keys, kin,
+                np.asarray(regions.hand(_side(info.side)).palm_normal), hand_local, _object_points(obj), reach, back,
+                pelvis[info.key_start], options,
             )  # fmt: skip
+            if walk_after:  # back to rest where it stands, then over to the next step's spot
+                f_rest = _fingers(keys, info.side, info.key_start)
+                walks.append(_walk(tl, info.index, info.key_start, info.key_end, key_posed, info.side, f_rest, options))
         last = steps[-1]
         _hold(
             tl,
@@ -392,6 +457,8 @@ def synthesize_detailed(
                 key_local[info.key_start : info.key_start + 1], keys.transl[info.key_start : info.key_start + 1]
             )
             pin_feet(kin, track, frames, anchor, key_local[info.key_start : info.key_start + 1])
+        for walk in walks:
+            solve_legs(kin, track, walk.frames, walk.plan, key_local[walk.key_from])
         lap("feet")
 
         reports: list[AvoidanceReport] = []
