@@ -89,8 +89,9 @@ def close_fingers(
     Per finger the chosen amount is the smallest of :data:`CURL_STEPS` at or beyond which the
     finger's nearest vertex is within :data:`TOUCH_MM` and no vertex deeper than
     :data:`MAX_DEPTH_MM`, among the amounts that keep the finger inside its anatomical range
-    (:attr:`BodyModel.joint_limits`; no further out than the as-optimized pose); a finger that cannot
-    touch keeps its pose, one that is inside at every amount takes the shallowest.  Returns the new parameters and the number of poses evaluated.
+    (:attr:`BodyModel.joint_limits`; no further out than the as-optimized pose); a finger that
+    cannot touch keeps its pose, one that is inside at every amount takes the shallowest.
+    Returns the new parameters and the number of poses evaluated.
     """
     field = f"{side}_hand_pose"
     base = getattr(params, field)[0].detach()
