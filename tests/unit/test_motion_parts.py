@@ -182,3 +182,24 @@ def test_finger_opening_is_held_back_where_the_open_hand_would_enter_a_box(kin: 
     assert float(-d.min()) <= MARGIN_M + 1e-4  # no frame sinks into the box any more
     opening = (track.right_hand - curl).flatten(1).norm(dim=1)
     assert float(opening[0]) < 1e-6 and bool((opening[1:] >= opening[:-1] - 1e-6).all())  # still opens, monotonically
+
+
+def test_ease_jumps_spreads_an_elbow_flip_over_frames_and_leaves_smooth_motion_alone() -> None:
+    import roma
+
+    from favor.motion.ik import ease_jumps
+
+    n, elbow = 30, SMPLX_JOINT_NAMES.index("right_elbow")
+    angle = torch.linspace(0.0, 0.6, n, dtype=torch.float64)  # a smooth bend, 0.02 rad a frame
+    rv = torch.zeros(n, 55, 3, dtype=torch.float64)
+    rv[:, elbow, 0] = angle
+    rv[15:, elbow, 1] = 1.2  # ... until the IK lands on another branch from frame 15 on
+    local = roma.rotvec_to_rotmat(rv)
+    active = torch.ones(n, dtype=torch.bool)
+    eased, count = ease_jumps(local, [elbow], active, max_step_rad=0.25, radius=4)
+    steps = roma.rotmat_geodesic_distance(eased[1:, elbow], eased[:-1, elbow])
+    assert count == 1
+    assert float(steps.max()) < 0.25  # the 1.2 rad flip now takes 9 frames
+    assert torch.allclose(eased[:10], local[:10]) and torch.allclose(eased[20:], local[20:])  # only the window moved
+    smooth, none = ease_jumps(roma.rotvec_to_rotmat(rv[:15]), [elbow], active[:15], max_step_rad=0.25, radius=4)
+    assert none == 0 and torch.allclose(smooth, roma.rotvec_to_rotmat(rv[:15]))

@@ -140,6 +140,49 @@ def solve_chain(
     return IKResult(local, pos_err, rot_err)
 
 
+@torch.no_grad()
+def ease_jumps(
+    local: torch.Tensor, joints: Sequence[int], active: torch.Tensor, *, max_step_rad: float, radius: int
+) -> tuple[torch.Tensor, int]:
+    """Spread any sudden change of ``joints`` between consecutive ``active`` frames over a few frames.
+
+    Each frame's IK starts from its own interpolated pose, and near a singular arm two
+    neighbouring frames can land on different branches (the elbow flips).  Where a joint turns by
+    more than ``max_step_rad`` from one frame to the next, the chain's rotations over the frames
+    ``radius`` either side (within the run of active frames) are replaced by the geodesic
+    between the rotations just outside that window: the branch change takes ``2 radius + 1``
+    frames instead of one, and the effector leaves its path only there.
+
+    Returns:
+        The eased ``(B, 55, 3, 3)`` rotations and the number of jumps eased.
+    """
+    out = local.clone()
+    idx = torch.as_tensor(list(joints))
+    act = active.numpy().astype(bool)
+    count = 0
+    t = 1
+    while t < len(out):
+        if not (act[t] and act[t - 1]):
+            t += 1
+            continue
+        step = roma.rotmat_geodesic_distance(out[t, idx], out[t - 1, idx]).max()
+        if float(step) <= max_step_rad:
+            t += 1
+            continue
+        first, last = t - 1, t
+        while first > 0 and act[first - 1] and t - first <= radius:
+            first -= 1
+        while last < len(out) - 1 and act[last + 1] and last - t < radius:
+            last += 1
+        a, b = out[first, idx], out[last, idx]
+        w = torch.linspace(0.0, 1.0, last - first + 1, dtype=out.dtype)[:, None].expand(-1, len(idx))
+        rel = roma.rotmat_to_rotvec(a.transpose(-1, -2) @ b)  # (J, 3)
+        out[first : last + 1, idx] = a[None] @ roma.rotvec_to_rotmat(rel[None] * w[..., None])
+        count += 1
+        t = last + 1
+    return out, count
+
+
 def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, torch.Tensor]:
     """Axis-angle pose fields of ``(B, 55, 3, 3)`` local rotations (hands back to offsets from the mean)."""
     rv = roma.rotmat_to_rotvec(local)

@@ -33,7 +33,7 @@ from favor.motion.carry import CarryReport, object_frame_sdf, ramp_to, refine_bi
 from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
-from favor.motion.ik import arm_chain, solve_chain
+from favor.motion.ik import arm_chain, ease_jumps, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
 from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
 from favor.motion.phases import Timeline
@@ -59,6 +59,12 @@ REACH_SHARE = 0.85
 def _side(side: str) -> Literal["right", "left"]:
     """The contract's hand literal for a step's side string."""
     return "left" if side == "left" else "right"
+
+
+MAX_JOINT_STEP_RAD_S = 8.0
+"""An arm joint turning faster than this (rad/s) between two IK'd frames has flipped branch."""
+EASE_S = 0.15
+"""A branch flip is spread over this long either side, seconds."""
 
 
 @dataclass
@@ -448,7 +454,11 @@ def synthesize_detailed(
                 torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping,
                 active=torch.as_tensor(mask),
             )  # fmt: skip
-            track.local = result.local
+            eased, _ = ease_jumps(
+                result.local, arm_chain(side).joints, torch.as_tensor(mask),
+                max_step_rad=MAX_JOINT_STEP_RAD_S / options.fps, radius=round(EASE_S * options.fps),
+            )  # fmt: skip
+            track.local = eased
         lap("ik")
 
         for info in steps:
