@@ -203,3 +203,29 @@ def test_ease_jumps_spreads_an_elbow_flip_over_frames_and_leaves_smooth_motion_a
     assert torch.allclose(eased[:10], local[:10]) and torch.allclose(eased[20:], local[20:])  # only the window moved
     smooth, none = ease_jumps(roma.rotvec_to_rotmat(rv[:15]), [elbow], active[:15], max_step_rad=0.25, radius=4)
     assert none == 0 and torch.allclose(smooth, roma.rotvec_to_rotmat(rv[:15]))
+
+
+def test_walk_plan_bows_out_without_sliding_a_planted_foot() -> None:
+    from favor.motion.config import Gait
+    from favor.motion.walk import plan_walk
+
+    def ankle(x: float, y: float) -> np.ndarray:
+        return make_T(np.eye(3), [x, y, 0.08])
+
+    a = {"right": ankle(0.1, 0.0), "left": ankle(-0.1, 0.0)}
+    b = {"right": ankle(1.1, 0.0), "left": ankle(0.9, 0.0)}  # 1 m sideways
+    gait = Gait()
+    away = np.array([0.0, -0.1, 0.0])
+    plan = plan_walk(a, b, 30, gait, detour=away)
+    assert plan.steps == 2 and plan.num_frames > 0 and plan.progress[-1] == pytest.approx(1.0)
+    for side in ("right", "left"):
+        T = plan.ankles[side]
+        assert np.allclose(T[-1][:3, 3], b[side][:3, 3], atol=1e-9)  # ends on the target foothold
+        planted = plan.swing[side] < 1e-9
+        both = planted[1:] & planted[:-1]
+        moved = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+        assert float(moved[both].max()) < 1e-9  # a planted foot never moves, detour or not
+        assert T[:, 2, 3].max() > 0.08 + 0.8 * gait.lift_m  # and a swinging one clears the floor
+        assert T[:, 1, 3].min() < -0.05  # its footholds bow out with the walk
+    mid = plan.num_frames // 2
+    assert plan.pelvis_offset[mid, 1] < -0.05 and np.allclose(plan.pelvis_offset[[0, -1]], 0.0)

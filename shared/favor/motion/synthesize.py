@@ -47,7 +47,7 @@ from favor.motion.trajectories import (
     phase_taus,
     slerp_rotmats,
 )
-from favor.motion.walk import ANKLE, SIDES, WalkPlan, needs_walk, plan_walk, solve_legs
+from favor.motion.walk import ANKLE, SIDES, WalkPlan, clearance_detour, needs_walk, plan_walk, solve_legs
 from favor.schemas.motion import Event, Frames, Grounding, Motion, ObjectTrack
 from favor.schemas.scene import Scene, SceneObject
 
@@ -289,6 +289,10 @@ class Walk:
     frames: np.ndarray
     plan: WalkPlan
     key_from: int
+    start: dict[str, np.ndarray]
+    end: dict[str, np.ndarray]
+    """Ankle transforms per side at the walk's two ends."""
+    obstacles: PrimitiveSet
 
 
 def _with_human(model: BodyModel, scene: Scene, keys: BodyParams) -> tuple[BodyParams, int | None]:
@@ -309,18 +313,18 @@ def _walk(
     key_posed: Posed,
     side: str,
     fingers: np.ndarray,
+    obstacles: PrimitiveSet,
     options: MotionOptions,
 ) -> Walk:
     """Append a walk from key ``key_a``'s spot to ``key_b``'s (:mod:`favor.motion.walk`)."""
     ankles = {s: transform_of_joint(key_posed, ANKLE[s]).double().numpy() for s in SIDES}
-    plan = plan_walk(
-        {s: ankles[s][key_a] for s in SIDES}, {s: ankles[s][key_b] for s in SIDES}, options.fps, options.gait
-    )
+    start, end = {s: ankles[s][key_a] for s in SIDES}, {s: ankles[s][key_b] for s in SIDES}
+    plan = plan_walk(start, end, options.fps, options.gait)
     n = plan.num_frames
     span = tl.add(
         "walk", step, key_a, key_b, plan.progress, fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=False
     )
-    return Walk(np.arange(span.first, span.last + 1), plan, key_a)
+    return Walk(np.arange(span.first, span.last + 1), plan, key_a, start, end, obstacles)
 
 
 def _hold(
@@ -393,7 +397,7 @@ def synthesize_detailed(
         if human_key is not None and needs_walk(pelvis_T[human_key], pelvis_T[first.key_start], options.gait):
             # the avatar starts where the scene puts it and walks to the first standing spot
             _hold(tl, "hold", 0, human_key, options.timing.hold_s, options.fps, first.side, f0, pinned=False)
-            walks.append(_walk(tl, 0, human_key, first.key_start, key_posed, first.side, f0, options))
+            walks.append(_walk(tl, 0, human_key, first.key_start, key_posed, first.side, f0, first.obstacles, options))
         else:
             _hold(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
         for info in steps:
@@ -417,7 +421,13 @@ def synthesize_detailed(
             )  # fmt: skip
             if walk_after:  # back to rest where it stands, then over to the next step's spot
                 f_rest = _fingers(keys, info.side, info.key_start)
-                walks.append(_walk(tl, info.index, info.key_start, info.key_end, key_posed, info.side, f_rest, options))
+                nxt = steps[info.index + 1]
+                walks.append(
+                    _walk(
+                        tl, info.index, info.key_start, info.key_end, key_posed, info.side, f_rest, nxt.obstacles,
+                        options,
+                    )
+                )  # fmt: skip
         last = steps[-1]
         _hold(
             tl,
@@ -468,7 +478,14 @@ def synthesize_detailed(
             )
             pin_feet(kin, track, frames, anchor, key_local[info.key_start : info.key_start + 1])
         for walk in walks:
+            rows = torch.as_tensor(walk.frames)
+            straight = track.local[rows].clone(), track.transl[rows].clone()
             solve_legs(kin, track, walk.frames, walk.plan, key_local[walk.key_from])
+            away = clearance_detour(kin, track, walk.frames, walk.obstacles, regions.collision_vertices)
+            if away is not None:  # the legs or hips brush a table edge: bow the walk out and solve again
+                track.local[rows], track.transl[rows] = straight
+                plan = plan_walk(walk.start, walk.end, options.fps, options.gait, away)
+                solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
         lap("feet")
 
         reports: list[AvoidanceReport] = []

@@ -27,6 +27,7 @@ import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES
+from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import Gait
 from favor.motion.ik import leg_chain, solve_chain
 from favor.motion.interpolate import PoseTrack
@@ -38,6 +39,10 @@ SIDES = ("right", "left")
 ANKLE = {s: SMPLX_JOINT_NAMES.index(f"{s}_ankle") for s in SIDES}
 HIP = {s: SMPLX_JOINT_NAMES.index(f"{s}_hip") for s in SIDES}
 KNEE = {s: SMPLX_JOINT_NAMES.index(f"{s}_knee") for s in SIDES}
+PENETRATION_OK_M = 0.005
+"""A walk that keeps every collision vertex within this depth of the obstacles needs no detour, metres."""
+CLEARANCE_M = 0.02
+"""Gap a detour leaves beyond the deepest penetration, metres."""
 KNEE_HINT_RAD = 0.5
 """Knee flexion (about its local x axis) the leg IK starts from at mid-swing, radians."""
 TOES = {s: SMPLX_JOINT_NAMES.index(f"{s}_foot") for s in SIDES}
@@ -54,6 +59,8 @@ class WalkPlan:
     steps: int
     swing: dict[str, np.ndarray]
     """Per side, ``(n,)`` in [0, 1]: how far into its swing the foot is (0 while planted, 1 mid-swing)."""
+    pelvis_offset: np.ndarray
+    """``(n, 3)`` the pelvis's share of a detour (metres, added to the straight line)."""
 
     @property
     def num_frames(self) -> int:
@@ -67,8 +74,19 @@ def needs_walk(T_a: np.ndarray, T_b: np.ndarray, gait: Gait) -> bool:
     return moved > gait.min_move_m or turned > math.radians(3.0)
 
 
-def plan_walk(ankles_a: dict[str, np.ndarray], ankles_b: dict[str, np.ndarray], fps: int, gait: Gait) -> WalkPlan:
-    """Footsteps from the ankle poses of ``A`` to those of ``B`` (``(4, 4)`` per side), at ``fps``."""
+def plan_walk(
+    ankles_a: dict[str, np.ndarray],
+    ankles_b: dict[str, np.ndarray],
+    fps: int,
+    gait: Gait,
+    detour: np.ndarray | None = None,
+) -> WalkPlan:
+    """Footsteps from the ankle poses of ``A`` to those of ``B`` (``(4, 4)`` per side), at ``fps``.
+
+    ``detour`` ``(3,)``: the walk bows out by this much at its middle (``4 u (1 - u)`` of it at
+    progress ``u``), footholds and pelvis alike, e.g. to keep the hips off a table edge.  A foot's
+    offset follows its own progress, so it does not change while the foot is planted.
+    """
     count = {}
     for side in SIDES:
         a, b = ankles_a[side], ankles_b[side]
@@ -103,12 +121,19 @@ def plan_walk(ankles_a: dict[str, np.ndarray], ankles_b: dict[str, np.ndarray], 
         a, b, f = ankles_a[side], ankles_b[side], frac[side]
         T = np.tile(np.eye(4), (n, 1, 1))
         T[:, :3, :3] = slerp_rotmats(a[:3, :3], b[:3, :3], f)
-        T[:, :3, 3] = a[:3, 3] + (b[:3, 3] - a[:3, 3]) * f[:, None]
+        T[:, :3, 3] = a[:3, 3] + (b[:3, 3] - a[:3, 3]) * f[:, None] + _bow(f, detour)
         T[:, 2, 3] += lift[side]
         ankles[side] = T
     progress = (frac["right"] + frac["left"]) / 2.0
     swing_share = {side: lift[side] / gait.lift_m for side in SIDES}
-    return WalkPlan(ankles, progress, steps, swing_share)
+    pelvis = (_bow(frac["right"], detour) + _bow(frac["left"], detour)) / 2.0
+    return WalkPlan(ankles, progress, steps, swing_share, pelvis)
+
+
+def _bow(progress: np.ndarray, detour: np.ndarray | None) -> np.ndarray:
+    if detour is None:
+        return np.zeros((len(progress), 3))
+    return 4.0 * progress[:, None] * (1.0 - progress[:, None]) * np.asarray(detour, dtype=np.float64)[None]
 
 
 def solve_legs(
@@ -136,6 +161,7 @@ def solve_legs(
     if len(idx) == 0:
         return 0.0
     local, transl = track.local[idx], track.transl[idx].clone()
+    transl += torch.as_tensor(plan.pelvis_offset, dtype=transl.dtype)
     with torch.no_grad():
         posed = kin.pose_rotmats(local, transl)
         drop = torch.zeros(len(idx), dtype=transl.dtype)
@@ -168,3 +194,32 @@ def solve_legs(
     track.local[idx] = local
     track.transl[idx] = transl
     return worst
+
+
+def clearance_detour(
+    kin: PoseKinematics, track: PoseTrack, frames: np.ndarray, obstacles: PrimitiveSet, vertex_ids: np.ndarray
+) -> np.ndarray | None:
+    """The horizontal detour that keeps the walking body ``CLEARANCE_M`` off ``obstacles``, or None.
+
+    Measured on the straight walk (``track`` with its legs solved): the deepest collision vertex
+    inside an obstacle sets the size, the obstacle's outward normal there the direction.
+    """
+    if len(obstacles) == 0 or len(frames) == 0:
+        return None
+    idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
+    with torch.no_grad():
+        verts = kin.vertices_local(track.local[idx], track.transl[idx], vertex_ids).reshape(-1, 3)
+        d = obstacles(verts)
+    worst = int(torch.argmin(d))
+    depth = -float(d[worst])
+    if depth <= PENETRATION_OK_M:
+        return None
+    p = verts[worst].detach().clone().requires_grad_(True)
+    obstacles(p[None]).sum().backward()
+    assert p.grad is not None
+    out = p.grad.double().numpy().copy()
+    out[2] = 0.0
+    norm = float(np.linalg.norm(out))
+    if norm < 1e-6:
+        return None
+    return out / norm * (depth + CLEARANCE_M)
