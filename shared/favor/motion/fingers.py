@@ -63,16 +63,27 @@ def limit_opening(
     planned = hand[idx].clone()  # (F, 15, 3)
     g = grasp_fingers.to(planned)[None]
     levels = torch.as_tensor(LEVELS, dtype=planned.dtype)
-    cand = g[:, None] + levels[None, :, None, None] * (planned - g)[:, None]  # (F, L, 15, 3)
     F, L = len(frames), len(LEVELS)
-    local = track.local[idx][:, None].expand(F, L, 55, 3, 3).clone()
     finger_slice = slice(25, 40) if side == "left" else slice(40, 55)
     mean = kin.hand_mean[:15] if side == "left" else kin.hand_mean[15:]
-    local[:, :, finger_slice] = roma.rotvec_to_rotmat(cand + mean.to(cand))
-    transl = track.transl[idx][:, None].expand(F, L, 3)
-    with torch.no_grad():
-        verts = kin.vertices_local(local.reshape(F * L, 55, 3, 3), transl.reshape(F * L, 3), hand_ids)
-        depth = (-obstacles(verts).min(dim=1).values).clamp(min=0.0).reshape(F, L)  # (F, L)
+
+    def depth_of(rows: torch.Tensor, shares: torch.Tensor) -> torch.Tensor:
+        """``(R, S)`` deepest hand vertex inside the obstacles, for ``shares`` ``(S,)`` of the opening."""
+        r, k = len(rows), len(shares)
+        cand = g[:, None] + shares[None, :, None, None] * (planned[rows] - g)[:, None]  # (R, S, 15, 3)
+        local = track.local[idx[rows]][:, None].expand(r, k, 55, 3, 3).clone()
+        local[:, :, finger_slice] = roma.rotvec_to_rotmat(cand + mean.to(cand))
+        transl = track.transl[idx[rows]][:, None].expand(r, k, 3)
+        with torch.no_grad():
+            verts = kin.vertices_local(local.reshape(r * k, 55, 3, 3), transl.reshape(r * k, 3), hand_ids)
+            return (-obstacles(verts).min(dim=1).values).clamp(min=0.0).reshape(r, k)
+
+    # the planned opening first: only the frames where it enters something try the other levels
+    depth = torch.zeros(F, L, dtype=planned.dtype)
+    depth[:, 0] = depth_of(torch.arange(F), levels[:1])[:, 0]
+    deep = torch.nonzero(depth[:, 0] > MARGIN_M).flatten()
+    if len(deep):
+        depth[deep, 1:] = depth_of(deep, levels[1:])
     allowed = torch.maximum(depth[:, -1], torch.as_tensor(MARGIN_M, dtype=depth.dtype))
     ok = depth <= allowed[:, None] + 1e-6  # the last level (the grasp curl) is always ok
     first_ok = ok.to(torch.int64).argmax(dim=1)
