@@ -54,7 +54,7 @@ format: setup ## apply ruff's formatter and autofixes
 	$(VENV)/bin/ruff check --fix .
 
 bench: setup ## benchmarks: medians and ratios, printed as JSON lines
-	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in bench/bench_*.py; do echo "== $$b"; PYTHONPATH=. $(PY) $$b || exit 1; done
 
 up: setup ## start the stack as local processes (SCALE=keyframe=2,inbetween=2; FAVOR_GATEWAY_PORT=8000)
 	$(PY) scripts/localrun.py up $(if $(SCALE),--scale=$(SCALE))
