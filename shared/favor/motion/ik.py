@@ -81,6 +81,8 @@ def solve_chain(
     damping: float = 1e-3,
     rot_scale: float = 0.1,
     active: torch.Tensor | None = None,
+    tol: float = 1e-4,
+    rot_tol: float = 1e-3,
 ) -> IKResult:
     """Move ``chain`` so its effector reaches ``target_pos`` (and ``target_rot``) in every frame.
 
@@ -95,6 +97,7 @@ def solve_chain(
         damping: lambda^2, metres^2.
         rot_scale: metres per radian when rotation and position errors are weighed together.
         active: ``(B,)`` bool, frames to solve (the others keep ``local``); all when None.
+        tol, rot_tol: stop early once every frame is this close (metres, radians).
     """
     local = local.clone()
     rows = torch.arange(local.shape[0]) if active is None else torch.nonzero(active).flatten()
@@ -118,7 +121,8 @@ def solve_chain(
             error = torch.cat([e_pos, rot_scale * e_rot], dim=-1)
         else:
             error = e_pos
-        if it == iters:
+        converged = float(e_pos.norm(dim=-1).max()) < tol and (not use_rot or float(e_rot.norm(dim=-1).max()) < rot_tol)
+        if it == iters or converged:
             pos_err[rows] = e_pos.norm(dim=-1)
             if use_rot:
                 rot_err[rows] = e_rot.norm(dim=-1)
