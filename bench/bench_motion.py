@@ -21,7 +21,7 @@ from favor.motion.examples import keyframe_document, make_case
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--fps", type=int, default=48, help="48 fps makes the two-step case about 600 frames")
+    ap.add_argument("--fps", type=int, default=52, help="52 fps makes the two-step case about 600 frames")
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(1)
