@@ -116,9 +116,9 @@ def clearance_path(
     back: np.ndarray | None = None,
     body_xy: np.ndarray | None = None,
     max_offset: float = 0.4,
-    samples: int = 28,
+    samples: int = 20,
     ramp: float = 0.15,
-    max_points: int = 160,
+    max_points: int = 64,
     batch: int = 48,
 ) -> Detour:
     """The shortest detour keeping rigid points ``clearance`` off the obstacles.
