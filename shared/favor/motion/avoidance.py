@@ -34,6 +34,7 @@ UPPER_BODY = tuple(
         "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
     )
 )  # fmt: skip
+TRUNK = frozenset(SMPLX_JOINT_NAMES.index(n) for n in ("spine1", "spine2", "spine3", "neck", "head"))
 TRUNK_REG = 10.0
 """How much more eq. 5's L1 term costs on the spine, neck and head than on the collars and arms.
 
@@ -107,7 +108,7 @@ def avoid_obstacles(
     delta = torch.zeros(len(opt_frames), len(UPPER_BODY), 3, dtype=base.dtype, requires_grad=True)
     targets = {side: t[opt_frames] for side, t in wrist_targets.items()}
     wrist_ids = {side: SMPLX_JOINT_NAMES.index(f"{side}_wrist") for side in targets}
-    joint_reg = torch.as_tensor([TRUNK_REG if j < 5 else 1.0 for j in range(len(UPPER_BODY))], dtype=base.dtype)
+    joint_reg = torch.as_tensor([TRUNK_REG if j in TRUNK else 1.0 for j in UPPER_BODY], dtype=base.dtype)
     adam = torch.optim.Adam([delta], lr=options.avoid_lr)
     runs = _runs(opt_frames.numpy())
     for _ in range(options.avoid_iters):

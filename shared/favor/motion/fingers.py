@@ -94,7 +94,7 @@ def limit_opening(
         return FingerReport(F, 0, float(depth[:, 0].max()), float(depth[:, 0].max()))
     a = torch.as_tensor(alpha, dtype=planned.dtype)[:, None, None]
     hand[idx] = g + a * (planned - g)
-    track.local[idx, finger_slice] = roma.rotvec_to_rotmat(hand[idx] + mean.to(planned))
+    track.refresh_hands(kin.hand_mean)
     with torch.no_grad():
         after = kin.vertices_local(track.local[idx], track.transl[idx], hand_ids)
         depth_after = float((-obstacles(after).min()).clamp(min=0.0))

@@ -42,6 +42,7 @@ from favor.motion.trajectories import (
     clearance_path,
     detour_positions,
     frames_for,
+    horizontal_unit,
     minimum_jerk,
     move_seconds,
     phase_taus,
@@ -170,9 +171,7 @@ def _wrist_path(T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, detour: Detour)
 
 def _towards(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """Horizontal unit vector from the middle of a path towards the body's axis."""
-    v = np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0])
-    n = float(np.linalg.norm(v))
-    return v / n if n > 1e-6 else None
+    return horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0]))
 
 
 def _plan_step(
@@ -386,12 +385,11 @@ def synthesize_detailed(
         key_wrist = {s: transform_of_joint(key_posed, kin_index(s)).double().numpy() for s in ("left", "right")}
         regions = model.regions
         objects = {o.id: o for o in scene.objects}
-        pelvis = key_posed.positions[:, 0, :2].double().numpy()
+        pelvis_T = transform_of_joint(key_posed, 0).double().numpy()
 
         tl = Timeline()
         around: dict[int, tuple[PrimitiveSet, PrimitiveSet]] = {}
         walks: list[Walk] = []
-        pelvis_T = transform_of_joint(key_posed, 0).double().numpy()
         first = steps[0]
         f0 = _fingers(keys, first.side, first.key_start)
         if human_key is not None and needs_walk(pelvis_T[human_key], pelvis_T[first.key_start], options.gait):
@@ -417,7 +415,7 @@ def synthesize_detailed(
             _plan_step(
                 tl, replace(info, key_end=info.key_start) if walk_after else info, key_wrist, keys, kin,
                 np.asarray(regions.hand(_side(info.side)).palm_normal), hand_local, _object_points(obj), reach, back,
-                pelvis[info.key_start], options,
+                pelvis_T[info.key_start, :2, 3], options,
             )  # fmt: skip
             if walk_after:  # back to rest where it stands, then over to the next step's spot
                 f_rest = _fingers(keys, info.side, info.key_start)
@@ -625,7 +623,6 @@ def _above_support(poses: np.ndarray, obstacles: PrimitiveSet, points_local: np.
     with torch.no_grad():
         depth = (-obstacles(torch.as_tensor(world, dtype=torch.float32)).min(dim=1).values).clamp(min=0.0)
     excess = (depth - depth[rest]).clamp(min=0.0).double().numpy()
-    excess[rest] = 0.0
     out = poses.copy()
     out[:, 2, 3] += excess
     return out

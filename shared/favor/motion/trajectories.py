@@ -74,13 +74,20 @@ class Detour:
 STRAIGHT = Detour(0.0, np.zeros(3), math.inf)
 
 
+def bulged(a: np.ndarray, b: np.ndarray, s: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``(C, N, 3)`` points of the paths from ``a`` to ``b`` at progress ``s`` ``(N,)``, one per bulge
+    vector ``(C, 3)`` (the displacement at mid-path)."""
+    s = np.asarray(s, dtype=np.float64)[None, :, None]
+    return a + (b - a) * s + 4.0 * s * (1.0 - s) * np.asarray(vectors, dtype=np.float64)[:, None]
+
+
 def detour_positions(a: np.ndarray, b: np.ndarray, s: np.ndarray, detour: Detour) -> np.ndarray:
     """``(N, 3)`` points of the path from ``a`` to ``b`` at progress ``s`` ``(N,)``, bulging by ``detour``."""
-    s = np.asarray(s, dtype=np.float64)[:, None]
-    return a + (b - a) * s + 4.0 * s * (1.0 - s) * detour.vector
+    return bulged(a, b, s, detour.vector[None])[0]
 
 
-def _horizontal(v: np.ndarray) -> np.ndarray | None:
+def horizontal_unit(v: np.ndarray) -> np.ndarray | None:
+    """``v`` projected on the floor and normalized; None when it is (nearly) vertical."""
     h = np.array([v[0], v[1], 0.0])
     n = float(np.linalg.norm(h))
     return h / n if n > 1e-6 else None
@@ -95,7 +102,7 @@ def _candidates(
     travel.  A path never swerves away from the body: the arm could not follow it.
     """
     heights = np.arange(0.0, max_height + 1e-9, 0.02)
-    ref = back if back is not None else _horizontal(b - a)
+    ref = back if back is not None else horizontal_unit(b - a)
     dirs: list[np.ndarray] = []
     if ref is not None:
         side = np.cross(UP, ref)
@@ -159,10 +166,7 @@ def clearance_path(
     rate = clearance / ramp
     want = np.minimum(clearance, np.minimum(gap_a + rate * s, gap_b + rate * (1.0 - s)))  # (S,)
     vecs = _candidates(a, b, max_height, back, max_offset)
-    fine = np.linspace(0.0, 1.0, 17)[:, None]
-    base = a + (b - a) * fine  # (17, 3)
-    bulge = 4.0 * fine * (1.0 - fine)
-    paths = base[None] + bulge[None] * vecs[:, None]  # (C, 17, 3)
+    paths = bulged(a, b, np.linspace(0.0, 1.0, 17), vecs)  # (C, 17, 3)
     length = np.linalg.norm(np.diff(paths, axis=1), axis=-1).sum(axis=1)
     keep = np.ones(len(vecs), dtype=bool)
     if body_xy is not None:
@@ -172,11 +176,10 @@ def clearance_path(
         keep = (radial.min(axis=1) >= near - 1e-6) & (radial.max(axis=1) <= far + 1e-6)
         keep[0] = True  # the straight rise-free path is always allowed
     order = [int(i) for i in np.argsort(length, kind="stable") if keep[i]]
-    mid = s[:, None]
     best = (-math.inf, 0, -math.inf)
     for start in range(0, len(order), batch):
         idx = order[start : start + batch]
-        pos = a + (b - a) * mid + 4.0 * mid * (1.0 - mid) * vecs[idx][:, None]  # (B, S, 3)
+        pos = bulged(a, b, s, vecs[idx])  # (B, S, 3)
         world = rotated[None] + torch.as_tensor(pos, dtype=torch.float64)[:, :, None]  # (B, S, K, 3)
         with torch.no_grad():
             d = sdf(world.reshape(-1, 3).float()).reshape(len(idx), samples, -1).min(dim=2).values.double().numpy()

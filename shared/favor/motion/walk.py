@@ -87,14 +87,12 @@ def plan_walk(
     progress ``u``), footholds and pelvis alike, e.g. to keep the hips off a table edge.  A foot's
     offset follows its own progress, so it does not change while the foot is planted.
     """
-    count = {}
+    steps = 1  # both feet step as often (the foot with farther to go sets how often): even strides
     for side in SIDES:
         a, b = ankles_a[side], ankles_b[side]
         dist = float(np.linalg.norm(b[:2, 3] - a[:2, 3]))
         turn = float(roma.rotmat_geodesic_distance(torch.as_tensor(a[:3, :3]), torch.as_tensor(b[:3, :3])))
-        count[side] = max(1, math.ceil(dist / (2.0 * gait.step_m) - 1e-9), math.ceil(turn / gait.turn_rad - 1e-9))
-    steps = max(count.values())
-    count = dict.fromkeys(SIDES, steps)  # both feet step as often: the strides stay even
+        steps = max(steps, math.ceil(dist / (2.0 * gait.step_m) - 1e-9), math.ceil(turn / gait.turn_rad - 1e-9))
     swing = max(2, round(gait.swing_s * fps))
     rest = max(1, round(gait.double_support_s * fps))
     order = [side for _ in range(steps) for side in SIDES]
@@ -109,12 +107,12 @@ def plan_walk(
         # the foot rises first and travels only while it is clear of the floor (a third of its lift)
         s = minimum_jerk((tau - 0.2) / 0.6)
         k = done[side]
-        frac[side][t : t + swing] = (k + s) / count[side]
+        frac[side][t : t + swing] = (k + s) / steps
         lift[side][t : t + swing] = gait.lift_m * 0.5 * (1.0 - np.cos(2.0 * np.pi * tau))
-        frac[other][t : t + swing] = done[other] / count[other]
+        frac[other][t : t + swing] = done[other] / steps
         done[side] += 1
-        frac[side][t + swing : t + swing + rest] = done[side] / count[side]
-        frac[other][t + swing : t + swing + rest] = done[other] / count[other]
+        frac[side][t + swing : t + swing + rest] = done[side] / steps
+        frac[other][t + swing : t + swing + rest] = done[other] / steps
         t += swing + rest
     ankles = {}
     for side in SIDES:
@@ -145,8 +143,8 @@ def solve_legs(
     *,
     iters: int = 10,
     damping: float = 1e-4,
-) -> float:
-    """Put both ankles of ``frames`` on the plan's targets (edits ``track``); returns the worst ankle error, metres.
+) -> None:
+    """Put both ankles of ``frames`` on the plan's targets (edits ``track``).
 
     The pelvis first drops by however much the longer leg would otherwise have to over-stretch
     (a walking body is a little lower than a standing one).  Each leg is one hip-knee-ankle
@@ -159,7 +157,7 @@ def solve_legs(
     """
     idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
     if len(idx) == 0:
-        return 0.0
+        return
     local, transl = track.local[idx], track.transl[idx].clone()
     transl += torch.as_tensor(plan.pelvis_offset, dtype=transl.dtype)
     with torch.no_grad():
@@ -185,15 +183,8 @@ def solve_legs(
             rot_scale=0.2,
         ).local  # fmt: skip
         local[:, TOES[side]] = toes_local[TOES[side]].to(local)
-    worst = 0.0
-    with torch.no_grad():
-        pos = kin.pose_rotmats(local, transl).positions
-        for side in SIDES:
-            err = (pos[:, ANKLE[side]] - torch.as_tensor(plan.ankles[side][:, :3, 3], dtype=local.dtype)).norm(dim=-1)
-            worst = max(worst, float(err.max()))
     track.local[idx] = local
     track.transl[idx] = transl
-    return worst
 
 
 def clearance_detour(
