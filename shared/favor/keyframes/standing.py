@@ -1,6 +1,6 @@
 """Where the avatar stands: from ``scene.human`` or chosen facing a table side.
 
-The avatar does not walk in this version, so one floor spot must reach both the grasp and the
+The avatar does not walk during a step, so one floor spot must reach both the grasp and the
 place point of a step.  :class:`ReachModel` says what a spot reaches: the grasping shoulder swept
 by a forward bend at the hips (deeper over a low support), plus the arm.
 
@@ -8,8 +8,8 @@ by a forward bend at the hips (deeper over a low support), plus the arm.
 spot cheapest to get to from there: walking (the start itself costs nothing, the spot straight
 ahead at the table edge, or any spot along a side of the supports) plus bending forward, so a
 far object is reached by stepping up to the table or around it rather than by a deep bow.  The
-step's start keyframe stands at that spot (walking there from ``scene.human`` is not synthesized
-yet).  A later step starts where the previous one stood.  Without ``scene.human`` the spot
+step's start keyframe stands at that spot (the in-between motion walks there from ``scene.human``,
+:mod:`favor.motion.walk`).  A later step starts where the previous one stood.  Without ``scene.human`` the spot
 needing the least bend wins.  No spot reaches -> ``unreachable``.
 """
 

@@ -1,4 +1,4 @@
-"""Planted feet: while the avatar stands at a spot its feet do not move (the avatar does not walk).
+"""Planted feet: while the avatar stands at a spot its feet do not move (walks: :mod:`favor.motion.walk`).
 
 The pelvis may shift and turn between the key poses (weight shift, a lean into a reach); the
 legs are then re-solved with IK so each ankle keeps the world pose it has in the step's start

@@ -271,7 +271,8 @@ def _plan_step(
     s, wrist = move(
         T_post, T_end, move_seconds(d, timing), hand_local, return_obstacles if len(return_obstacles) else None
     )
-    # the next step may stand elsewhere: the avatar does not walk, so its feet then glide (reported as skating)
+    # a next step that stands elsewhere gets a walk (and this return ends here); one closer than the gait's
+    # min_move_m is reached without one, the feet shifting with the interpolation
     same_spot = bool(torch.allclose(keys.transl[ks], keys.transl[ke], atol=1e-3)) and bool(
         torch.allclose(keys.global_orient[ks], keys.global_orient[ke], atol=1e-3)
     )
