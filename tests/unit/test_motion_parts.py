@@ -229,3 +229,64 @@ def test_walk_plan_bows_out_without_sliding_a_planted_foot() -> None:
         assert T[:, 1, 3].min() < -0.05  # its footholds bow out with the walk
     mid = plan.num_frames // 2
     assert plan.pelvis_offset[mid, 1] < -0.05 and np.allclose(plan.pelvis_offset[[0, -1]], 0.0)
+
+
+def _raise_left_arm(kin: PoseKinematics, rest: BodyParams, n: int):  # type: ignore[no-untyped-def]
+    """A track of ``n`` frames raising the left arm forward (shoulder -1.2 rad about y), interpolated."""
+    raised = rest.clone()
+    body = raised.body_pose.clone()
+    body[0, SMPLX_JOINT_NAMES.index("left_shoulder") - 1] = torch.tensor([0.0, -1.2, 0.0], dtype=body.dtype)
+    raised.body_pose = body
+    s = minimum_jerk(np.linspace(0.0, 1.0, n))
+    return interpolate_keys(kin, BodyParams.cat([rest, raised]), np.zeros(n, np.int64), np.ones(n, np.int64), s)
+
+
+def test_free_arm_is_planned_over_a_box_its_interpolated_swing_passes_through(kin: PoseKinematics, rest) -> None:
+    """The free hand's joint-interpolated arc goes through a box that neither end touches: the planned
+    wrist path goes around it, the ends stay and the hand does not jump."""
+    from favor.motion.free_arm import plan_free_arm
+    from favor.motion.phases import PhaseSpan
+
+    model = get_body_model()
+    fps, n = 30, 31
+    track = _raise_left_arm(kin, rest, n)
+    wrist = SMPLX_JOINT_NAMES.index("left_wrist")
+    with torch.no_grad():
+        arc = kin.pose_rotmats(track.local, track.transl).positions[:, wrist].double().numpy()
+    box = PrimitiveSet([Primitive("box", make_T(np.eye(3), arc[n // 2]), (0.07, 0.07, 0.07), "box")])
+    hand = model.regions.left_hand.vertices
+    start = track.local.clone()
+    with torch.no_grad():
+        before = box(kin.vertices_local(track.local, track.transl, hand)).min(dim=1).values
+    assert float(before.min()) < -0.02 and float(before[0]) > 0.05 and float(before[-1]) > 0.05  # the premise
+    reports = plan_free_arm(
+        kin, track, [PhaseSpan("carry", 0, 1, n - 1)], lambda ph: "right", lambda ph: box,
+        lambda side: model.regions.hand(side).vertices[::8], lambda side: model.regions.hand(side).vertices,
+        MotionOptions(fps=fps),
+    )  # fmt: skip
+    with torch.no_grad():
+        after_v = kin.vertices_local(track.local, track.transl, hand)
+        after = box(after_v).min(dim=1).values
+    assert len(reports) == 1 and reports[0].kept and reports[0].side == "left"
+    assert float(after.min()) > 0.0, f"the free hand still enters the box by {-float(after.min()) * 1000:.1f} mm"
+    assert torch.equal(track.local[[0, -1]], start[[0, -1]])
+    speed = (after_v[1:] - after_v[:-1]).norm(dim=-1).max() * fps
+    assert float(speed) < 3.0
+    trunk = SMPLX_JOINT_NAMES.index("left_collar")  # the joints before it (legs, spine, neck) stay
+    assert torch.equal(track.local[:, :trunk], start[:, :trunk])
+
+
+def test_free_arm_far_from_obstacles_is_left_alone(kin: PoseKinematics, rest) -> None:
+    from favor.motion.free_arm import plan_free_arm
+    from favor.motion.phases import PhaseSpan
+
+    model = get_body_model()
+    track = _raise_left_arm(kin, rest, 31)
+    start = track.local.clone()
+    far = PrimitiveSet([Primitive("box", make_T(np.eye(3), np.array([3.0, 3.0, 0.5])), (0.2, 0.2, 0.2), "far")])
+    reports = plan_free_arm(
+        kin, track, [PhaseSpan("carry", 0, 1, 30)], lambda ph: "right", lambda ph: far,
+        lambda side: model.regions.hand(side).vertices[::8], lambda side: model.regions.hand(side).vertices,
+        MotionOptions(),
+    )  # fmt: skip
+    assert reports == [] and torch.equal(track.local, start)

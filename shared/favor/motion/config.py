@@ -97,6 +97,10 @@ class MotionOptions:
     """Weight of the frame-to-frame change of eq. 5's corrections, per radian^2."""
     avoid_ease_s: float = 0.2
     """Frames this close (seconds) to one near an obstacle join eq. 5, so corrections ease in and out."""
+    free_arm: bool = True
+    """Plan the free (non-grasping) arm around obstacles where the interpolation takes its hand near one."""
+    free_arm_trigger_m: float = 0.02
+    """A phase whose free forearm or hand comes closer than this to an obstacle gets a planned wrist path, metres."""
     carry_refine: bool = True
     """Run eq. 6 (hand-to-object transform against hand penetration) per carried frame."""
     carry_iters: int = 20

@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from favor.body import BodyModel, BodyParams, facing_yaw, get_body_model, standing_at, t_pose
+from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams, facing_yaw, get_body_model, standing_at, t_pose
 from favor.errors import FavorError
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
@@ -33,10 +33,11 @@ from favor.motion.carry import CarryReport, object_frame_sdf, ramp_to, refine_bi
 from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
+from favor.motion.free_arm import FreeArmReport, plan_free_arm
 from favor.motion.ik import arm_chain, ease_jumps, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
 from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
-from favor.motion.phases import Timeline
+from favor.motion.phases import PhaseSpan, Timeline
 from favor.motion.trajectories import (
     Detour,
     clearance_path,
@@ -95,12 +96,13 @@ class Synthesis:
     timeline: Timeline
     track: PoseTrack
     seconds: dict[str, float] = field(default_factory=dict)
-    """Wall time per part (plan, interpolate, ik, feet, avoidance, carry, assemble, metrics, total)."""
+    """Wall time per part (plan, interpolate, ik, feet, free_arm, avoidance, carry, assemble, metrics, total)."""
     avoidance: list[AvoidanceReport] = field(default_factory=list)
     carry: list[CarryReport] = field(default_factory=list)
     object_tracks: dict[str, np.ndarray] = field(default_factory=dict)
     """``(T, 4, 4)`` world pose of every moved object per frame."""
     fingers: list[FingerReport] = field(default_factory=list)
+    free_arm: list[FreeArmReport] = field(default_factory=list)
 
 
 def _posed(obj: SceneObject, T: np.ndarray) -> SceneObject:
@@ -487,6 +489,9 @@ def synthesize_detailed(
                 solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
         lap("feet")
 
+        free_reports = _free_arm(kin, track, tl, steps, around, options) if options.free_arm else []
+        lap("free_arm")
+
         reports: list[AvoidanceReport] = []
         finger_reports: list[FingerReport] = []
         if options.avoid:
@@ -516,7 +521,39 @@ def synthesize_detailed(
             motion.metrics.update(measure_motion(model, scene, motion, steps_of(steps), object_tracks))
         lap("metrics")
     seconds["total"] = sum(seconds.values())
-    return Synthesis(motion, tl, track, seconds, reports, carry_reports, object_tracks, finger_reports)
+    return Synthesis(motion, tl, track, seconds, reports, carry_reports, object_tracks, finger_reports, free_reports)
+
+
+def _free_arm(
+    kin: PoseKinematics,
+    track: PoseTrack,
+    tl: Timeline,
+    steps: list[StepInfo],
+    around: dict[int, tuple[PrimitiveSet, PrimitiveSet]],
+    options: MotionOptions,
+) -> list[FreeArmReport]:
+    """:func:`plan_free_arm` over the timeline: the object is an obstacle where it rests, not while carried."""
+    regions = kin.model.regions
+    sides = tl.side
+
+    def obstacles(ph: PhaseSpan) -> PrimitiveSet:
+        reach, back = around[ph.step]
+        if ph.first <= tl.span("grasp", ph.step).last:
+            return reach
+        if ph.first <= tl.span("release", ph.step).last:
+            return steps[ph.step].obstacles
+        return back
+
+    collision = np.asarray(regions.collision_vertices)
+    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
+    arm_ids = {}
+    for s in ("left", "right"):
+        forearm = np.isin(dominant, [SMPLX_JOINT_NAMES.index(f"{s}_elbow"), SMPLX_JOINT_NAMES.index(f"{s}_wrist")])
+        arm_ids[s] = np.unique(np.concatenate([collision[forearm], regions.hand(_side(s)).vertices[::4]]))
+    return plan_free_arm(
+        kin, track, tl.phases, lambda ph: sides[ph.first], obstacles,
+        lambda s: regions.hand(_side(s)).vertices[::8], arm_ids.__getitem__, options,
+    )  # fmt: skip
 
 
 def _limit_fingers(

@@ -1,0 +1,150 @@
+"""The free (non-grasping) arm: planned around obstacles instead of only pushed out of them.
+
+Between two keyframes the free arm follows the joint interpolation of the whole body.  When the
+trunk bends towards a high target, the arm hanging from it sweeps through whatever is in front
+(a sideboard under a wall shelf), and eq. 5 alone then has to shove the hand out within a few
+frames -- a fingertip faster than 3 m/s.  So, phase by phase, wherever the free hand comes closer
+than ``trigger_m`` to an obstacle, its wrist gets a path of its own: from where it is at the
+phase's start to where it is at its end, a straight line bent over and around the obstacles by
+the same clearance search as the grasping hand (:func:`favor.motion.trajectories.clearance_path`),
+travelled with a minimum-jerk profile, the wrist keeping the orientation the interpolation gives
+it.  The collar, shoulder, elbow and wrist of that side follow it by IK (the spine stays: it
+carries the grasping arm), branch flips are eased, and the new phase is kept only where it is
+clearer of the obstacles than the old one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from favor.body import SMPLX_JOINT_NAMES
+from favor.geometry.sdf import PrimitiveSet
+from favor.motion.config import MotionOptions
+from favor.motion.ik import Chain, ease_jumps, solve_chain
+from favor.motion.interpolate import PoseTrack
+from favor.motion.kinematics import PoseKinematics, transform_of_joint
+from favor.motion.phases import PhaseSpan
+from favor.motion.trajectories import clearance_path, detour_positions, horizontal_unit, minimum_jerk, phase_taus
+
+J = SMPLX_JOINT_NAMES.index
+MAX_JOINT_STEP_RAD_S = 8.0
+"""A free-arm joint turning faster than this between two frames is an IK branch flip (eased)."""
+EASE_S = 0.15
+"""Half-width of the window a branch flip is spread over, seconds."""
+COARSE_M = 0.15
+"""Every forearm or hand vertex lies within this distance of its elbow, wrist or a finger joint (the coarse
+test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
+FINGERS = ("index", "middle", "pinky", "ring", "thumb")
+
+
+def free_arm_chain(side: str) -> Chain:
+    """Collar, shoulder, elbow and wrist of one side (no spine: the other arm hangs from it)."""
+    names = (f"{side}_collar", f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist")
+    return Chain(tuple(J(n) for n in names), (0.3, 1.0, 1.0, 0.6), J(f"{side}_wrist"))
+
+
+def _arm_joints(side: str) -> list[int]:
+    """Elbow, wrist and the finger joints of one side."""
+    fingers = [n for n in SMPLX_JOINT_NAMES if n.startswith(f"{side}_") and n[len(side) + 1 :].rstrip("123") in FINGERS]
+    return [J(f"{side}_elbow"), J(f"{side}_wrist"), *(J(n) for n in fingers)]
+
+
+def other_side(side: str) -> str:
+    return "left" if side == "right" else "right"
+
+
+@dataclass(frozen=True)
+class FreeArmReport:
+    """What the planning did to one phase: its clearance before and after, metres."""
+
+    phase: str
+    step: int
+    side: str
+    gap_before: float
+    gap_after: float
+    kept: bool
+
+
+def _gaps(
+    kin: PoseKinematics, local: torch.Tensor, transl: torch.Tensor, ids: np.ndarray, sdf: PrimitiveSet
+) -> np.ndarray:
+    """``(F,)`` per frame, the smallest SDF value of the vertices ``ids``."""
+    with torch.no_grad():
+        v = kin.vertices_local(local, transl, ids)
+        return sdf(v.float()).min(dim=1).values.double().numpy()
+
+
+def plan_free_arm(
+    kin: PoseKinematics,
+    track: PoseTrack,
+    phases: Sequence[PhaseSpan],
+    grasping_side: Callable[[PhaseSpan], str],
+    obstacles: Callable[[PhaseSpan], PrimitiveSet],
+    hand_ids: Callable[[str], np.ndarray],
+    arm_ids: Callable[[str], np.ndarray],
+    options: MotionOptions,
+) -> list[FreeArmReport]:
+    """Re-plan the free wrist of every phase that brings the free hand near an obstacle (edits ``track``).
+
+    Args:
+        phases: the timeline's phases (frames ``first .. last``; a phase starts where the
+            previous one ended).
+        grasping_side: the side whose hand grasps in a phase (the other one is free).
+        obstacles: what the free hand must keep away from in a phase.
+        hand_ids: per side, hand vertices that move rigidly with the wrist (the path search).
+        arm_ids: per side, forearm and hand vertices (whether the new phase is clearer).
+    """
+    reports: list[FreeArmReport] = []
+    trigger = options.free_arm_trigger_m
+    with torch.no_grad():
+        joints = kin.pose_rotmats(track.local, track.transl).positions  # (T, 55, 3)
+    for ph in phases:
+        sdf = obstacles(ph)
+        if len(sdf) == 0:
+            continue
+        side = other_side(grasping_side(ph))
+        rows = torch.arange(max(ph.first - 1, 0), ph.last + 1)
+        with torch.no_grad():  # no forearm or hand vertex can be near if none of its joints is
+            coarse = sdf(joints[rows][:, _arm_joints(side)].float())
+        if float(coarse.min()) >= trigger + COARSE_M:
+            continue
+        local, transl = track.local[rows], track.transl[rows]
+        check = arm_ids(side)
+        before = _gaps(kin, local, transl, check, sdf)
+        if float(before.min()) >= trigger or len(rows) < 3:
+            continue
+        chain = free_arm_chain(side)
+        with torch.no_grad():
+            posed = kin.pose_rotmats(local, transl)
+            T = transform_of_joint(posed, chain.effector).double().numpy()
+            hands = kin.skin(posed, hand_ids(side))[0].double().numpy()
+        hand_local = (hands - T[0, :3, 3]) @ T[0, :3, :3]
+        body_xy = posed.positions[len(rows) // 2, 0, :2].double().numpy()
+        a, b = T[0, :3, 3], T[-1, :3, 3]
+        detour = clearance_path(
+            sdf, T[0], T[-1], hand_local, options.clearance_m, options.max_arc_m,
+            back=horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0])), body_xy=body_xy,
+            max_offset=options.max_swerve_m,
+        )  # fmt: skip
+        s = np.concatenate([[0.0], minimum_jerk(phase_taus(len(rows) - 1))])
+        target = torch.as_tensor(detour_positions(a, b, s, detour), dtype=local.dtype)
+        active = torch.ones(len(rows), dtype=torch.bool)
+        active[0] = active[-1] = False  # the ends stay where the neighbouring phases put them
+        solved = solve_chain(
+            kin, local, transl, chain, target, torch.as_tensor(T[:, :3, :3], dtype=local.dtype),
+            iters=options.ik_iters, damping=options.ik_damping, active=active,
+        )  # fmt: skip
+        eased, _ = ease_jumps(
+            solved.local, chain.joints, active, max_step_rad=MAX_JOINT_STEP_RAD_S / options.fps,
+            radius=round(EASE_S * options.fps),
+        )  # fmt: skip
+        after = _gaps(kin, eased, transl, check, sdf)
+        kept = float(after.min()) > float(before.min())
+        if kept:
+            track.local[rows] = eased
+        reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
+    return reports
