@@ -29,13 +29,13 @@ from favor.schemas.api import JobAccepted, JobStatus, Problem, RearrangeRequest
 from favor.schemas.validate import parse_json, request_from_obj
 from gateway import problems
 from gateway.metrics import GatewayMetrics
-from gateway.security import API_KEY_HEADER, check_rate, client_id
+from gateway.problems import HeaderedProblem
+from gateway.security import API_KEY_HEADER, RateLimiter, client_id
 from gateway.settings import GatewaySettings
-from gateway.store import AsyncJobStore
+from gateway.store import TERMINAL, AsyncJobStore, OverRateLimit, is_terminal
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 EVENT_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
-TERMINAL = ("succeeded", "failed")
 _PROBLEM_CONTENT = {problems.PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}}
 
 
@@ -75,15 +75,36 @@ async def _read_body(request: Request, limit: int) -> bytes:
 API_KEY_SCHEME = APIKeyHeader(name=API_KEY_HEADER, auto_error=False, description="required when keys are set")
 
 
-async def caller(request: Request, _key: Annotated[str | None, Security(API_KEY_SCHEME)] = None) -> str:
-    """The authenticated, rate-limited caller's id (the API key's digest or the client address)."""
-    settings: GatewaySettings = request.app.state.settings
-    who = client_id(request, settings)
-    await check_rate(request.app.state.store, who, settings)
+async def identify(request: Request, _key: Annotated[str | None, Security(API_KEY_SCHEME)] = None) -> str:
+    """The authenticated caller's id (the API key's digest or the client address), refused at once
+    when it is already known to be over its rate limit; the route counts the request itself."""
+    who = client_id(request, request.app.state.settings)
+    request.app.state.limiter.refuse_known(who)
     return who
 
 
+async def caller(request: Request, who: Annotated[str, Depends(identify)]) -> str:
+    """:func:`identify`, and the request counted against the rate limit in its own round trip (for
+    the routes whose Redis work does not count it)."""
+    await request.app.state.limiter.check(who)
+    return who
+
+
+Who = Annotated[str, Depends(identify)]
 Caller = Annotated[str, Depends(caller)]
+
+_PREFER_WAIT = re.compile(r'^\s*wait\s*=\s*"?(\d{1,9})"?\s*$', re.IGNORECASE)
+
+
+def _prefer_wait(header: str | None, limit_s: float) -> float:
+    """Seconds of an RFC 7240 ``Prefer: wait=N`` (capped at ``limit_s``); 0 without one."""
+    if not header:
+        return 0.0
+    for pref in header.split(","):
+        m = _PREFER_WAIT.match(pref.split(";", 1)[0])
+        if m:
+            return min(float(m.group(1)), limit_s)
+    return 0.0
 
 
 def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | None = None) -> FastAPI:
@@ -95,6 +116,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     store = AsyncJobStore(client, queue)
     events_store = AsyncJobStore(blocking, queue)
     metrics = GatewayMetrics(settings.stages)
+    limiter = RateLimiter(store, settings)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -109,7 +131,14 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         lifespan=lifespan,
     )
     app.state.settings, app.state.store, app.state.metrics = settings, store, metrics
+    app.state.limiter = limiter
     problems.install(app)
+
+    @app.exception_handler(OverRateLimit)
+    async def _limited(request: Request, exc: OverRateLimit) -> Response:
+        err = limiter.refused(exc.rate)
+        return problems.problem_response(err, request, err.headers)
+
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -135,22 +164,27 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     )
     async def rearrange(
         request: Request,
-        who: Caller,
+        who: Who,
         idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
     ) -> Response:
         """Accept a rearrangement job; the motion is fetched from ``motion_url`` when it succeeds."""
-        key = _idempotency_key(idempotency_key)
-        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
-        if ctype != "application/json" and not ctype.endswith("+json"):
-            raise FavorError("unsupported-media-type", f"the body must be application/json, not {ctype!r}", 415)
-        body = parse_json(await _read_body(request, settings.max_body_bytes), what="request")
         try:
-            req = request_from_obj(body)
-        except ImportError as e:
-            raise invalid_request(f"this build cannot check this scene's shapes ({e.name or e} is missing)") from e
+            key = _idempotency_key(idempotency_key)
+            ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+            if ctype != "application/json" and not ctype.endswith("+json"):
+                raise FavorError("unsupported-media-type", f"the body must be application/json, not {ctype!r}", 415)
+            body = parse_json(await _read_body(request, settings.max_body_bytes), what="request")
+            try:
+                req = request_from_obj(body)
+            except ImportError as e:
+                raise invalid_request(f"this build cannot check this scene's shapes ({e.name or e} is missing)") from e
+        except FavorError:
+            await limiter.check(who)  # a refused request counts too (429 first when over the limit)
+            raise
         canonical = req.model_dump(mode="json", by_alias=True)
         idem = store.keys.idempotency(who, key) if key else None
-        result = await store.create(canonical, settings.stages, idem)
+        # the request is counted against the caller's limit by the same script that creates the job
+        result = await store.create(canonical, settings.stages, idem, limiter.args(who))
         if result.outcome == "conflict":
             raise FavorError(
                 "idempotency-key-reused",
@@ -177,9 +211,19 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             raise _job_not_found(job_id)
         return st
 
+    async def _well_formed(job_id: str, who: str) -> None:
+        """404 for an id that cannot be a job's, counted like any request."""
+        if not JOB_ID.match(job_id):
+            await limiter.check(who)
+            raise _job_not_found(job_id)
+
     @app.get("/jobs/{job_id}", response_model=JobStatus, responses=_problem_responses(401, 404, 429))
-    async def job_status(job_id: str, _: Caller) -> JobStatus:
-        return await _status(job_id)
+    async def job_status(job_id: str, who: Who) -> JobStatus:
+        await _well_formed(job_id, who)
+        st = await store.status(job_id, limiter.args(who))
+        if st is None:
+            raise _job_not_found(job_id)
+        return st
 
     @app.get(
         "/jobs/{job_id}/events",
@@ -189,16 +233,15 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         },
     )
     async def job_events(
-        job_id: str, _: Caller, last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None
+        job_id: str, who: Who, last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None
     ) -> StreamingResponse:
         """Server-Sent Events: one ``status`` event (a JobStatus) per change, ending with the job."""
-        if not JOB_ID.match(job_id):
-            raise _job_not_found(job_id)
+        await _well_formed(job_id, who)
         start = last_event_id.strip() if last_event_id and EVENT_ID.match(last_event_id.strip()) else "0-0"
-        # what is stored already, read before answering: a job with events exists (each job has
-        # its `queued` event), so only an empty replay costs a look at the record
-        first = await store.read_events(job_id, start, None)
-        if not first and not await store.exists(job_id):
+        # what is stored already, read before answering, with the rate count and (only when there
+        # is nothing to replay) a look at the record, in one round trip
+        exists, first = await store.first_events(job_id, start, limiter.args(who))
+        if not exists:
             raise _job_not_found(job_id)
         return StreamingResponse(
             _sse(events_store, job_id, start, first, settings),
@@ -210,20 +253,34 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         "/jobs/{job_id}/motion",
         responses={200: {"description": "a favor.motion/v1 document"}, **_problem_responses(401, 404, 409, 422, 429)},
     )
-    async def job_motion(job_id: str, _: Caller) -> Response:
-        """The motion when the job succeeded; 409 while it runs; the job's problem when it failed."""
-        st, blob, span = await store.result(job_id) if JOB_ID.match(job_id) else (None, None, None)
+    async def job_motion(
+        job_id: str, who: Who, prefer: Annotated[str | None, Header(alias="Prefer")] = None
+    ) -> Response:
+        """The motion when the job succeeded; 409 while it runs; the job's problem when it failed.
+
+        ``Prefer: wait=N`` (RFC 7240) holds the request until the job ends, at most N seconds
+        (capped by ``FAVOR_GATEWAY_MAX_WAIT_S``), then answers the same way: a client that only
+        wants the motion needs no event stream.
+        """
+        await _well_formed(job_id, who)
+        st, blob, span, last_event = await store.result(job_id, limiter.args(who))
+        wait = _prefer_wait(prefer, settings.max_wait_s)
+        if wait > 0 and st is not None and st.status not in TERMINAL:
+            await events_store.wait_end(job_id, last_event, wait, settings.sse_keepalive_s)
+            st, blob, span, _ = await store.result(job_id)  # the same request: not counted again
+        applied = {"Preference-Applied": f"wait={wait:g}"} if wait > 0 else None
         if st is None:
             raise _job_not_found(job_id)
         if st.status == "failed" and st.error:
-            return problems.raw_problem_response(st.error)
+            return problems.raw_problem_response(st.error, headers=applied)
         if st.status != "succeeded":
-            raise FavorError(
+            raise HeaderedProblem(
                 "job-not-finished",
                 f"job {job_id} is {st.status} (stage {st.stage}); retry when it has succeeded",
                 409,
                 "Job not finished",
                 extra={"job_status": st.status, "stage": st.stage},
+                headers=applied or {},
             )
         if blob is None:
             raise FavorError("job-expired", f"the motion of job {job_id} is no longer stored", 410)
@@ -240,7 +297,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
                 "No motion",
                 extra={"stages": list(st.stages)},
             )
-        return Response(motion, media_type="application/json")
+        return Response(motion, media_type="application/json", headers=applied)
 
     @app.get(
         "/jobs/{job_id}/outputs/{stage}",
@@ -373,10 +430,6 @@ async def _motion_document(blob: bytes) -> bytes | None:
     return await asyncio.to_thread(extract)
 
 
-def _terminal(data: str) -> bool:
-    return json.loads(data).get("status") in TERMINAL
-
-
 async def _sse(
     store: AsyncJobStore, job_id: str, after: str, first: list[tuple[str, str]], settings: GatewaySettings
 ) -> AsyncIterator[str]:
@@ -397,7 +450,7 @@ async def _sse(
             for event_id, data in events:
                 after = event_id
                 chunk.append(f"id: {event_id}\nevent: status\ndata: {data}\n\n")
-                if _terminal(data):
+                if is_terminal(data):
                     yield "".join(chunk)
                     return
             yield "".join(chunk)

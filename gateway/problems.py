@@ -45,8 +45,10 @@ def problem_response(err: FavorError, request: Request, headers: dict[str, str] 
     return ProblemResponse(err.problem(instance=request.url.path), status_code=err.status, headers=headers)
 
 
-def raw_problem_response(problem: dict[str, Any], status: int | None = None) -> ProblemResponse:
-    return ProblemResponse(problem, status_code=status or int(problem.get("status", 500)))
+def raw_problem_response(
+    problem: dict[str, Any], status: int | None = None, headers: dict[str, str] | None = None
+) -> ProblemResponse:
+    return ProblemResponse(problem, status_code=status or int(problem.get("status", 500)), headers=headers)
 
 
 def install(app: FastAPI) -> None:

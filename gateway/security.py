@@ -8,6 +8,7 @@ import time
 
 from fastapi import Request
 
+from favor.queue.store import RateArgs
 from gateway.problems import HeaderedProblem
 from gateway.settings import GatewaySettings
 from gateway.store import AsyncJobStore
@@ -47,18 +48,55 @@ def client_id(request: Request, settings: GatewaySettings) -> str:
     return "key-" + matched
 
 
-async def check_rate(store: AsyncJobStore, client: str, settings: GatewaySettings) -> None:
-    limit = settings.rate_limit_per_minute
-    if limit <= 0:
-        return
-    now = time.time()
-    window = int(now // 60)
-    n = await store.hit_rate(client, window)
-    if n > limit:
-        retry = max(1, int(60 - now % 60))
-        raise HeaderedProblem(
+class RateLimiter:
+    """Per-caller fixed-window limit (``rate_limit_per_minute``), counted in Redis, so every gateway
+    replica shares one count per caller.
+
+    The job routes count a request in the script they run anyway (:meth:`args` for its arguments;
+    the script answers "limited" instead of doing the work): one round trip for the count and the
+    work.  Requests refused before their script runs (a malformed body, an unknown job id) and the
+    routes without a script are counted with :meth:`check`, so every request counts, as before.
+    A caller found over the limit is remembered for the rest of that window: its further requests
+    are refused at once, before parsing or Redis (its count can only grow within the window, so
+    the answer would be the same).
+    """
+
+    def __init__(self, store: AsyncJobStore, settings: GatewaySettings) -> None:
+        self.store, self.limit = store, settings.rate_limit_per_minute
+        self._over: dict[str, int] = {}  # caller -> the window in which it went over
+
+    def refuse_known(self, who: str) -> None:
+        """429 for a caller already over the limit in this window (no Redis)."""
+        if self._over and self._over.get(who) == int(time.time() // 60):
+            raise self._problem()
+
+    def args(self, who: str) -> RateArgs | None:
+        """Where the route's script counts this request; ``None`` when rate limiting is off."""
+        if self.limit <= 0:
+            return None
+        window = int(time.time() // 60)
+        return RateArgs(self.store.keys.rate(who, window), self.limit, window, who)
+
+    def refused(self, rate: RateArgs) -> HeaderedProblem:
+        """The 429 for a request its script found over the limit; the caller is remembered."""
+        if len(self._over) >= 10_000:
+            self._over = {k: w for k, w in self._over.items() if w >= rate.window}
+            if len(self._over) >= 10_000:
+                self._over.clear()
+        self._over[rate.caller] = rate.window
+        return self._problem()
+
+    async def check(self, who: str) -> None:
+        """Count a request in its own round trip (routes without a counting script); 429 when over."""
+        rate = self.args(who)
+        if rate is not None and await self.store.hit_rate(rate.key) > rate.limit:
+            raise self.refused(rate)
+
+    def _problem(self) -> HeaderedProblem:
+        retry = max(1, int(60 - time.time() % 60))
+        return HeaderedProblem(
             "rate-limited",
-            f"more than {limit} requests in this minute; retry in {retry} s",
+            f"more than {self.limit} requests in this minute; retry in {retry} s",
             429,
             headers={"Retry-After": str(retry)},
         )

@@ -36,6 +36,9 @@ class GatewaySettings(BaseSettings):
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list, description="allowed CORS origins")
     sse_keepalive_s: float = Field(15.0, gt=0, description="comment line sent when no event came for this long")
     sse_max_s: float = Field(3600.0, gt=0, description="an event stream closes after this long")
+    max_wait_s: float = Field(
+        60.0, ge=0, description="longest a GET /jobs/{id}/motion with Prefer: wait=N is held (0: never waits)"
+    )
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes")
 
     _split = field_validator("stages", "api_keys", "cors_origins", mode="before")(_csv)

@@ -9,6 +9,7 @@ import asyncio
 import copy
 import json
 import os
+import time
 import uuid
 from typing import Any
 
@@ -422,5 +423,78 @@ def test_motion_is_served_from_its_stored_span_without_decoding(queue: QueueConf
             got = await c.get(job["motion_url"])
             assert got.status_code == 200 and got.headers["content-type"] == "application/json"
             assert got.json() == motion
+
+    run(go())
+
+
+def test_every_request_counts_against_the_rate_limit_and_a_limited_caller_is_refused_first(
+    queue: QueueConfig,
+) -> None:
+    async def go() -> None:
+        async with make_client(queue, rate_limit_per_minute=4) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()  # counted by the job's own script
+            assert (await c.post("/rearrange", json={"scene": {}})).status_code == 422  # refused, counted
+            assert (await c.get("/jobs/not-a-job-id")).status_code == 404  # refused, counted
+            assert (await c.get(job["status_url"])).status_code == 200  # the 4th request
+            # over the limit: every route answers 429, before its own checks (a bad body included)
+            for resp in (
+                await c.post("/rearrange", json={"scene": {}}),
+                await c.post("/rearrange", json=BODY),
+                await c.get(job["status_url"]),
+                await c.get(job["motion_url"]),
+                await c.get(f"/jobs/{job['job_id']}/events"),
+                await c.get("/jobs/not-a-job-id"),
+            ):
+                assert resp.status_code == 429, resp.text
+                assert resp.json()["type"].endswith("/rate-limited") and int(resp.headers["retry-after"]) >= 1
+            r = redis.Redis.from_url(REDIS_URL)
+            try:
+                # the limited POST created nothing: only the first job is in its stage's stream
+                assert r.xlen(f"{queue.prefix}:stream:grounding") == 1
+            finally:
+                r.close()
+
+    run(go())
+
+
+def test_motion_with_prefer_wait_answers_when_the_job_ends(queue: QueueConfig) -> None:
+    import threading
+
+    async def go() -> None:
+        async with make_client(queue, sse_keepalive_s=0.2) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            # still queued, a short wait: the usual 409 (after the wait), saying the wait was applied
+            t0 = time.monotonic()
+            early = await c.get(job["motion_url"], headers={"Prefer": "wait=1"})
+            assert time.monotonic() - t0 >= 0.9
+            assert early.status_code == 409 and early.headers["preference-applied"] == "wait=1"
+            # the stages run while the request waits: it answers the motion as soon as the job ends
+            later = threading.Timer(0.3, run_workers, args=(queue,))
+            later.start()
+            t0 = time.monotonic()
+            got = await c.get(job["motion_url"], headers={"Prefer": "respond-async, wait=20"})
+            later.join()
+            assert got.status_code == 200 and got.json()["stage"] == "inbetween"
+            assert time.monotonic() - t0 < 10 and got.headers["preference-applied"] == "wait=20"
+            # a finished job answers at once, and a wait longer than the cap is cut to the cap
+            done = await c.get(job["motion_url"], headers={"Prefer": "wait=99999"})
+            assert done.status_code == 200 and done.headers["preference-applied"] == "wait=60"
+            assert "preference-applied" not in (await c.get(job["motion_url"])).headers
+
+    run(go())
+
+
+def test_motion_with_prefer_wait_answers_a_failed_job_with_its_problem(queue: QueueConfig) -> None:
+    import threading
+
+    async def go() -> None:
+        async with make_client(queue, sse_keepalive_s=0.2) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            later = threading.Timer(0.2, run_workers, args=(queue, "keyframe"))
+            later.start()
+            got = await c.get(job["motion_url"], headers={"Prefer": "wait=20"})
+            later.join()
+            assert got.status_code == 422 and got.json()["type"].endswith("/object-not-found")
+            assert got.headers["preference-applied"] == "wait=20"
 
     run(go())

@@ -12,7 +12,19 @@ event stream (the SSE log), in the same script.
 
 from __future__ import annotations
 
-_PRELUDE = r"""
+_RATE = r"""
+-- the caller's fixed-window counter (KEY '' when rate limiting is off): true when over the limit
+local function over_rate(key, limit)
+  if key == '' then return false end
+  local n = redis.call('INCR', key)
+  if n == 1 then redis.call('EXPIRE', key, 120) end
+  return n > tonumber(limit)
+end
+"""
+
+_PRELUDE = (
+    _RATE
+    + r"""
 local function field(job, name)
   local v = redis.call('HGET', job, name)
   if v == false then return nil end
@@ -54,12 +66,16 @@ local function next_stage(job, stage)
   return nil
 end
 """
+)
 
-# KEYS: job, request, first stream, events, idempotency key ('' when none)
-# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen
+# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off)
+# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit
+# -> {'created'|'existing'|'conflict', job id} | {'limited', ''}
+# (The caller's request is counted here: rate limit and job in one round trip.)
 CREATE = (
     _PRELUDE
     + r"""
+if over_rate(KEYS[6], ARGV[8]) then return {'limited', ''} end
 local ttl = tonumber(ARGV[6])
 if KEYS[5] ~= '' then
   local held = redis.call('GET', KEYS[5])
@@ -187,20 +203,64 @@ return 'failed'
 """
 )
 
-# KEYS: job; ARGV: output key prefix of the job ('<prefix>:job:<id>:out:')
-# -> {flat job hash, the last stage's output or false (false unless the job succeeded)}
-# (GET /jobs/{id}/motion in one round trip: the record and the result it points to.)
-RESULT = r"""
+# KEYS: job, events, rate key ('' when off); ARGV: output key prefix of the job
+# ('<prefix>:job:<id>:out:'), rate limit
+# -> {'ok', flat job hash, the last stage's output or false, the job's last event id or false}
+#    | {'limited'}
+# (GET /jobs/{id}/motion in one round trip: the rate count, the record and the result it points
+# to; the output only when the job succeeded, the last event id (where a wait for the end starts
+# reading) only when it did not.)
+RESULT = (
+    _RATE
+    + r"""
+if over_rate(KEYS[3], ARGV[2]) then return {'limited'} end
 local flat = redis.call('HGETALL', KEYS[1])
 local status, stages = nil, nil
 for i = 1, #flat, 2 do
   if flat[i] == 'status' then status = flat[i + 1] elseif flat[i] == 'stages' then stages = flat[i + 1] end
 end
-if status ~= 'succeeded' or not stages then return {flat, false} end
-local last = nil
-for s in string.gmatch(stages, '[^,]+') do last = s end
-return {flat, redis.call('GET', ARGV[1] .. last)}
+if status ~= 'succeeded' or not stages then
+  local last = redis.call('XREVRANGE', KEYS[2], '+', '-', 'COUNT', 1)
+  return {'ok', flat, false, last[1] and last[1][1] or false}
+end
+local final = nil
+for s in string.gmatch(stages, '[^,]+') do final = s end
+return {'ok', flat, redis.call('GET', ARGV[1] .. final), false}
 """
+)
+
+# KEYS: job, rate key ('' when off); ARGV: rate limit -> {'ok', flat job hash} | {'limited'}
+STATUS = (
+    _RATE
+    + r"""
+if over_rate(KEYS[2], ARGV[1]) then return {'limited'} end
+return {'ok', redis.call('HGETALL', KEYS[1])}
+"""
+)
+
+# KEYS: job, events, rate key ('' when off); ARGV: after (an event id, '0-0' for all), count,
+# rate limit -> {'ok', job exists (1|0), id, data, id, data, ...} | {'limited'}
+# (The start of GET /jobs/{id}/events: the rate count and the stored events after ``after``; the
+# record is looked at only when there are none.)
+EVENTS = (
+    _RATE
+    + r"""
+if over_rate(KEYS[3], ARGV[3]) then return {'limited'} end
+local start = '-'
+if ARGV[1] ~= '0-0' then start = '(' .. ARGV[1] end
+local got = redis.call('XRANGE', KEYS[2], start, '+', 'COUNT', tonumber(ARGV[2]))
+local reply = {'ok', 1}
+if #got == 0 then reply[2] = redis.call('EXISTS', KEYS[1]) end
+for _, e in ipairs(got) do
+  reply[#reply + 1] = e[1]
+  local f = e[2]
+  for i = 1, #f, 2 do
+    if f[i] == 'data' then reply[#reply + 1] = f[i + 1] end
+  end
+end
+return reply
+"""
+)
 
 # KEYS: stream; ARGV: group, consumer, entry id.  Resets the entry's idle time only while this
 # consumer still owns it: a plain XCLAIM would steal an entry that another replica reclaimed.

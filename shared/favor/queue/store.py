@@ -31,10 +31,26 @@ STAGE_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0
 @dataclass(frozen=True)
 class CreateResult:
     """``created``: a new job; ``existing``: the Idempotency-Key's earlier job; ``conflict``:
-    the key was used with a different body (its job id is ``job_id``)."""
+    the key was used with a different body (its job id is ``job_id``); ``limited``: the caller is
+    over its rate limit, nothing was created (``job_id`` is empty)."""
 
-    outcome: Literal["created", "existing", "conflict"]
+    outcome: Literal["created", "existing", "conflict", "limited"]
     job_id: str
+
+
+@dataclass(frozen=True)
+class RateArgs:
+    """A request's place in its caller's fixed-window rate counter, for the scripts that count it
+    (CREATE, RESULT, STATUS, EVENTS): ``key`` ``""`` when rate limiting is off; ``window`` (minutes
+    since the epoch) and ``caller`` say whose window it is."""
+
+    key: str
+    limit: int
+    window: int = 0
+    caller: str = ""
+
+
+NO_RATE = RateArgs("", 0)
 
 
 def now_iso() -> str:
@@ -163,11 +179,22 @@ def create_args(
     stages: Sequence[str],
     fp: str,
     idempotency: str | None,
+    rate: RateArgs | None = None,
 ) -> tuple[list[str], list[Any]]:
+    """The CREATE script's keys and arguments; ``rate`` counts the request against the caller's
+    limit in the same script (``None``: not counted)."""
     if not stages:
         raise ValueError("a job needs at least one stage")
-    k = [keys.job(job_id), keys.request(job_id), keys.stream(stages[0]), keys.events(job_id), idempotency or ""]
-    a = [job_id, now_iso(), ",".join(stages), request_json, fp, cfg.job_ttl_s, cfg.events_maxlen]
+    rate = rate or NO_RATE
+    k = [
+        keys.job(job_id),
+        keys.request(job_id),
+        keys.stream(stages[0]),
+        keys.events(job_id),
+        idempotency or "",
+        rate.key,
+    ]
+    a = [job_id, now_iso(), ",".join(stages), request_json, fp, cfg.job_ttl_s, cfg.events_maxlen, rate.limit]
     return k, a
 
 
