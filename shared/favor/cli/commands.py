@@ -48,6 +48,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     m.add_argument("--min-pass-rate", type=float, default=0.0, help="exit 2 below this share of passing cases")
     m.set_defaults(handler=cmd_eval_motion)
+    h = ev.add_parser(
+        "heldout",
+        help="the motion checks on held-out cases, on our body and re-posed on Anny (needs the heldout extra)",
+    )
+    h.add_argument("--cases", type=Path, default=Path("tests/data/heldout_cases.json"))
+    h.add_argument("--scenes-dir", type=Path, default=Path("examples"))
+    h.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
+    h.add_argument("--out", type=Path, default=None, help="also write the report JSON here")
+    h.set_defaults(handler=cmd_eval_heldout)
     k = ev.add_parser("keyframes", help="grasp/place keyframe quality over generated configurations")
     k.add_argument("--count", type=int, default=200, help="object/pose configurations (default 200)")
     k.add_argument("--seeds", type=int, default=10, help="seeds for APD (diversity); < 2 skips it")
@@ -229,6 +238,18 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
     report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
     emit(report)
     return EXIT_OK if report["pass_rate"] >= args.min_pass_rate else EXIT_PROBLEM
+
+
+def cmd_eval_heldout(args: argparse.Namespace) -> int:
+    from favor.eval.heldout import run_heldout_eval, summary_lines, write_report
+
+    report = run_heldout_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+    if args.out is not None:
+        write_report(report, args.out)
+    for line in summary_lines(report):
+        progress(line)
+    emit(report)
+    return EXIT_OK
 
 
 def cmd_render_pose(args: argparse.Namespace) -> int:
