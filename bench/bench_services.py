@@ -4,8 +4,14 @@
 
 Runs the real stack through scripts/localrun.py (own Redis on a free port, loopback only, the queue
 settings of a deployment) with the fake stages of tests/integration/fake_stages.py, so it measures
-the services, not the science.  A client job is what a client does: POST, follow the SSE events to
-the end, GET the motion and decode it.
+the services, not the science.  A client job is what a client does, in one of two flows:
+
+- ``sse``: POST, follow the SSE events until the stream ends (the gateway ends it with the job;
+  reading it to its end keeps the connection for the next request), GET the motion and decode it;
+- ``wait``: POST, then GET the motion with ``Prefer: wait=60`` (held until the job ends) and
+  decode it; a 409 (a gateway that does not wait) falls back to the ``sse`` flow.
+
+The client is httpx on one keep-alive connection per client, decoding with pydantic-core.
 
 - overhead per job (target ≤ 5 ms in total): job by job, the same stage functions with the same
   request called in-process, then through the stack; medians of both side by side, the median of
@@ -16,7 +22,8 @@ the end, GET the motion and decode it.
 
 ``--overhead-only --variant before=/path/to/other/checkout --variant after=.`` measures only the
 overhead, the variants' stacks up at once and taking turns job by job.  A variant is
-``NAME=ROOT[:EXTRA_PYTHONPATH...]``; it runs its own checkout's fake stages.  Every loop is
+``NAME=ROOT[:EXTRA_PYTHONPATH...][@FLOW]`` (flow ``sse``, the default, or ``wait``); it runs its own
+checkout's fake stages.  Every loop is
 bounded by a job count and a deadline; the load average is recorded with each measurement.
 """
 
@@ -33,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from pydantic_core import from_json
 
 from tests.integration.fake_stages import reference
 from tests.integration.payloads import body, without_job_id
@@ -44,7 +52,9 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
 
-async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline_s: float) -> tuple[list[float], float]:
+async def run_load(
+    url: str, clients: int, jobs: int, instruction: str, deadline_s: float, flow: str = "sse"
+) -> tuple[list[float], float]:
     """``jobs`` client flows (:func:`client_job`) over ``clients`` concurrent clients."""
     latencies: list[float] = []
     queue: asyncio.Queue[int] = asyncio.Queue()
@@ -60,7 +70,7 @@ async def run_load(url: str, clients: int, jobs: int, instruction: str, deadline
                     i = queue.get_nowait()
                 except asyncio.QueueEmpty:
                     return
-                latencies.append((await client_job(c, body(instruction, seed=i)))[0])
+                latencies.append((await client_job(c, body(instruction, seed=i), flow))[0])
 
         t0 = time.perf_counter()
         await asyncio.gather(*(client() for _ in range(clients)))
@@ -78,12 +88,20 @@ def with_stack(scale: dict[str, int], fn: Any) -> Any:
             stack.down()
 
 
-def parse_variant(text: str) -> tuple[str, Path, tuple[str, ...]]:
+FLOWS = ("sse", "wait")
+Variant = tuple[str, Path, tuple[str, ...], str]
+
+
+def parse_variant(text: str) -> Variant:
     name, _, rest = text.partition("=")
+    rest, _, flow = rest.partition("@")
     root, *extra = rest.split(":")
-    if not name or not root or not (Path(root) / "scripts" / "localrun.py").exists():
-        raise SystemExit(f"bad --variant {text!r}: use NAME=ROOT[:EXTRA_PYTHONPATH...] with ROOT a checkout")
-    return name, Path(root).resolve(), tuple(str(Path(p).resolve()) for p in extra)
+    flow = flow or "sse"
+    if not name or not root or not (Path(root) / "scripts" / "localrun.py").exists() or flow not in FLOWS:
+        raise SystemExit(
+            f"bad --variant {text!r}: use NAME=ROOT[:EXTRA_PYTHONPATH...][@{'|'.join(FLOWS)}] with ROOT a checkout"
+        )
+    return name, Path(root).resolve(), tuple(str(Path(p).resolve()) for p in extra), flow
 
 
 PROFILES = {
@@ -111,27 +129,30 @@ def loadavg() -> list[float]:
     return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
 
 
-async def client_job(c: httpx.AsyncClient, b: dict[str, Any]) -> tuple[float, float, Any]:
-    """What a client does for one motion: POST, follow the events until the job ends, GET the motion
-    and decode it.  Returns (seconds in all, seconds of the POST, the motion)."""
+async def client_job(c: httpx.AsyncClient, b: dict[str, Any], flow: str = "sse") -> tuple[float, float, Any]:
+    """What a client does for one motion (``flow``: see the module docstring).  Returns (seconds in
+    all, seconds of the POST, the motion)."""
     t0 = time.perf_counter()
     resp = await c.post("/rearrange", json=b)
     t_post = time.perf_counter() - t0
     resp.raise_for_status()
-    job = resp.json()
-    async with c.stream("GET", f"/jobs/{job['job_id']}/events") as events:
-        async for line in events.aiter_lines():
-            if line.startswith("data: ") and json.loads(line[6:])["status"] in ("succeeded", "failed"):
-                break
-    got = await c.get(job["motion_url"])
+    job = from_json(resp.content)
+    got = await c.get(job["motion_url"], headers={"Prefer": "wait=60"}) if flow == "wait" else None
+    if got is None or got.status_code == 409:
+        ended = False
+        async with c.stream("GET", f"/jobs/{job['job_id']}/events") as events:
+            async for line in events.aiter_lines():  # to the end: the connection stays reusable
+                if line.startswith("data: ") and from_json(line[6:])["status"] in ("succeeded", "failed"):
+                    ended = True
+        if not ended:
+            raise SystemExit(f"the event stream of job {job['job_id']} closed before the job ended")
+        got = await c.get(job["motion_url"])
     got.raise_for_status()
-    motion = got.json()
+    motion = from_json(got.content)
     return time.perf_counter() - t0, t_post, motion
 
 
-def overhead_side_by_side(
-    variants: list[tuple[str, Path, tuple[str, ...]]], rounds: int, batch: int, profile: str
-) -> dict[str, Any]:
+def overhead_side_by_side(variants: list[Variant], rounds: int, batch: int, profile: str) -> dict[str, Any]:
     """Per variant: what a job costs through gateway + Redis + workers over the same stage functions
     called in-process, job by job.
 
@@ -144,10 +165,11 @@ def overhead_side_by_side(
     """
     instruction = PROFILES[profile]
     stacks: dict[str, Stack] = {}
+    flows = {name: flow for name, _, _, flow in variants}
     load = {"start": loadavg()}
     with tempfile.TemporaryDirectory() as d:
         try:
-            for name, root, extra in variants:
+            for name, root, extra, _ in variants:
                 stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, **PRODUCTION_ENV).up()
             base: list[float] = []
             base_cpu = 0.0
@@ -172,7 +194,7 @@ def overhead_side_by_side(
                         for n, s in stacks.items():
                             before = cpu_seconds(s)
                             c0 = time.process_time()
-                            t_all, t_post, got = await client_job(clients[n], b)
+                            t_all, t_post, got = await client_job(clients[n], b, flows[n])
                             if warm:
                                 continue
                             client_cpu[n] += time.process_time() - c0
@@ -207,6 +229,7 @@ def overhead_side_by_side(
         stack_cpu = sum(cpu[n].values()) + client_cpu[n]
         e2e = pct(lat[n], 0.5) * 1000
         out[n] = {
+            "flow": flows[n],
             "e2e_p50_ms": round(e2e, 2),
             "e2e_p95_ms": round(pct(lat[n], 0.95) * 1000, 2),
             "post_p50_ms": round(pct(post[n], 0.5) * 1000, 2),
@@ -220,6 +243,8 @@ def overhead_side_by_side(
                 "client": round(client_cpu[n] / jobs * 1000, 3),
             },
             "cpu_overhead_ms_per_job": round((stack_cpu - base_cpu) / jobs * 1000, 3),
+            # the same without the client's CPU: what the gateway, Redis and the workers add
+            "server_cpu_overhead_ms_per_job": round((stack_cpu - client_cpu[n] - base_cpu) / jobs * 1000, 3),
         }
     first = next(iter(stacks))
     for n in list(stacks)[1:]:
@@ -247,25 +272,27 @@ def main() -> int:
     p.add_argument("--stage-ms", type=float, default=50.0, help="sleep per stage in the throughput runs")
     p.add_argument("--out", type=Path)
     p.add_argument("--overhead-only", action="store_true", help="only the overhead, side by side with --variant")
-    p.add_argument("--variant", action="append", default=[], metavar="NAME=ROOT[:PATH...]")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME=ROOT[:PATH...][@FLOW]")
     p.add_argument("--profile", action="append", choices=sorted(PROFILES), help="result size (default: both)")
     p.add_argument("--rounds", type=int, default=10, help="overhead: rounds of --batch jobs")
     p.add_argument("--batch", type=int, default=20, help="overhead: jobs per round")
+    p.add_argument("--flow", choices=FLOWS, default="sse", help="client flow of the latency and throughput runs")
     args = p.parse_args()
+    this: Variant = ("this", Path(__file__).resolve().parents[1], (), args.flow)
     profiles = args.profile or sorted(PROFILES, reverse=True)
-    this = ("this", Path(__file__).resolve().parents[1], ())
     variants = [parse_variant(v) for v in args.variant] or [this]
     report: dict[str, Any] = {
-        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr) for pr in profiles}
+        "flow": args.flow,
+        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr) for pr in profiles},
     }
     if not args.overhead_only:
 
         def latency_runs(stack: Stack) -> dict[str, Any]:
             out: dict[str, Any] = {}
-            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60))  # warm-up
+            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60, args.flow))  # warm-up
             for clients in (1, 4, 16):
                 load = loadavg()
-                lat, wall = asyncio.run(run_load(stack.url, clients, args.jobs, PROFILES["small"], 300))
+                lat, wall = asyncio.run(run_load(stack.url, clients, args.jobs, PROFILES["small"], 300, args.flow))
                 out[f"clients_{clients}"] = {
                     "p50_ms": round(pct(lat, 0.5) * 1000, 2),
                     "p95_ms": round(pct(lat, 0.95) * 1000, 2),
@@ -282,7 +309,7 @@ def main() -> int:
 
             def throughput(stack: Stack) -> dict[str, Any]:
                 load = loadavg()
-                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300))
+                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300, args.flow))
                 return {
                     "jobs_per_s": round(len(lat) / wall, 2),
                     "p50_ms": round(pct(lat, 0.5) * 1000, 1),

@@ -110,19 +110,18 @@ def _prefer_wait(header: str | None, limit_s: float) -> float:
 def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | None = None) -> FastAPI:
     settings = settings or GatewaySettings()
     queue = queue or QueueConfig()
+    # redis-py for health and metrics; the store's lean connections (built from its settings) for
+    # the requests, blocking event reads on connections of their own
     client = aioredis.from_url(settings.redis_url, health_check_interval=30, socket_timeout=5)
-    # event streams block in XREAD for up to a keepalive period: their own pool, a longer timeout
-    blocking = aioredis.from_url(settings.redis_url, socket_timeout=settings.sse_keepalive_s + 5)
     store = AsyncJobStore(client, queue)
-    events_store = AsyncJobStore(blocking, queue)
     metrics = GatewayMetrics(settings.stages)
     limiter = RateLimiter(store, settings)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         yield
+        store.close()
         await client.aclose()
-        await blocking.aclose()
 
     app = FastAPI(
         title="FAVORITE as a service",
@@ -244,7 +243,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         if not exists:
             raise _job_not_found(job_id)
         return StreamingResponse(
-            _sse(events_store, job_id, start, first, settings),
+            _sse(store, job_id, start, first, settings),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -266,7 +265,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         st, blob, span, last_event = await store.result(job_id, limiter.args(who))
         wait = _prefer_wait(prefer, settings.max_wait_s)
         if wait > 0 and st is not None and st.status not in TERMINAL:
-            await events_store.wait_end(job_id, last_event, wait, settings.sse_keepalive_s)
+            await store.wait_end(job_id, last_event, wait, settings.sse_keepalive_s)
             st, blob, span, _ = await store.result(job_id)  # the same request: not counted again
         applied = {"Preference-Applied": f"wait={wait:g}"} if wait > 0 else None
         if st is None:

@@ -2,6 +2,8 @@
 
 The routes' reads count the request against the caller's rate limit in the same script
 (:class:`favor.queue.store.RateArgs`): one round trip per request for the count and the work.
+The per-request commands go over lean connections (:mod:`favor.queue.resp`: one shared
+connection, and one lent per blocking read); metrics and health use the redis-py client.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pydantic_core import from_json
 from redis.exceptions import ResponseError
 
 from favor.queue import CreateResult, Keys, QueueConfig, scripts
+from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script, stream_entries
 from favor.queue.store import (
     NO_RATE,
     RateArgs,
@@ -51,10 +54,14 @@ class AsyncJobStore:
         self.r: Any = client
         self.cfg = cfg
         self.keys = Keys(cfg.prefix)
-        self._create = client.register_script(scripts.CREATE)
-        self._result = client.register_script(scripts.RESULT)
-        self._status = client.register_script(scripts.STATUS)
-        self._events = client.register_script(scripts.EVENTS)
+        self.lean = AsyncLeanConnection(client)
+        self.blocking = AsyncLeanPool(client)
+        self._create, self._result = Script(scripts.CREATE), Script(scripts.RESULT)
+        self._status, self._events, self._hit = Script(scripts.STATUS), Script(scripts.EVENTS), Script(scripts.HIT)
+
+    def close(self) -> None:
+        self.lean.close()
+        self.blocking.close()
 
     async def create(
         self, request_obj: Any, stages: Sequence[str], idempotency: str | None, rate: RateArgs | None = None
@@ -63,22 +70,18 @@ class AsyncJobStore:
         # stored in canonical form, so one encoding serves as the request and its fingerprint
         body = canonical_json(request_obj)
         k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate)
-        outcome, jid = await self._create(keys=k, args=a)
+        outcome, jid = await self.lean.script(self._create, k, a)
         if outcome == b"limited":
             raise OverRateLimit(rate or NO_RATE)
         return CreateResult(outcome.decode(), jid.decode())
 
     async def status(self, job_id: str, rate: RateArgs | None = None) -> JobStatus | None:
-        if rate is None:
-            return status_from_hash(await self.r.hgetall(self.keys.job(job_id)))
-        reply = await self._status(keys=[self.keys.job(job_id), rate.key], args=[rate.limit])
+        rate = rate or NO_RATE
+        reply = await self.lean.script(self._status, [self.keys.job(job_id), rate.key], [rate.limit])
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         flat = reply[1]
         return status_from_hash(dict(zip(flat[::2], flat[1::2], strict=True)))
-
-    async def exists(self, job_id: str) -> bool:
-        return bool(await self.r.exists(self.keys.job(job_id)))
 
     async def result(
         self, job_id: str, rate: RateArgs | None = None
@@ -87,9 +90,10 @@ class AsyncJobStore:
         motion span (see :func:`favor.queue.store.encode_output`), in one round trip; when it did
         not, the id of its last event (where :meth:`wait_end` starts)."""
         rate = rate or NO_RATE
-        reply = await self._result(
-            keys=[self.keys.job(job_id), self.keys.events(job_id), rate.key],
-            args=[self.keys.output(job_id, ""), rate.limit],
+        reply = await self.lean.script(
+            self._result,
+            [self.keys.job(job_id), self.keys.events(job_id), rate.key],
+            [self.keys.output(job_id, ""), rate.limit],
         )
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
@@ -108,8 +112,8 @@ class AsyncJobStore:
         """Whether the job exists and its stored events after ``after`` (up to 100), counting the
         request, in one round trip."""
         rate = rate or NO_RATE
-        reply = await self._events(
-            keys=[self.keys.job(job_id), self.keys.events(job_id), rate.key], args=[after, 100, rate.limit]
+        reply = await self.lean.script(
+            self._events, [self.keys.job(job_id), self.keys.events(job_id), rate.key], [after, 100, rate.limit]
         )
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
@@ -117,25 +121,33 @@ class AsyncJobStore:
         return bool(reply[1]), [(i.decode(), d.decode()) for i, d in zip(flat[::2], flat[1::2], strict=True)]
 
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
-        return await self.r.get(self.keys.output(job_id, stage))
+        blob: bytes | None = await self.lean.call("GET", self.keys.output(job_id, stage))
+        return blob
+
+    async def _xread(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[bytes, dict[bytes, bytes]]]:
+        key = self.keys.events(job_id)
+        if block_ms is None:
+            return stream_entries(await self.lean.call("XREAD", "COUNT", 100, "STREAMS", key, after))
+        # a connection of its own: a blocking read would hold up every command behind it
+        got = await self.blocking.call(
+            "XREAD", "COUNT", 100, "BLOCK", block_ms, "STREAMS", key, after, timeout=block_ms / 1000 + 5
+        )
+        return stream_entries(got)
 
     async def read_events(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[str, str]]:
-        got = await self.r.xread({self.keys.events(job_id): after}, count=100, block=block_ms)
-        return [(i.decode(), f[b"data"].decode()) for _, entries in got or [] for i, f in entries]
+        return [(i.decode(), f[b"data"].decode()) for i, f in await self._xread(job_id, after, block_ms)]
 
     async def wait_end(self, job_id: str, after: str | None, timeout_s: float, block_s: float) -> bool:
         """Block until the job's event log (read after the event id ``after``) shows that the job
         ended, at most ``timeout_s`` (in blocking reads of at most ``block_s``); ``True`` when it
         ended.  One blocking read per batch of events, none of them decoded but the last."""
         deadline = time.monotonic() + timeout_s
-        key, cursor = self.keys.events(job_id), after or "0-0"
+        cursor = after or "0-0"
         while (left := deadline - time.monotonic()) > 0:
-            block = max(1, int(min(left, block_s) * 1000))
-            got = await self.r.xread({key: cursor}, count=100, block=block)
-            if not got:
+            entries = await self._xread(job_id, cursor, max(1, int(min(left, block_s) * 1000)))
+            if not entries:
                 continue
-            entries = got[0][1]
-            cursor = entries[-1][0]
+            cursor = entries[-1][0].decode()
             # a job's last event is its terminal one: nothing is emitted after it ends
             if is_terminal(entries[-1][1][b"data"]):
                 return True
@@ -152,12 +164,7 @@ class AsyncJobStore:
 
     async def hit_rate(self, key: str) -> int:
         """Count one request in the rate counter ``key`` (for routes without a counting script)."""
-        # one round trip, no MULTI/EXEC: the count and its expiry need not be atomic together
-        async with self.r.pipeline(transaction=False) as p:
-            p.incr(key)
-            p.expire(key, 120)
-            n, _ = await p.execute()
-        return int(n)
+        return int(await self.lean.script(self._hit, [key], []))
 
 
 __all__ = ["AsyncJobStore", "OverRateLimit", "fingerprint", "is_terminal"]

@@ -380,3 +380,75 @@ def test_encode_output_spans_only_motion_documents() -> None:
     assert json.loads(motion_slice(blob, span)) == bare and json.loads(blob) == {"motion": bare}
     blob, span = encode_output({"motion": {"schema": "other"}, "x": 1})
     assert span == "" and motion_slice(blob, span) is None
+
+
+# -- the lean connections of the hot path (favor.queue.resp) ------------------------------------
+
+
+def _unused_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_lean_connection_runs_commands_and_scripts_and_raises_redis_py_errors(r: redis.Redis, cfg: QueueConfig) -> None:
+    from favor.queue.resp import LeanConnection, Script
+
+    lean = LeanConnection(r)
+    key = f"{cfg.prefix}:lean"
+    assert lean.call("SET", key, b"v\x00\xff") == b"OK" and r.get(key) == b"v\x00\xff"  # same db as `r`
+    # a script this server has never seen: NOSCRIPT, loaded, run
+    script = Script(f"-- {uuid.uuid4().hex}\nreturn {{redis.call('INCR', KEYS[1]), ARGV[1], false}}")
+    assert lean.script(script, [f"{key}:n"], ["a"]) == [1, b"a", None]
+    assert lean.script(script, [f"{key}:n"], ["b"]) == [2, b"b", None]
+    with pytest.raises(redis.ResponseError, match="WRONGTYPE"):
+        lean.call("LPUSH", key, "x")
+    assert lean.call("GET", key) == b"v\x00\xff"  # the connection survives an error reply
+    # a blocking read longer than the timeout: TimeoutError, and the next call reconnects
+    short = LeanConnection(r, timeout=0.2)
+    with pytest.raises(redis.TimeoutError):
+        short.call("BLPOP", f"{key}:nothing", 2)
+    assert short.call("PING") == b"PONG"
+    dead = LeanConnection(redis.Redis(port=_unused_port()))
+    with pytest.raises(redis.ConnectionError):
+        dead.call("PING")
+
+
+def test_async_lean_connection_keeps_replies_in_order_and_recovers_from_a_timeout(
+    r: redis.Redis, cfg: QueueConfig
+) -> None:
+    import asyncio
+
+    from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script
+
+    key = f"{cfg.prefix}:alean"
+
+    async def go() -> None:
+        lean, pool = AsyncLeanConnection(r, timeout=0.5), AsyncLeanPool(r)
+        try:
+            # concurrent callers share one connection; each gets its own reply
+            got = await asyncio.gather(*(lean.call("ECHO", f"m{i}") for i in range(50)))
+            assert got == [f"m{i}".encode() for i in range(50)]
+            script = Script(f"-- {uuid.uuid4().hex}\nreturn redis.call('INCRBY', KEYS[1], ARGV[1])")
+            assert await lean.script(script, [key], [5]) == 5
+            # a blocking read on a lent connection does not hold up the shared one
+            blocked = asyncio.ensure_future(pool.call("BLPOP", f"{key}:list", 5, timeout=10))
+            await asyncio.sleep(0.05)
+            assert await lean.call("RPUSH", f"{key}:list", "item") == 1
+            assert await blocked == [f"{key}:list".encode(), b"item"]
+            # a reply later than the timeout fails that command and every one behind it ...
+            slow = asyncio.gather(lean.call("BLPOP", f"{key}:none", 2), lean.call("PING"), return_exceptions=True)
+            assert all(isinstance(e, redis.TimeoutError) for e in await slow)
+            assert await lean.call("PING") == b"PONG"  # ... and the next command reconnects
+            with pytest.raises(redis.ResponseError):
+                await lean.call("NOSUCHCOMMAND")
+        finally:
+            lean.close()
+            pool.close()
+        dead = AsyncLeanConnection(redis.Redis(port=_unused_port()))
+        with pytest.raises(redis.ConnectionError):
+            await dead.call("PING")
+
+    asyncio.run(go())

@@ -229,6 +229,13 @@ return {'ok', flat, redis.call('GET', ARGV[1] .. final), false}
 """
 )
 
+# KEYS: rate key -> the caller's count in this window (for requests counted on their own)
+HIT = r"""
+local n = redis.call('INCR', KEYS[1])
+if n == 1 then redis.call('EXPIRE', KEYS[1], 120) end
+return n
+"""
+
 # KEYS: job, rate key ('' when off); ARGV: rate limit -> {'ok', flat job hash} | {'limited'}
 STATUS = (
     _RATE

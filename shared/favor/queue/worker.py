@@ -14,6 +14,10 @@ attempt) resets the entry's idle time every lease/3 (only while this consumer st
 owns it), so the lease need not outlast the longest stage.
 A stage attempt is fenced by its attempt number: a replica whose entry was
 reclaimed meanwhile cannot commit over the new owner.
+
+The per-entry commands (the reads, BEGIN, COMMIT, FAIL) go over a lean connection
+(:mod:`favor.queue.resp`: a fraction of redis-py's Python cost per command); the rare ones
+(groups, claims, trimming, hand-back, the heartbeat thread's) over the redis-py client.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from favor.errors import FavorError
 from favor.queue import scripts
 from favor.queue.config import QueueConfig
 from favor.queue.keys import Keys
+from favor.queue.resp import LeanConnection, Script, stream_entries
 from favor.queue.store import bucket_label, dead_letter_problem, encode_output, now_iso
 
 log = logging.getLogger("favor.queue.worker")
@@ -83,9 +88,10 @@ class StageWorker:
         # own pending entries exist only after a restart, a reclaim or a failed attempt: the
         # check costs a round trip, so it is skipped while none can be there
         self._check_own = True
-        self._begin = client.register_script(scripts.BEGIN)
-        self._commit = client.register_script(scripts.COMMIT)
-        self._fail = client.register_script(scripts.FAIL)
+        # the loop's own connection; its timeout outlasts a blocking read
+        timeout = max(client.connection_pool.connection_kwargs.get("socket_timeout") or 0, self.cfg.block_ms / 1000 + 5)
+        self._lean = LeanConnection(client, timeout=timeout)
+        self._begin, self._commit, self._fail = Script(scripts.BEGIN), Script(scripts.COMMIT), Script(scripts.FAIL)
         self._heartbeat = client.register_script(scripts.HEARTBEAT)
         self._trim = client.register_script(scripts.TRIM)
         self._autoclaim = client.register_script(scripts.AUTOCLAIM)
@@ -131,6 +137,7 @@ class StageWorker:
             self.hand_back()
             if self._stop.is_set():
                 self._beat.close()
+                self._lean.close()
         return handled
 
     def step(self) -> bool:
@@ -173,19 +180,20 @@ class StageWorker:
     # -- reading --------------------------------------------------------------------------------
 
     def _own_pending(self) -> tuple[str, dict[bytes, bytes] | None] | None:
-        got = self.r.xreadgroup(self.group, self.consumer, {self.stream: "0"}, count=1)
-        for _, entries in got or []:
-            for entry_id, fields in entries:
-                return _s(entry_id), fields
+        got = self._lean.call("XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "STREAMS", self.stream, "0")
+        for entry_id, fields in stream_entries(got):
+            return _s(entry_id), fields
         return None
 
     def _read_new(self) -> tuple[str, dict[bytes, bytes] | None] | None:
         if self._stop.is_set():
             return None
-        got = self.r.xreadgroup(self.group, self.consumer, {self.stream: ">"}, count=1, block=self.cfg.block_ms)
-        for _, entries in got or []:
-            for entry_id, fields in entries:
-                return _s(entry_id), fields
+        got = self._lean.call(
+            "XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "BLOCK", self.cfg.block_ms,
+            "STREAMS", self.stream, ">",
+        )  # fmt: skip
+        for entry_id, fields in stream_entries(got):
+            return _s(entry_id), fields
         return None
 
     def _reclaim_one(self) -> bool:
@@ -215,15 +223,16 @@ class StageWorker:
             self.r.xack(self.stream, self.group, entry_id)
             return self._report(Outcome(entry_id, None, "malformed"))
         job_id = _s(fields[b"job_id"])
-        reply = self._begin(
-            keys=[
+        reply = self._lean.script(
+            self._begin,
+            [
                 self.keys.job(job_id),
                 self.stream,
                 self.keys.events(job_id),
                 self.keys.dead_letter,
                 self.keys.request(job_id),
             ],
-            args=[
+            [
                 self.stage,
                 self.group,
                 entry_id,
@@ -265,9 +274,10 @@ class StageWorker:
         except FavorError as e:
             problem = e.problem(instance=f"/jobs/{job_id}")
             problem.setdefault("stage", self.stage)
-            self._fail(
-                keys=[self.keys.job(job_id), self.stream, self.keys.events(job_id)],
-                args=[
+            self._lean.script(
+                self._fail,
+                [self.keys.job(job_id), self.stream, self.keys.events(job_id)],
+                [
                     self.stage,
                     self.group,
                     entry_id,
@@ -293,8 +303,9 @@ class StageWorker:
             self._beat.release()
             self.busy = False
         seconds = time.monotonic() - started
-        kind, nxt = self._commit(
-            keys=[
+        kind, nxt = self._lean.script(
+            self._commit,
+            [
                 self.keys.job(job_id),
                 self.keys.output(job_id, self.stage),
                 self.stream,

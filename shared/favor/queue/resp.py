@@ -1,0 +1,309 @@
+"""A lean RESP2 client for the queue's hot path: the per-job scripts and stream reads.
+
+redis-py costs ~120 µs (sync) to ~200 µs (asyncio) of Python per command on the dev machine, several
+times the command itself; a job makes ~15 of them.  These clients send a command packed by
+hiredis, parse the reply with hiredis and do nothing else: ~35-40 µs.  They speak only what the hot
+path needs (any command, scripts by SHA with a ``SCRIPT LOAD`` on ``NOSCRIPT``), and raise
+redis-py's exceptions (``ConnectionError``, ``TimeoutError``, ``ResponseError``, ``NoScriptError``),
+so callers handle outages exactly as they do with redis-py.  Everything else (groups, pending
+lists, claims, metrics, health) stays on redis-py; both are built from the same redis-py client, so
+they talk to the same server with the same credentials and timeouts.
+
+- :class:`LeanConnection`: blocking, one socket, for one thread (a worker's loop).
+- :class:`AsyncLeanConnection`: asyncio, one socket shared by concurrent requests (replies come
+  back in order, so each command is a future in a FIFO); a command not answered within the timeout
+  closes the connection and fails every command waiting on it.  A blocking command (``XREAD
+  BLOCK``) would hold up the others: :class:`AsyncLeanPool` lends one connection per blocking call.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import hashlib
+import socket
+from typing import Any
+
+import hiredis
+import redis
+from redis.exceptions import ConnectionError, NoScriptError, ResponseError, TimeoutError
+
+_READ = 65536
+_SocketTimeout = socket.timeout  # the builtin TimeoutError (the name is redis-py's here)
+
+
+class Script:
+    """A Lua script called by SHA1 (loaded on the first ``NOSCRIPT``)."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.sha = hashlib.sha1(source.encode()).hexdigest()
+
+    def command(self, keys: list[Any], args: list[Any]) -> tuple[Any, ...]:
+        return ("EVALSHA", self.sha, len(keys), *keys, *args)
+
+
+def _endpoint(client: redis.Redis | Any) -> dict[str, Any]:
+    """Where and how a redis-py client connects (host/port or unix path, db, credentials, timeout)."""
+    kw = client.connection_pool.connection_kwargs
+    return {
+        "host": kw.get("host", "127.0.0.1"),
+        "port": int(kw.get("port", 6379)),
+        "path": kw.get("path"),
+        "db": int(kw.get("db", 0) or 0),
+        "username": kw.get("username"),
+        "password": kw.get("password"),
+        "timeout": kw.get("socket_timeout") or 5.0,
+    }
+
+
+def _setup_commands(ep: dict[str, Any]) -> list[tuple[Any, ...]]:
+    cmds: list[tuple[Any, ...]] = []
+    if ep["password"] is not None:
+        cmds.append(("AUTH", ep["username"], ep["password"]) if ep["username"] else ("AUTH", ep["password"]))
+    if ep["db"]:
+        cmds.append(("SELECT", ep["db"]))
+    return cmds
+
+
+def _reader() -> Any:
+    return hiredis.Reader(replyError=ResponseError)
+
+
+def _raise_error(reply: ResponseError) -> None:
+    if str(reply).startswith("NOSCRIPT"):
+        raise NoScriptError(str(reply))
+    raise reply
+
+
+class LeanConnection:
+    """One blocking connection; reconnects on the next call after a failure.  Not thread-safe.
+    ``timeout`` (default: the redis-py client's socket timeout) bounds connecting and each reply;
+    it must outlast the longest blocking command sent."""
+
+    def __init__(self, client: redis.Redis | Any, timeout: float | None = None) -> None:
+        self._ep = _endpoint(client)
+        if timeout is not None:
+            self._ep["timeout"] = timeout
+        self._sock: socket.socket | None = None
+        self._reader = _reader()
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        self._reader = _reader()
+
+    def _connect(self) -> socket.socket:
+        ep = self._ep
+        try:
+            if ep["path"]:
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                sock.settimeout(ep["timeout"])
+                sock.connect(ep["path"])
+            else:
+                sock = socket.create_connection((ep["host"], ep["port"]), timeout=ep["timeout"])
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
+        except OSError as e:
+            raise ConnectionError(f"cannot connect to Redis: {e}") from e
+        self._sock = sock
+        for cmd in _setup_commands(ep):
+            self.call(*cmd)
+        return sock
+
+    def call(self, *args: Any) -> Any:
+        """Send one command and return its reply (bytes, int, list or None)."""
+        sock = self._sock or self._connect()
+        try:
+            sock.sendall(hiredis.pack_command(args))
+            reply = self._reader.gets()
+            while reply is False:
+                data = sock.recv(_READ)
+                if not data:
+                    raise ConnectionError("Redis closed the connection")
+                self._reader.feed(data)
+                reply = self._reader.gets()
+        except _SocketTimeout as e:
+            self.close()
+            raise TimeoutError(f"no reply from Redis within {self._ep['timeout']} s") from e
+        except OSError as e:
+            self.close()
+            raise ConnectionError(f"Redis connection lost: {e}") from e
+        except ConnectionError:
+            self.close()
+            raise
+        if isinstance(reply, ResponseError):
+            _raise_error(reply)
+        return reply
+
+    def script(self, script: Script, keys: list[Any], args: list[Any]) -> Any:
+        try:
+            return self.call(*script.command(keys, args))
+        except NoScriptError:
+            self.call("SCRIPT", "LOAD", script.source)
+            return self.call(*script.command(keys, args))
+
+
+class _Protocol(asyncio.Protocol):
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+        self.transport: asyncio.Transport | None = None
+        self.reader = _reader()
+        self.waiting: collections.deque[tuple[asyncio.Future[Any], asyncio.TimerHandle]] = collections.deque()
+        self.lost: Exception | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def data_received(self, data: bytes) -> None:
+        self.reader.feed(data)
+        while self.waiting:
+            reply = self.reader.gets()
+            if reply is False:
+                return
+            fut, timer = self.waiting.popleft()
+            timer.cancel()
+            if not fut.done():
+                fut.set_result(reply)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.fail(ConnectionError(f"Redis connection lost{f': {exc}' if exc else ''}"))
+
+    def fail(self, err: Exception) -> None:
+        self.lost = self.lost or err
+        while self.waiting:
+            fut, timer = self.waiting.popleft()
+            timer.cancel()
+            if not fut.done():
+                fut.set_exception(err)
+        if self.transport is not None:
+            self.transport.close()
+
+    def send(self, args: tuple[Any, ...], timeout: float) -> asyncio.Future[Any]:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        timer = loop.call_later(timeout, self._timed_out, timeout)
+        self.waiting.append((fut, timer))
+        if self.transport is None or self.lost is not None:
+            self.fail(self.lost or ConnectionError("Redis connection not open"))
+        else:
+            self.transport.write(hiredis.pack_command(args))
+        return fut
+
+    def _timed_out(self, timeout: float) -> None:
+        # a late reply would be taken for the next command's: the connection is dropped
+        self.fail(TimeoutError(f"no reply from Redis within {timeout:g} s"))
+
+
+class AsyncLeanConnection:
+    """One asyncio connection, shared by concurrent callers; reconnects on the next call after a
+    failure.  ``timeout`` (default: the redis-py client's socket timeout) bounds each reply."""
+
+    def __init__(self, client: redis.Redis | Any, timeout: float | None = None) -> None:
+        self._ep = _endpoint(client)
+        self._timeout = timeout or self._ep["timeout"]
+        self._proto: _Protocol | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._connecting: asyncio.Future[_Protocol] | None = None
+
+    async def _connection(self) -> _Protocol:
+        proto = self._proto
+        if proto is not None and proto.lost is None and self._loop is asyncio.get_running_loop():
+            return proto
+        if self._connecting is not None:
+            return await asyncio.shield(self._connecting)
+        loop = asyncio.get_running_loop()
+        self._connecting = loop.create_future()
+        try:
+            proto = await self._open()
+        except BaseException as e:
+            self._connecting.set_exception(e if isinstance(e, Exception) else ConnectionError(str(e)))
+            self._connecting.exception()  # retrieved: no "never retrieved" warning when nobody waits
+            raise
+        else:
+            self._connecting.set_result(proto)
+        finally:
+            self._connecting = None
+        self._proto, self._loop = proto, loop
+        return proto
+
+    async def _open(self) -> _Protocol:
+        ep, loop = self._ep, asyncio.get_running_loop()
+        try:
+            if ep["path"]:
+                conn = loop.create_unix_connection(lambda: _Protocol(self._timeout), ep["path"])
+            else:
+                conn = loop.create_connection(lambda: _Protocol(self._timeout), ep["host"], ep["port"])
+            transport, proto = await asyncio.wait_for(conn, self._timeout)
+        except OSError as e:  # asyncio's TimeoutError is the builtin one, an OSError
+            raise ConnectionError(f"cannot connect to Redis: {e or 'timed out'}") from e
+        sock = transport.get_extra_info("socket")
+        if sock is not None and sock.family != socket.AF_UNIX:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
+        for cmd in _setup_commands(ep):
+            reply = await proto.send(cmd, self._timeout)
+            if isinstance(reply, ResponseError):
+                transport.close()
+                _raise_error(reply)
+        return proto
+
+    async def call(self, *args: Any, timeout: float | None = None) -> Any:
+        """Send one command and await its reply; ``timeout`` for a command that blocks longer."""
+        proto = await self._connection()
+        reply = await proto.send(args, timeout or self._timeout)
+        if isinstance(reply, ResponseError):
+            _raise_error(reply)
+        return reply
+
+    async def script(self, script: Script, keys: list[Any], args: list[Any]) -> Any:
+        try:
+            return await self.call(*script.command(keys, args))
+        except NoScriptError:
+            await self.call("SCRIPT", "LOAD", script.source)
+            return await self.call(*script.command(keys, args))
+
+    def close(self) -> None:
+        if self._proto is not None and self._proto.transport is not None:
+            self._proto.transport.close()
+        self._proto = None
+
+
+class AsyncLeanPool:
+    """Connections lent one per blocking call (``XREAD BLOCK``), kept for reuse (at most ``keep``)."""
+
+    def __init__(self, client: redis.Redis | Any, keep: int = 64) -> None:
+        self._client = client
+        self._idle: list[AsyncLeanConnection] = []
+        self._keep = keep
+
+    async def call(self, *args: Any, timeout: float) -> Any:
+        conn = self._idle.pop() if self._idle else AsyncLeanConnection(self._client)
+        try:
+            reply = await conn.call(*args, timeout=timeout)
+        except BaseException:
+            conn.close()  # cancelled or failed mid-command: its reply could still come
+            raise
+        if len(self._idle) < self._keep:
+            self._idle.append(conn)
+        else:
+            conn.close()
+        return reply
+
+    def close(self) -> None:
+        for conn in self._idle:
+            conn.close()
+        self._idle.clear()
+
+
+def stream_entries(reply: Any) -> list[tuple[bytes, dict[bytes, bytes]]]:
+    """The entries of an ``XREAD``/``XREADGROUP`` reply over one stream, as (id, fields); a
+    deleted entry (``XREADGROUP 0`` on a trimmed one) has empty fields."""
+    if not reply:
+        return []
+    out = []
+    for entry_id, flat in reply[0][1]:
+        fields = dict(zip(flat[::2], flat[1::2], strict=True)) if flat else {}
+        out.append((entry_id, fields))
+    return out
