@@ -122,3 +122,18 @@ def test_missing_anny_is_a_clear_problem(monkeypatch) -> None:
     with pytest.raises(FavorError) as e:
         run_heldout_eval(pipeline=lambda *a: pytest.fail("must not run the pipeline without anny"))
     assert e.value.type == "body-model-unavailable"
+
+
+@needs_anny
+def test_root_conventions_differ_only_horizontally_forwards(retarget) -> None:
+    from favor.body.anny_body import AnnyRetarget
+
+    pelvis = AnnyRetarget(get_body_model("mannequin"), phenotypes=retarget.fit.phenotypes, root="pelvis")
+    assert pelvis.delta[0] == retarget.delta[0] == 0.0 and pelvis.delta[2] == 0.0
+    assert pelvis.delta[1] == pytest.approx(retarget.delta[1])
+    # the default puts Anny's shoulder line over ours in the T-pose
+    ours = get_body_model("mannequin").template_joints
+    sh = [N("left_shoulder"), N("right_shoulder")]
+    assert abs(retarget.tpose_joints[sh, 2].mean() - ours[sh, 2].mean()) < 1e-6
+    with pytest.raises(ValueError, match="root must be one of"):
+        AnnyRetarget(get_body_model("mannequin"), phenotypes=retarget.fit.phenotypes, root="feet")  # type: ignore[arg-type]

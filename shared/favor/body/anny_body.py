@@ -32,12 +32,17 @@ Method (:class:`AnnyRetarget`):
    heads follow their parents): bone ``c`` driven by joint ``j`` gets
    ``W_c(t) = G_j(t) C_j R_c``, ``G_j(t)`` the world rotation of our joint ``j`` relative to its
    T-pose (``BodyOutput.joint_rotmats``) and ``R_c`` Anny's rest bone orientation.  The root head
-   goes to ``p_pelvis(t) + G_pelvis(t) delta``: ``delta`` is vertical and puts Anny's lowest sole
-   point at our template's sole height in the T-pose.  Segment lengths are Anny's own.
+   goes to ``p_pelvis(t) + G_pelvis(t) delta``, ``delta`` fixed in our T-pose: vertically Anny's
+   lowest sole point at our template's sole height; forwards (``root="shoulders"``, the default)
+   Anny's shoulder line over ours, or (``root="pelvis"``) Anny's root over our pelvis.  The two
+   trunks differ (Anny's shoulders sit ~3 cm further forward of its hips than ours), so one of the
+   two has to give: the default keeps the arms, which carry the motion, in place and moves the feet
+   ~3 cm back.  Segment lengths are Anny's own.
 
 Limits: bone *directions* are transferred, not positions: where Anny's segments are longer or
 shorter than ours, its hands and feet end elsewhere (the fit leaves residuals of a few
-millimetres to ~2 cm per segment, reported by ``AnnyFit``); twist about a limb follows our
+millimetres to ~2 cm per segment, reported by ``AnnyFit``; a leaning trunk moves Anny's shoulders
+by a few centimetres more than ours, since the spine joints pivot at other heights); twist about a limb follows our
 joint's, except the wrist alignment above; the hands differ in shape and size, so finger contact
 is not transferred; jaw and eyes are not posed (the mannequin has none).  Anny is skinned with its
 dense linear blend skinning (``skinning_method="lbs"``), so NVIDIA Warp is never imported.
@@ -49,7 +54,7 @@ import importlib.util
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import roma
@@ -68,6 +73,11 @@ PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
 
 ANNY_TO_SMPLX = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """Rotation from Anny's canonical frame (z up, facing -y) to SMPL-X's (y up, facing +z); left is +x in both."""
+
+RootAlign = Literal["shoulders", "pelvis"]
+ROOT_ALIGNS: tuple[str, ...] = ("shoulders", "pelvis")
+"""Where Anny's root goes horizontally in our T-pose: its shoulder line over ours (default), or its root on
+our pelvis.  Vertically its lowest sole point always goes to ours."""
 
 _FINGERS = {"thumb": "finger1", "index": "finger2", "middle": "finger3", "ring": "finger4", "pinky": "finger5"}
 
@@ -264,13 +274,25 @@ class AnnyRetarget:
         alignment: ``(55, 3, 3)`` rest alignment ``C_j`` per SMPL-X joint (canonical frame).
         tpose_vertices: ``(V, 3)`` Anny in our T-pose, SMPL-X canonical frame (y up), root at our pelvis.
         tpose_joints: ``(55, 3)`` the heads of ``JOINT_BONES`` in that pose (jaw/eyes: the head).
+        root: ``"shoulders"`` or ``"pelvis"`` (:data:`ROOT_ALIGNS`); ``delta``: ``(3,)`` Anny's root head
+            from our pelvis joint in our T-pose, canonical frame, metres.
         regions: hand, sole and collision vertex sets of Anny (:func:`favor.body.regions.compute_regions`
             on its T-pose, skin weights summed per driving SMPL-X joint).
     """
 
-    def __init__(self, source: BodyModel, *, phenotypes: dict[str, float] | None = None, fit_steps: int = 150) -> None:
+    def __init__(
+        self,
+        source: BodyModel,
+        *,
+        phenotypes: dict[str, float] | None = None,
+        fit_steps: int = 150,
+        root: RootAlign = "shoulders",
+    ) -> None:
         from favor.body.regions import compute_regions
 
+        if root not in ROOT_ALIGNS:
+            raise ValueError(f"root must be one of {list(ROOT_ALIGNS)}, got {root!r}")
+        self.root = root
         self.model = load_anny()
         self.source = source
         if phenotypes is None:
@@ -312,6 +334,9 @@ class AnnyRetarget:
         sole_ours = float(np.asarray(source.template_vertices)[source.regions.soles, 1].min())
         regions = compute_regions(tv, tj, self._joint_weights())
         self.delta = np.array([0.0, sole_ours - J[0, 1] - float(tv[regions.soles, 1].min()), 0.0])
+        if root == "shoulders":  # forward offset: Anny's shoulder line over ours (the trunks' proportions differ)
+            sh = [SMPLX_JOINT_NAMES.index(f"{s}_shoulder") for s in ("left", "right")]
+            self.delta[2] = float(J[sh, 2].mean() - J[0, 2] - tj[sh, 2].mean())
         self.tpose_vertices = tv + J[0] + self.delta
         self.tpose_joints = tj + J[0] + self.delta
         self.regions: BodyRegions = regions
@@ -389,11 +414,3 @@ class AnnyRetarget:
             G, root = self.pose_source(params)
             out = self.model(pose_parameters=self.pose_parameters(G, root), phenotype_kwargs=self._phen)
         return out["bone_poses"][..., :3, :3]
-
-
-@lru_cache(maxsize=4)
-def anny_for(source_name: str, betas: tuple[float, ...] = (0.0,) * 10) -> AnnyRetarget:
-    """The fitted Anny for a registered body model (fitted once per process and shape)."""
-    from favor.body import get_body_model
-
-    return AnnyRetarget(get_body_model(source_name, betas=betas))

@@ -56,6 +56,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     h.add_argument("--scenes-dir", type=Path, default=Path("examples"))
     h.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     h.add_argument("--out", type=Path, default=None, help="also write the report JSON here")
+    h.add_argument(
+        "--anny-root",
+        choices=("shoulders", "pelvis"),
+        default="shoulders",
+        help="where Anny's root goes: shoulder line over ours (default) or root over our pelvis",
+    )
     h.set_defaults(handler=cmd_eval_heldout)
     k = ev.add_parser("keyframes", help="grasp/place keyframe quality over generated configurations")
     k.add_argument("--count", type=int, default=200, help="object/pose configurations (default 200)")
@@ -243,7 +249,7 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
 def cmd_eval_heldout(args: argparse.Namespace) -> int:
     from favor.eval.heldout import run_heldout_eval, summary_lines, write_report
 
-    report = run_heldout_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+    report = run_heldout_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, anny_root=args.anny_root)
     if args.out is not None:
         write_report(report, args.out)
     for line in summary_lines(report):

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from favor.body.anny_body import RootAlign
 from favor.errors import FavorError
 from favor.motion.evaluate import CHECKS, MotionThresholds, Pipeline, _progress, run_motion_eval
 from favor.schemas.api import Options
@@ -43,8 +44,10 @@ def anny_metrics(retarget: Any, scene: Scene, motion: Motion) -> dict[str, float
 
     Returns ``hand_object_mm`` (worst grasp/release), ``static_penetration_mm``,
     ``foot_skating_cm_per_s``, ``floor_low_mm``/``floor_high_mm`` (lowest sole point per frame: min, max)
-    and ``vertex_speed_m_s``; ``wrist_offset_mm`` (worst grasp/release distance between Anny's wrist and ours,
-    a diagnostic: how far the skeletons' proportions move the hand) is reported, not checked.
+    and ``vertex_speed_m_s``.  Two diagnostics, reported and not checked: ``wrist_offset_mm`` (worst
+    grasp/release distance between Anny's wrist and ours: how far the skeletons' proportions move the
+    hand) and ``hand_object_wrist_matched_mm`` (the same hand-object distance with Anny's hand moved by
+    that offset onto our wrist: what Anny's own hand shape, posed by our fingers, leaves).
     """
     from favor.body import SMPLX_JOINT_NAMES, BodyParams
     from favor.geometry.primitives import world_mesh
@@ -71,16 +74,19 @@ def anny_metrics(retarget: Any, scene: Scene, motion: Motion) -> dict[str, float
             return static(torch.as_tensor(p, dtype=torch.float32)).double().numpy()
 
     objects = {o.id: o for o in scene.objects}
-    hand = wrist = 0.0
+    hand = wrist = matched = 0.0
     for e in motion.events:
         if e.type not in ("grasp", "release"):
             continue
         tr = motion.objects[e.object]
         T = T_from_pose(tr.position[e.frame], tr.rotation[e.frame])
         mesh = world_mesh(_posed(objects[e.object], T))
-        hand = max(hand, hand_object_distance(verts[e.frame][regions.hand(e.hand).vertices], mesh))
+        hand_verts = verts[e.frame][regions.hand(e.hand).vertices]
+        hand = max(hand, hand_object_distance(hand_verts, mesh))
         w = SMPLX_JOINT_NAMES.index(f"{e.hand}_wrist")
-        wrist = max(wrist, float(np.linalg.norm(j[e.frame, w].double().numpy() - ours_joints[e.frame, w])))
+        shift = ours_joints[e.frame, w] - j[e.frame, w].double().numpy()
+        wrist = max(wrist, float(np.linalg.norm(shift)))
+        matched = max(matched, hand_object_distance(hand_verts + shift, mesh))
     lowest = soles[..., 2].min(axis=1)
     return {
         "hand_object_mm": 1000.0 * hand,
@@ -90,6 +96,7 @@ def anny_metrics(retarget: Any, scene: Scene, motion: Motion) -> dict[str, float
         "floor_high_mm": 1000.0 * float(lowest.max()),
         "vertex_speed_m_s": max_vertex_speed(probe, motion.fps),
         "wrist_offset_mm": 1000.0 * wrist,
+        "hand_object_wrist_matched_mm": 1000.0 * matched,
     }
 
 
@@ -118,6 +125,7 @@ def check_on_anny(
     at_most("vertex_speed", m["vertex_speed_m_s"], th.vertex_speed_m_s, "vertex speed", "m/s")
     checks = {c: out[c] for c in CHECKS}
     checks["hand_object"]["wrist_offset_mm"] = m["wrist_offset_mm"]
+    checks["hand_object"]["wrist_matched_mm"] = m["hand_object_wrist_matched_mm"]
     return checks
 
 
@@ -167,13 +175,23 @@ def run_heldout_eval(
     thresholds: MotionThresholds | None = None,
     pipeline: Pipeline | None = None,
     progress: bool = True,
+    anny_root: RootAlign = "shoulders",
 ) -> dict[str, Any]:
     """Run the held-out cases and check every motion on our body and on Anny; the report.
 
-    Returns ``{"cases", "thresholds", "ours": <run_motion_eval report without per-case results>,
-    "anny": {"body", "fit", "passed", "total", "pass_rate", "checks", "values"}, "ours_values",
-    "seconds": {"pipeline", "anny"}, "results": [{"id", "instruction", "ours", "anny", "anny_error"}]}``.
-    Raises ``body-model-unavailable`` (before running anything) when ``anny`` is not installed.
+    Args:
+        cases_path, limit, scenes_dir, options, thresholds, pipeline, progress: as
+            :func:`favor.motion.evaluate.run_motion_eval` (its defaults; the held-out case file).
+        anny_root: where Anny's root goes (:data:`favor.body.anny_body.ROOT_ALIGNS`).
+
+    Returns:
+        ``{"cases", "thresholds", "ours": <run_motion_eval's report without its per-case results>,
+        "anny": {"body", "root", "fit", "passed", "total", "pass_rate", "checks", "values",
+        "diagnostics"}, "ours_values", "seconds": {"pipeline", "anny"}, "results": [{"id",
+        "instruction", "ours", "anny"}]}``; ``values`` are the median and max of each check's value.
+
+    Raises:
+        FavorError: ``body-model-unavailable`` (before running anything) when ``anny`` is not installed.
     """
     from favor.body import get_body_model
     from favor.body.anny_body import ANNY_VERSION, AnnyRetarget, anny_unavailable_reason
@@ -205,7 +223,8 @@ def run_heldout_eval(
         if scene is not None and motion is not None:
             key = f"{motion.body.model}:{motion.body.betas}"
             if key not in retargets:
-                retargets[key] = AnnyRetarget(get_body_model(motion.body.model, betas=motion.body.betas))
+                source = get_body_model(motion.body.model, betas=motion.body.betas)
+                retargets[key] = AnnyRetarget(source, root=anny_root)
             row["anny"] = check_on_anny(retargets[key], scene, motion, r["checks"], th)
             if progress:
                 failed = [c for c, v in row["anny"].items() if not v["passed"]]
@@ -220,12 +239,14 @@ def run_heldout_eval(
         "ours": {k: v for k, v in ours.items() if k != "results"},
         "anny": {
             "body": f"anny=={ANNY_VERSION} (rig anny, topology anny, dense LBS), retargeted",
+            "root": anny_root,
             "fit": asdict(fit) if fit else None,
             "passed": anny_passed,
             "total": len(results),
             "pass_rate": anny_passed / len(results) if results else 0.0,
             "checks": _rates(results, "anny"),
             "values": _medians(results, "anny"),
+            "diagnostics": _diagnostics(results),
         },
         "ours_values": _medians(results, "ours"),
         "seconds": {"pipeline": t_pipeline, "anny": t_anny},
@@ -236,6 +257,19 @@ def run_heldout_eval(
 def write_report(report: dict[str, Any], path: Path) -> None:
     """Write ``report`` as JSON (for docs and CI artefacts)."""
     path.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def _diagnostics(results: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+    """Median and max of the hand diagnostics over the cases Anny was measured on (mm), and how many
+    cases the wrist-matched hand would pass the hand-object limit."""
+    out: dict[str, dict[str, float | None]] = {}
+    for name in ("wrist_offset_mm", "wrist_matched_mm"):
+        v = [float(r["anny"]["hand_object"][name]) for r in results if r.get("anny")]
+        out[name] = {"median": float(np.median(v)) if v else None, "max": float(np.max(v)) if v else None}
+    n = sum(r["anny"]["hand_object"]["wrist_matched_mm"] <= r["anny"]["hand_object"]["limit"]
+            for r in results if r.get("anny"))  # fmt: skip
+    out["wrist_matched_within_limit"] = {"passed": float(n), "total": float(sum(bool(r.get("anny")) for r in results))}
+    return out
 
 
 def summary_lines(report: dict[str, Any]) -> list[str]:
