@@ -14,7 +14,7 @@ from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
 import redis.asyncio as aioredis
-from fastapi import Depends, FastAPI, Header, Request, Response, Security
+from fastapi import Depends, FastAPI, Request, Response, Security
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
@@ -90,8 +90,32 @@ async def caller(request: Request, who: Annotated[str, Depends(identify)]) -> st
     return who
 
 
-Who = Annotated[str, Depends(identify)]
 Caller = Annotated[str, Depends(caller)]
+
+
+def _who(request: Request) -> str:
+    """:func:`identify` called from a hot route's body: FastAPI's dependency solving costs more
+    than the route's own work (it inspects each parameter's annotation on every request), so the
+    job routes take the request and read their headers themselves; :func:`_documented` puts the
+    headers and the key requirement back into the OpenAPI document."""
+    who = client_id(request, request.app.state.settings)
+    request.app.state.limiter.refuse_known(who)
+    return who
+
+
+def _documented(*headers: str, **extra: Any) -> dict[str, Any]:
+    """``openapi_extra`` of a hot route: its optional headers and the API key scheme."""
+    params = [
+        {
+            "in": "header",
+            "name": h,
+            "required": False,
+            "schema": {"anyOf": [{"type": "string"}, {"type": "null"}], "title": h},
+        }
+        for h in headers
+    ]
+    return {"parameters": params, "security": [{"APIKeyHeader": []}], **extra}
+
 
 _PREFER_WAIT = re.compile(r'^\s*wait\s*=\s*"?(\d{1,9})"?\s*$', re.IGNORECASE)
 
@@ -154,21 +178,19 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         status_code=202,
         response_model=JobAccepted,
         responses=_problem_responses(400, 401, 413, 415, 422, 429),
-        openapi_extra={
-            "requestBody": {
+        openapi_extra=_documented(
+            "Idempotency-Key",
+            requestBody={
                 "required": True,
                 "content": {"application/json": {"schema": {"$ref": "#/components/schemas/RearrangeRequest"}}},
-            }
-        },
+            },
+        ),
     )
-    async def rearrange(
-        request: Request,
-        who: Who,
-        idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
-    ) -> Response:
+    async def rearrange(request: Request) -> Response:
         """Accept a rearrangement job; the motion is fetched from ``motion_url`` when it succeeds."""
+        who = _who(request)
         try:
-            key = _idempotency_key(idempotency_key)
+            key = _idempotency_key(request.headers.get("idempotency-key"))
             ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
             if ctype != "application/json" and not ctype.endswith("+json"):
                 raise FavorError("unsupported-media-type", f"the body must be application/json, not {ctype!r}", 415)
@@ -216,13 +238,20 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             await limiter.check(who)
             raise _job_not_found(job_id)
 
-    @app.get("/jobs/{job_id}", response_model=JobStatus, responses=_problem_responses(401, 404, 429))
-    async def job_status(job_id: str, who: Who) -> JobStatus:
+    @app.get(
+        "/jobs/{job_id}",
+        response_model=JobStatus,
+        responses=_problem_responses(401, 404, 429),
+        openapi_extra=_documented(),
+    )
+    async def job_status(request: Request, job_id: str) -> Response:
+        who = _who(request)
         await _well_formed(job_id, who)
         st = await store.status(job_id, limiter.args(who))
         if st is None:
             raise _job_not_found(job_id)
-        return st
+        # built from the record just read: encoded as it is, not validated again by FastAPI
+        return Response(st.model_dump_json(), media_type="application/json")
 
     @app.get(
         "/jobs/{job_id}/events",
@@ -230,11 +259,12 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             200: {"content": {"text/event-stream": {}}, "description": "status events"},
             **_problem_responses(401, 404, 429),
         },
+        openapi_extra=_documented("Last-Event-ID"),
     )
-    async def job_events(
-        job_id: str, who: Who, last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None
-    ) -> StreamingResponse:
+    async def job_events(request: Request, job_id: str) -> StreamingResponse:
         """Server-Sent Events: one ``status`` event (a JobStatus) per change, ending with the job."""
+        who = _who(request)
+        last_event_id = request.headers.get("last-event-id")
         await _well_formed(job_id, who)
         start = last_event_id.strip() if last_event_id and EVENT_ID.match(last_event_id.strip()) else "0-0"
         # what is stored already, read before answering, with the rate count and (only when there
@@ -251,19 +281,19 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     @app.get(
         "/jobs/{job_id}/motion",
         responses={200: {"description": "a favor.motion/v1 document"}, **_problem_responses(401, 404, 409, 422, 429)},
+        openapi_extra=_documented("Prefer"),
     )
-    async def job_motion(
-        job_id: str, who: Who, prefer: Annotated[str | None, Header(alias="Prefer")] = None
-    ) -> Response:
+    async def job_motion(request: Request, job_id: str) -> Response:
         """The motion when the job succeeded; 409 while it runs; the job's problem when it failed.
 
         ``Prefer: wait=N`` (RFC 7240) holds the request until the job ends, at most N seconds
         (capped by ``FAVOR_GATEWAY_MAX_WAIT_S``), then answers the same way: a client that only
         wants the motion needs no event stream.
         """
+        who = _who(request)
         await _well_formed(job_id, who)
         st, blob, span, last_event = await store.result(job_id, limiter.args(who))
-        wait = _prefer_wait(prefer, settings.max_wait_s)
+        wait = _prefer_wait(request.headers.get("prefer"), settings.max_wait_s)
         if wait > 0 and st is not None and st.status not in TERMINAL:
             await store.wait_end(job_id, last_event, wait, settings.sse_keepalive_s)
             st, blob, span, _ = await store.result(job_id)  # the same request: not counted again

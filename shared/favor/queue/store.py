@@ -141,7 +141,11 @@ def status_from_hash(raw: Mapping[Any, Any]) -> JobStatus | None:
     """A job hash (bytes or str keys) as the API's :class:`JobStatus`; ``None`` when empty."""
     if not raw:
         return None
-    m = {_s(k): _s(v) for k, v in raw.items()}
+    # inline decoding: this runs on every status and motion request, once per hash field
+    m = {
+        (k.decode() if type(k) is bytes else str(k)): (v.decode() if type(v) is bytes else str(v))
+        for k, v in raw.items()
+    }
     stages = {}
     for s in filter(None, m.get("stages", "").split(",")):
         stages[s] = StageStatus(
