@@ -11,7 +11,11 @@ the services, not the science.  A client job is what a client does, in one of tw
 - ``wait``: POST, then GET the motion with ``Prefer: wait=60`` (held until the job ends) and
   decode it; a 409 (a gateway that does not wait) falls back to the ``sse`` flow.
 
-The client is httpx on one keep-alive connection per client, decoding with pydantic-core.
+The client (``--client``) keeps one connection per concurrent client and decodes with
+pydantic-core: ``lean`` (the default) is a minimal HTTP/1.1 client on asyncio and httptools, so the
+client's own CPU (it shares the machine with the stack) stays small, as a native AR client's would;
+``httpx`` is the usual Python client (several times the client CPU per job).  The client's CPU per
+job is reported either way, next to the stack's.
 
 - overhead per job (target ≤ 5 ms in total): job by job, the same stage functions with the same
   request called in-process, then through the stack; medians of both side by side, the median of
@@ -39,8 +43,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httptools
 import httpx
-from pydantic_core import from_json
+from pydantic_core import from_json, to_json
 
 from tests.integration.fake_stages import reference
 from tests.integration.payloads import body, without_job_id
@@ -52,8 +57,80 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
 
+class LeanClient:
+    """One keep-alive HTTP/1.1 connection (asyncio streams, httptools' parser): what the benchmark's
+    client needs and nothing else (no redirects, cookies, proxies or TLS)."""
+
+    def __init__(self, url: str) -> None:
+        host, _, port = url.removeprefix("http://").partition(":")
+        self.host, self.port = host, int(port or 80)
+        self._rw: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+
+    async def request(
+        self, method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None
+    ) -> tuple[int, bytes]:
+        """(status, body) of one request; the body is read to its end (chunked or not)."""
+        if self._rw is None:
+            self._rw = await asyncio.open_connection(self.host, self.port)
+        reader, writer = self._rw
+        head = [f"{method} {path} HTTP/1.1", f"Host: {self.host}:{self.port}", f"Content-Length: {len(body)}"]
+        if body:
+            head.append("Content-Type: application/json")
+        head += [f"{k}: {v}" for k, v in (headers or {}).items()]
+        writer.write(("\r\n".join(head) + "\r\n\r\n").encode() + body)
+        sink = _Response()
+        parser = httptools.HttpResponseParser(sink)
+        while not sink.complete:
+            data = await reader.read(65536)
+            if not data:
+                raise ConnectionError(f"{method} {path}: the gateway closed the connection")
+            parser.feed_data(data)
+        if not parser.should_keep_alive():
+            writer.close()
+            self._rw = None
+        return parser.get_status_code(), b"".join(sink.body)
+
+    async def aclose(self) -> None:
+        if self._rw is not None:
+            self._rw[1].close()
+            self._rw = None
+
+
+class _Response:
+    def __init__(self) -> None:
+        self.body: list[bytes] = []
+        self.complete = False
+
+    def on_body(self, data: bytes) -> None:
+        self.body.append(data)
+
+    def on_message_complete(self) -> None:
+        self.complete = True
+
+
+class HttpxClient:
+    """The same interface as :class:`LeanClient` over ``httpx.AsyncClient``."""
+
+    def __init__(self, url: str, connections: int = 1) -> None:
+        self.c = httpx.AsyncClient(base_url=url, timeout=60, limits=httpx.Limits(max_connections=connections))
+
+    async def request(
+        self, method: str, path: str, body: bytes = b"", headers: dict[str, str] | None = None
+    ) -> tuple[int, bytes]:
+        h = {**({"Content-Type": "application/json"} if body else {}), **(headers or {})}
+        async with self.c.stream(method, path, content=body or None, headers=h) as resp:
+            return resp.status_code, await resp.aread()  # to the end: the connection stays reusable
+
+    async def aclose(self) -> None:
+        await self.c.aclose()
+
+
+Client = LeanClient | HttpxClient
+CLIENTS = {"lean": LeanClient, "httpx": HttpxClient}
+
+
 async def run_load(
-    url: str, clients: int, jobs: int, instruction: str, deadline_s: float, flow: str = "sse"
+    url: str, clients: int, jobs: int, instruction: str, deadline_s: float, flow: str = "sse", kind: str = "lean"
 ) -> tuple[list[float], float]:
     """``jobs`` client flows (:func:`client_job`) over ``clients`` concurrent clients."""
     latencies: list[float] = []
@@ -62,20 +139,21 @@ async def run_load(
         queue.put_nowait(i)
     stop = time.monotonic() + deadline_s
 
-    async with httpx.AsyncClient(base_url=url, timeout=60, limits=httpx.Limits(max_connections=clients * 2)) as c:
-
-        async def client() -> None:
+    async def client() -> None:
+        c = CLIENTS[kind](url)
+        try:
             while time.monotonic() < stop:
                 try:
                     i = queue.get_nowait()
                 except asyncio.QueueEmpty:
                     return
                 latencies.append((await client_job(c, body(instruction, seed=i), flow))[0])
+        finally:
+            await c.aclose()
 
-        t0 = time.perf_counter()
-        await asyncio.gather(*(client() for _ in range(clients)))
-        wall = time.perf_counter() - t0
-    return latencies, wall
+    t0 = time.perf_counter()
+    await asyncio.gather(*(client() for _ in range(clients)))
+    return latencies, time.perf_counter() - t0
 
 
 def with_stack(scale: dict[str, int], fn: Any) -> Any:
@@ -129,30 +207,36 @@ def loadavg() -> list[float]:
     return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
 
 
-async def client_job(c: httpx.AsyncClient, b: dict[str, Any], flow: str = "sse") -> tuple[float, float, Any]:
+async def client_job(c: Client, b: dict[str, Any], flow: str = "sse") -> tuple[float, float, Any]:
     """What a client does for one motion (``flow``: see the module docstring).  Returns (seconds in
     all, seconds of the POST, the motion)."""
     t0 = time.perf_counter()
-    resp = await c.post("/rearrange", json=b)
+    status, content = await c.request("POST", "/rearrange", to_json(b))
     t_post = time.perf_counter() - t0
-    resp.raise_for_status()
-    job = from_json(resp.content)
-    got = await c.get(job["motion_url"], headers={"Prefer": "wait=60"}) if flow == "wait" else None
-    if got is None or got.status_code == 409:
-        ended = False
-        async with c.stream("GET", f"/jobs/{job['job_id']}/events") as events:
-            async for line in events.aiter_lines():  # to the end: the connection stays reusable
-                if line.startswith("data: ") and from_json(line[6:])["status"] in ("succeeded", "failed"):
-                    ended = True
-        if not ended:
+    if status != 202:
+        raise SystemExit(f"POST /rearrange answered {status}: {content[:300]!r}")
+    job = from_json(content)
+    status, content = (
+        await c.request("GET", job["motion_url"], headers={"Prefer": "wait=60"}) if flow == "wait" else (409, b"")
+    )
+    if status == 409:
+        # the event stream ends with the job (read to its end, so the connection is reused)
+        status, content = await c.request("GET", f"/jobs/{job['job_id']}/events")
+        ended = any(
+            line.startswith(b"data: ") and from_json(line[6:])["status"] in ("succeeded", "failed")
+            for line in content.split(b"\n")
+        )
+        if status != 200 or not ended:
             raise SystemExit(f"the event stream of job {job['job_id']} closed before the job ended")
-        got = await c.get(job["motion_url"])
-    got.raise_for_status()
-    motion = from_json(got.content)
-    return time.perf_counter() - t0, t_post, motion
+        status, content = await c.request("GET", job["motion_url"])
+    if status != 200:
+        raise SystemExit(f"GET {job['motion_url']} answered {status}: {content[:300]!r}")
+    return time.perf_counter() - t0, t_post, from_json(content)
 
 
-def overhead_side_by_side(variants: list[Variant], rounds: int, batch: int, profile: str) -> dict[str, Any]:
+def overhead_side_by_side(
+    variants: list[Variant], rounds: int, batch: int, profile: str, kind: str = "lean"
+) -> dict[str, Any]:
     """Per variant: what a job costs through gateway + Redis + workers over the same stage functions
     called in-process, job by job.
 
@@ -181,7 +265,7 @@ def overhead_side_by_side(variants: list[Variant], rounds: int, batch: int, prof
 
             async def go(warm: bool) -> None:
                 nonlocal base_cpu
-                clients = {n: httpx.AsyncClient(base_url=s.url, timeout=60) for n, s in stacks.items()}
+                clients = {n: CLIENTS[kind](s.url) for n, s in stacks.items()}
                 try:
                     for i in range(batch if warm else rounds * batch):
                         b = body(instruction, seed=i)
@@ -219,6 +303,7 @@ def overhead_side_by_side(variants: list[Variant], rounds: int, batch: int, prof
     base_ms = pct(base, 0.5) * 1000
     out: dict[str, Any] = {
         "profile": profile,
+        "client": kind,
         "instruction": instruction,
         "jobs": jobs,
         "loadavg": load,
@@ -277,22 +362,26 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=10, help="overhead: rounds of --batch jobs")
     p.add_argument("--batch", type=int, default=20, help="overhead: jobs per round")
     p.add_argument("--flow", choices=FLOWS, default="sse", help="client flow of the latency and throughput runs")
+    p.add_argument("--client", choices=sorted(CLIENTS), default="lean", help="HTTP client of every run")
     args = p.parse_args()
     this: Variant = ("this", Path(__file__).resolve().parents[1], (), args.flow)
     profiles = args.profile or sorted(PROFILES, reverse=True)
     variants = [parse_variant(v) for v in args.variant] or [this]
     report: dict[str, Any] = {
         "flow": args.flow,
-        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr) for pr in profiles},
+        "client": args.client,
+        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr, args.client) for pr in profiles},
     }
     if not args.overhead_only:
 
         def latency_runs(stack: Stack) -> dict[str, Any]:
             out: dict[str, Any] = {}
-            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60, args.flow))  # warm-up
+            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60, args.flow, args.client))  # warm-up
             for clients in (1, 4, 16):
                 load = loadavg()
-                lat, wall = asyncio.run(run_load(stack.url, clients, args.jobs, PROFILES["small"], 300, args.flow))
+                lat, wall = asyncio.run(
+                    run_load(stack.url, clients, args.jobs, PROFILES["small"], 300, args.flow, args.client)
+                )
                 out[f"clients_{clients}"] = {
                     "p50_ms": round(pct(lat, 0.5) * 1000, 2),
                     "p95_ms": round(pct(lat, 0.95) * 1000, 2),
@@ -309,7 +398,7 @@ def main() -> int:
 
             def throughput(stack: Stack) -> dict[str, Any]:
                 load = loadavg()
-                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300, args.flow))
+                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300, args.flow, args.client))
                 return {
                     "jobs_per_s": round(len(lat) / wall, 2),
                     "p50_ms": round(pct(lat, 0.5) * 1000, 1),
