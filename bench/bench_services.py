@@ -24,11 +24,12 @@ job is reported either way, next to the stack's.
 - latency p50/p95 at 1, 4 and 16 concurrent clients (instant stages);
 - throughput (jobs/s) with 1 and 2 replicas per stage, each stage sleeping ``--stage-ms``.
 
-``--overhead-only --variant before=/path/to/other/checkout --variant after=.`` measures only the
-overhead, the variants' stacks up at once and taking turns job by job.  A variant is
-``NAME=ROOT[:EXTRA_PYTHONPATH...][@FLOW]`` (flow ``sse``, the default, or ``wait``); it runs its own
-checkout's fake stages.  Every loop is
-bounded by a job count and a deadline; the load average is recorded with each measurement.
+``--root /path/to/other/checkout`` runs the latency and throughput measurements on that checkout's
+stack (with this client).  ``--overhead-only --variant before=/path/to/other/checkout --variant
+after=.`` measures only the overhead, the variants' stacks up at once and taking turns job by job.
+A variant is ``NAME=ROOT[:EXTRA_PYTHONPATH...][@FLOW]`` (flow ``sse``, the default, or ``wait``);
+it runs its own checkout's fake stages.  Every loop is bounded by a job count and a deadline; the
+load average is recorded with each measurement.
 """
 
 from __future__ import annotations
@@ -156,9 +157,9 @@ async def run_load(
     return latencies, time.perf_counter() - t0
 
 
-def with_stack(scale: dict[str, int], fn: Any) -> Any:
+def with_stack(scale: dict[str, int], fn: Any, root: Path | None = None) -> Any:
     with tempfile.TemporaryDirectory() as d:
-        stack = Stack(Path(d), scale=scale, **PRODUCTION_ENV)
+        stack = Stack(Path(d), scale=scale, root=root or Path(__file__).resolve().parents[1], **PRODUCTION_ENV)
         stack.up()
         try:
             return fn(stack)
@@ -363,6 +364,7 @@ def main() -> int:
     p.add_argument("--batch", type=int, default=20, help="overhead: jobs per round")
     p.add_argument("--flow", choices=FLOWS, default="sse", help="client flow of the latency and throughput runs")
     p.add_argument("--client", choices=sorted(CLIENTS), default="lean", help="HTTP client of every run")
+    p.add_argument("--root", type=Path, help="latency and throughput of another checkout's stack (default: this one)")
     args = p.parse_args()
     this: Variant = ("this", Path(__file__).resolve().parents[1], (), args.flow)
     profiles = args.profile or sorted(PROFILES, reverse=True)
@@ -391,7 +393,8 @@ def main() -> int:
                 }
             return out
 
-        report["latency_instant_stages"] = with_stack({}, latency_runs)
+        report["stack_root"] = str(args.root or this[1])
+        report["latency_instant_stages"] = with_stack({}, latency_runs, args.root)
         slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
         for replicas in (1, 2):
             scale = {s: replicas for s in ("grounding", "keyframe", "inbetween")}
@@ -408,7 +411,7 @@ def main() -> int:
                 }
 
             key = f"throughput_{replicas}_replica_per_stage_{int(args.stage_ms)}ms_stages"
-            report[key] = with_stack(scale, throughput)
+            report[key] = with_stack(scale, throughput, args.root)
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:
