@@ -56,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     h.add_argument("--scenes-dir", type=Path, default=Path("examples"))
     h.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     h.add_argument("--out", type=Path, default=None, help="also write the report JSON here")
+    h.add_argument("--save-motions", type=Path, default=None, help="write each case's motion JSON to this folder")
     h.add_argument(
         "--anny-root",
         choices=("shoulders", "pelvis"),
@@ -249,7 +250,13 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
 def cmd_eval_heldout(args: argparse.Namespace) -> int:
     from favor.eval.heldout import run_heldout_eval, summary_lines, write_report
 
-    report = run_heldout_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, anny_root=args.anny_root)
+    report = run_heldout_eval(
+        args.cases,
+        limit=args.limit,
+        scenes_dir=args.scenes_dir,
+        anny_root=args.anny_root,
+        motions_dir=args.save_motions,
+    )
     if args.out is not None:
         write_report(report, args.out)
     for line in summary_lines(report):

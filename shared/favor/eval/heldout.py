@@ -176,6 +176,7 @@ def run_heldout_eval(
     pipeline: Pipeline | None = None,
     progress: bool = True,
     anny_root: RootAlign = "shoulders",
+    motions_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Run the held-out cases and check every motion on our body and on Anny; the report.
 
@@ -183,6 +184,7 @@ def run_heldout_eval(
         cases_path, limit, scenes_dir, options, thresholds, pipeline, progress: as
             :func:`favor.motion.evaluate.run_motion_eval` (its defaults; the held-out case file).
         anny_root: where Anny's root goes (:data:`favor.body.anny_body.ROOT_ALIGNS`).
+        motions_dir: also write each case's motion there as ``<id>.json`` (``favor.motion/v1``).
 
     Returns:
         ``{"cases", "thresholds", "ours": <run_motion_eval's report without its per-case results>,
@@ -226,6 +228,9 @@ def run_heldout_eval(
                 source = get_body_model(motion.body.model, betas=motion.body.betas)
                 retargets[key] = AnnyRetarget(source, root=anny_root)
             row["anny"] = check_on_anny(retargets[key], scene, motion, r["checks"], th)
+            if motions_dir is not None:
+                Path(motions_dir).mkdir(parents=True, exist_ok=True)
+                (Path(motions_dir) / f"{r['id']}.json").write_text(motion.model_dump_json())
             if progress:
                 failed = [c for c, v in row["anny"].items() if not v["passed"]]
                 _progress(f"anny {r['id']}: {'ok' if not failed else 'FAIL ' + ','.join(failed)}")
