@@ -164,3 +164,37 @@ def test_a_later_step_stays_where_the_previous_one_stood() -> None:
     again, _ = choose_standing_spot(scene, _step_points(scene, "bowl", [0.05, -0.1, 0.75]), "auto", start=first)
     # at most the last couple of centimetres up to the table edge, no walk around the table
     assert math.hypot(again.x - first.x, again.y - first.y) < 0.05 and again.yaw == pytest.approx(first.yaw)
+
+
+def test_alternative_spots_are_ranked_after_the_chosen_one_and_apart() -> None:
+    from favor.keyframes.standing import ALTERNATIVE_M, ranked_standing_spots
+
+    scene = _scene("office_desk.json")
+    points = _step_points(scene, "phone", [0.3275, 0.22, 0.74])
+    ranked = ranked_standing_spots(scene, points, "auto")
+    assert ranked[0] == choose_standing_spot(scene, points, "auto")
+    assert len(ranked) >= 2
+    for k, (spot, _) in enumerate(ranked):
+        for other, _ in ranked[:k]:
+            assert math.hypot(spot.x - other.x, spot.y - other.y) >= ALTERNATIVE_M
+
+
+def test_a_turned_target_turns_the_grasp_approach_back_by_half() -> None:
+    """The object turned 80 degrees about the vertical: a top grasp approaching along the reach would
+    arrive 80 degrees off it at the place; the approach takes back half (and none without a turn)."""
+    from favor.geometry.transforms import T_from_pose
+    from favor.keyframes.grasp_choice import place_twist
+
+    box = SceneObject.model_validate({
+        "id": "box", "category": "box", "shape": {"type": "box", "size": [0.12, 0.12, 0.06]},
+        "position": [0.5, 0.0, 0.8],
+    })  # fmt: skip
+    shoulder = np.array([0.0, -0.16, 1.38])
+    turn = math.radians(80.0)
+    T_carry = T_from_pose([0.0, 0.2, 0.0], [math.cos(turn / 2), 0.0, 0.0, math.sin(turn / 2)])
+    assert place_twist(_centre(box), shoulder, T_carry) == pytest.approx(-turn / 2)
+    assert place_twist(_centre(box), shoulder, T_from_pose([0.0, 0.2, 0.0], [1.0, 0.0, 0.0, 0.0])) == pytest.approx(0)
+    straight = plan_grasp(box, shoulder, "right")
+    turned = plan_grasp(box, shoulder, "right", T_carry=T_carry)
+    angle = math.atan2(np.cross(straight.hand_axis, turned.hand_axis)[2], straight.hand_axis @ turned.hand_axis)
+    assert angle == pytest.approx(-turn / 2, abs=1e-6)

@@ -57,6 +57,11 @@ class KeyframeOptions:
     """Grasping hand; ``auto`` takes the hand nearer the object."""
     seed: int = 0
     """Picks the set of palm-pose candidates (seed 0 holds the canonical one) and the surface sample."""
+    split_turn: bool = True
+    """When the target turns the object, approach the grasp turned by half of the turn the place would need
+    (:func:`favor.keyframes.grasp_choice.place_twist`), so neither keyframe's wrist leaves its range."""
+    spot_attempts: int = 2
+    """Standing spots a step may be solved from: another is tried when the place cannot hold the object."""
     palm_candidates: int = 4
     """Palm poses on the object surface tried at once in the reach phase; the best is refined."""
     rank_iters: int = 30

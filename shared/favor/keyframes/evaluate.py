@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -93,6 +93,10 @@ def generate_configurations(count: int, seed: int = 0) -> list[Configuration]:
         })  # fmt: skip
         out.append(Configuration(scene, grounding, label))
     return out
+
+
+StepCallback = Callable[[int, Configuration, StepKeyframes], None]
+"""``(configuration index, configuration, solved step)`` -> None."""
 
 
 @dataclass
@@ -206,6 +210,7 @@ def evaluate_keyframes(
     options: KeyframeOptions | None = None,
     model: BodyModel | None = None,
     time_budget_s: float | None = None,
+    on_step: StepCallback | None = None,
 ) -> EvalReport:
     """What ``favor eval keyframes [--count N] [--seeds K]`` prints (``report.as_dict()``).
 
@@ -213,11 +218,12 @@ def evaluate_keyframes(
     once each for the quality and timing numbers; the first ``diversity_count`` of them are solved
     again with seeds ``0 .. seeds-1`` for APD (``seeds < 2`` skips the diversity run).
     ``time_budget_s`` bounds the quality run (the diversity run gets the same budget again).
+    ``on_step(index, configuration, step)`` sees every solved step of the quality run.
     """
     options = options or KeyframeOptions()
     model = model or get_body_model()
     configs = generate_configurations(count, seed)
-    report, _ = evaluate(configs, options, model, time_budget_s)
+    report, _ = evaluate(configs, options, model, time_budget_s, on_step)
     if seeds >= 2 and diversity_count > 0:
         t0 = time.perf_counter()
         apd = diversity(configs[:diversity_count], seeds, options, model, time_budget_s)
@@ -235,20 +241,29 @@ def evaluate(
     options: KeyframeOptions | None = None,
     model: BodyModel | None = None,
     time_budget_s: float | None = None,
+    on_step: StepCallback | None = None,
 ) -> tuple[EvalReport, list[StepKeyframes]]:
-    """Solve every configuration (until ``time_budget_s`` runs out) and summarize."""
+    """Solve every configuration (until ``time_budget_s`` runs out) and summarize.
+
+    ``on_step(index, configuration, step)`` is called with every solved step (per-case reports).
+    """
     model = model or get_body_model()
     t0 = time.perf_counter()
     steps: list[StepKeyframes] = []
     seen = unreachable = 0
-    for config in configurations:
+    for index, config in enumerate(configurations):
         if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:
             break
         seen += 1
         try:
-            steps.extend(grasp_keyframes(config.scene, config.grounding, options, model))
+            solved = grasp_keyframes(config.scene, config.grounding, options, model)
         except FavorError as e:
             if e.type != "unreachable":
                 raise
             unreachable += 1
+            continue
+        steps.extend(solved)
+        for step in solved:
+            if on_step is not None:
+                on_step(index, config, step)
     return summarize(steps, seen, unreachable, time.perf_counter() - t0), steps

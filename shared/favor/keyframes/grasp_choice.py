@@ -90,6 +90,34 @@ MAX_TURN_DEG = 35.0
 """Largest turn of a seeded approach from the canonical one, degrees."""
 
 
+MAX_SPLIT_DEG = 50.0
+"""Largest turn of the grasp approach taken over from the place (:func:`place_twist`), degrees."""
+
+
+def _signed_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (radians, about +z) that turns horizontal ``a`` onto horizontal ``b``."""
+    return float(np.arctan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1]))
+
+
+def place_twist(centre: np.ndarray, shoulder: np.ndarray, T_carry: np.ndarray) -> float:
+    """Turn (radians, about +z) of the grasp approach that splits the carry's turn with the place.
+
+    The object is held rigidly, so the hand arrives at the place turned as the carry ``T_carry``
+    ``(4, 4)`` (``T_world_object_target @ inv(T_world_object_start)``) turns the object: a hand that
+    approached along the reach at the grasp arrives turned away from the reach by the object's
+    turn, which the forearm and the wrist must give.  Approaching the grasp turned back by half of
+    it leaves half to each keyframe (at most :data:`MAX_SPLIT_DEG`).  The change of reach direction
+    between the two points is not split: the trunk turns with the arm for that.
+    """
+    reach = np.array([centre[0] - shoulder[0], centre[1] - shoulder[1], 0.0])
+    carried = T_carry[:3, :3] @ _unit(reach)
+    if np.linalg.norm(reach) < 1e-6 or np.linalg.norm(carried[:2]) < 1e-6:
+        return 0.0
+    extra = _signed_angle(carried, reach)
+    limit = np.radians(MAX_SPLIT_DEG)
+    return float(np.clip(0.5 * extra, -limit, limit))
+
+
 def plan_grasp(
     obj: SceneObject,
     shoulder: np.ndarray,
@@ -97,6 +125,7 @@ def plan_grasp(
     rng: np.random.Generator | None = None,
     jitter: float = 0.0,
     seed: int = 0,
+    T_carry: np.ndarray | None = None,
 ) -> GraspPlan:
     """Grasp plan for ``obj`` reached from the ``shoulder`` (world point) of the grasping ``side``.
 
@@ -105,7 +134,9 @@ def plan_grasp(
 
     ``seed`` picks a different palm pose on the object surface (:meth:`Variation.of_seed`: the
     approach turned around a side-grasped object or the fingers turned over a top-grasped one,
-    the palm higher or lower, shifted on the top), for diverse seeds.  ``jitter`` (metres) adds
+    the palm higher or lower, shifted on the top), for diverse seeds.  ``T_carry`` ``(4, 4)``: the
+    object's move to its target; the approach is turned by :func:`place_twist` so that the place
+    needs no more wrist turn than the grasp.  ``jitter`` (metres) adds
     a small random move of the palm target drawn from ``rng``.  Left-hand plans mirror the
     right-hand directions about the body's sagittal plane.
     """
@@ -119,9 +150,10 @@ def plan_grasp(
     medial = 1.0 if side == "right" else -1.0
     noise = rng.uniform(-1.0, 1.0, 3) * jitter if rng is not None and jitter > 0 else np.zeros(3)
     var = Variation.of_seed(seed)
+    twist = 0.0 if T_carry is None else place_twist(centre, shoulder, np.asarray(T_carry, dtype=np.float64))
     if kind == "side":
         # palm facing medially-forward, fingers wrapping forward, thumb up
-        f = _turn(f, medial * var.turn)
+        f = _turn(f, medial * var.turn + twist)
         normal = _turn(f, medial * np.radians(60.0))
         axis = _turn(f, -medial * np.radians(30.0))
         radius = 0.5 * float(min(extents[:2]))
@@ -129,7 +161,7 @@ def plan_grasp(
         palm = np.array([centre[0], centre[1], height]) - normal * (radius + PALM_GAP)
     else:
         normal = -up
-        axis = _turn(f, medial * var.turn)
+        axis = _turn(f, medial * var.turn + twist)
         top = box[1, 2]
         # over the near part of a wide object, over the centre of a small one
         near = max(0.0, 0.5 * float(abs(extents[:2] @ np.abs(f[:2]))) - 0.06)
@@ -144,12 +176,18 @@ def plan_grasp(
 
 
 def grasp_candidates(
-    obj: SceneObject, shoulder: np.ndarray, side: str, seed: int = 0, count: int = 4
+    obj: SceneObject,
+    shoulder: np.ndarray,
+    side: str,
+    seed: int = 0,
+    count: int = 4,
+    T_carry: np.ndarray | None = None,
 ) -> list[GraspPlan]:
     """``count`` palm-pose candidates for ``seed``: :func:`plan_grasp` with variations
     ``seed * count .. seed * count + count - 1``, so seed 0 holds the canonical plan and every
-    seed its own, disjoint set (the optimizer keeps the best of a set; seeds stay diverse)."""
-    return [plan_grasp(obj, shoulder, side, seed=seed * count + j) for j in range(max(count, 1))]
+    seed its own, disjoint set (the optimizer keeps the best of a set; seeds stay diverse).
+    ``T_carry``: the object's move to the place (see :func:`plan_grasp`)."""
+    return [plan_grasp(obj, shoulder, side, seed=seed * count + j, T_carry=T_carry) for j in range(max(count, 1))]
 
 
 def preshape(kind: GraspType, hand_mean: np.ndarray, side: str) -> torch.Tensor:

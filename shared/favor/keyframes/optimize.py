@@ -18,7 +18,7 @@ import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyOutput, BodyParams, standing_at
 from favor.body.limits import absolute_full_pose
-from favor.keyframes import closing, losses
+from favor.keyframes import closing, losses, place_ik
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.grasp_choice import GraspPlan
 from favor.keyframes.standing import StandingSpot
@@ -33,12 +33,12 @@ SETTLED_FEET_M = 0.002
 _LEGS = [f"{s}_{n}" for s in ("left", "right") for n in ("hip", "knee", "ankle", "foot")]
 _UPPER_BODY = torch.tensor([[0.0 if name in _LEGS else 1.0] for name in SMPLX_JOINT_NAMES[1:22]])
 """``(21, 1)`` mask of the body-pose rows that the refine phase moves (all but the legs)."""
-ARRIVED_M = 0.003
+ARRIVED_M = 0.01
+"""Wrist following (place): Adam stops once the wrist is this close (metres); least squares finishes."""
 FOLLOW_ATTEMPTS = 3
-"""Wrist following: Adam + damped least squares rounds at most (each with fewer iterations)."""
+"""Wrist following: Adam + constrained least squares rounds at most (each with fewer Adam iterations)."""
 FOLLOW_BOOST = 10.0
-"""Wrist following: each further round multiplies the wrist weights by this."""
-"""Wrist following (place): Adam stops once the wrist is this close (metres); damped least squares finishes."""
+"""Wrist following: each further round multiplies the wrist position and soles weights by this."""
 
 
 @dataclass(frozen=True)
@@ -143,13 +143,15 @@ def _adam(
     for it in range(1, iters + 1):
         opt.zero_grad()
         loss, terms = objective()
+        if done is not None and done(terms):
+            # judged on the parameters as they are: a step now would move them past the state that
+            # passed (Adam's first step kicks every parameter by its learning rate, the root's too)
+            break
         loss.backward()
         opt.step()
         for g in opt.param_groups:
             g["lr"] *= decay
         history.append(float(loss.detach()))
-        if done is not None and done(terms):
-            break
         if it >= max(options.min_iters, options.patience + 1):
             old = history[-options.patience - 1]
             if old - history[-1] <= options.tol * max(abs(old), 1e-9):
@@ -422,6 +424,19 @@ def set_wrist_rotation(model: BodyModel, params: BodyParams, R_world_wrist: np.n
     return out
 
 
+WRIST_EXACT_DEG = 0.5
+"""Place: a wrist rotation this close to its target is set exactly (the hand->object transform the grasp's)."""
+REACHED_MM = 1.0
+"""Place: the wrist joint counts as on its target this close, millimetres."""
+CLEAR_MM = 1.0
+"""Place: the body counts as out of the static objects with no vertex deeper than this, millimetres."""
+
+
+def _reach_key(r: place_ik.ReachResult) -> tuple[bool, bool, float]:
+    """Order of place results: clear of the static objects first, then on target, then the misfit."""
+    return (r.collision_mm >= CLEAR_MM, r.position_mm >= REACHED_MM, r.position_mm + r.rotation_deg)
+
+
 def follow_wrist(
     model: BodyModel,
     rest: BodyParams,
@@ -432,8 +447,13 @@ def follow_wrist(
     side: str = "right",
     iters: int | None = None,
 ) -> Solution:
-    """The body (not the hand) from ``start`` so the wrist reaches ``T_world_wrist`` ``(4, 4)``, then the
-    wrist rotation set exactly (:func:`set_wrist_rotation`)."""
+    """The body (not the hand) from ``start`` so the wrist reaches ``T_world_wrist`` ``(4, 4)``.
+
+    Adam on the body terms, then :func:`favor.keyframes.place_ik.reach_wrist` (inside the joint
+    limits, out of the static objects); when the rotation is met to :data:`WRIST_EXACT_DEG` it is
+    set exactly (:func:`set_wrist_rotation`).  ``Solution.terms`` gets the final ``place_position_mm``,
+    ``place_rotation_deg`` and ``place_collision_mm``.
+    """
     t0 = time.perf_counter()
     w = options.weights
     soles_ref = _soles(model, rest)
@@ -445,7 +465,7 @@ def follow_wrist(
     p_t = torch.as_tensor(T_world_wrist[:3, 3], dtype=torch.float32)
 
     boost = [1.0]
-    """Wrist weight multiplier of the current attempt (raised when an attempt ends short)."""
+    """Wrist position and soles weight multiplier of the current attempt (raised when an attempt ends short)."""
 
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = model(params)
@@ -454,7 +474,7 @@ def follow_wrist(
             "wrist_rotation": losses.rotation_misfit(out.joint_rotmats[0, j], R_t),
             **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
         }
-        scale = {"wrist": boost[0], "wrist_rotation": boost[0]}
+        scale = {"wrist": boost[0], "feet": boost[0]}
         return sum(scale.get(k, 1.0) * getattr(w, k) * v for k, v in terms.items()), terms
 
     settled = _settled(len(soles_ref))
@@ -464,24 +484,37 @@ def follow_wrist(
 
     n = options.place_iters if iters is None else iters
     done = 0
+    best: place_ik.ReachResult | None = None
     for attempt in range(FOLLOW_ATTEMPTS):
-        # the arm alone cannot finish when it is stretched out: then the whole body gets another go,
-        # with the wrist weighted up (at the first attempt's weight a far target ends centimetres short,
-        # the body terms holding it back)
+        # Adam brings the whole body (stance, lean) near the target; the constrained least squares
+        # finishes on the trunk and the arm, inside the joint limits and out of the static objects.
+        # When the wrist ends short, the body gets another go with the wrist position and the soles
+        # weighted up together: the target pulls harder and the stance holds as hard (boosting the
+        # wrist alone dragged the feet).  A rotation the limits cannot give is not chased.
         boost[0] = FOLLOW_BOOST**attempt
         it, loss, terms = _adam(
             _groups(params, options, options.place_lr), objective, n // (1 + attempt),
             replace(options, min_iters=n), 0.2, done=arrived,
         )  # fmt: skip
-        result, k = closing.move_wrist(model, params.detach(), T_world_wrist[:3, 3], side)
-        done += it + k
-        residual = float(np.linalg.norm(wrist_pose(model, result, side)[:3, 3] - T_world_wrist[:3, 3]))
-        if residual < 1e-3:
+        reached = place_ik.reach_wrist(model, params.detach(), T_world_wrist, scenery.obstacles, side)
+        done += it + reached.evaluations
+        if best is None or _reach_key(reached) < _reach_key(best):
+            best = reached
+        if reached.position_mm < REACHED_MM and reached.collision_mm < CLEAR_MM:
             break
         with torch.no_grad():
-            for name, value in result.tensors().items():
+            for name, value in reached.params.tensors().items():
                 getattr(params, name).copy_(value)
-    result = set_wrist_rotation(model, result, T_world_wrist[:3, :3], side)
+    result = start.detach() if best is None else best.params
+    if best is not None:
+        terms |= {
+            "place_position_mm": best.position_mm,
+            "place_rotation_deg": best.rotation_deg,
+            "place_collision_mm": best.collision_mm,
+        }
+        # within WRIST_EXACT_DEG this is a tidy-up; beyond, the carry turns the object more than the trunk,
+        # arm and wrist can inside their ranges, and the hold wins: the wrist leaves its range by the rest
+        result = set_wrist_rotation(model, result, T_world_wrist[:3, :3], side)
     return Solution(result, done, time.perf_counter() - t0, loss, terms)
 
 

@@ -9,6 +9,7 @@ the place keyframe, and measure the result.  Left hands are solved mirrored
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -25,6 +26,7 @@ from favor.keyframes.grasp_choice import GraspPlan, grasp_candidates, preshape
 from favor.keyframes.losses import SdfFn
 from favor.keyframes.mirror import SagittalMirror
 from favor.keyframes.optimize import (
+    CLEAR_MM,
     Scenery,
     Solution,
     close_contact,
@@ -34,7 +36,7 @@ from favor.keyframes.optimize import (
     start_params,
     wrist_pose,
 )
-from favor.keyframes.standing import StandingSpot, choose_standing_spot
+from favor.keyframes.standing import StandingSpot, ranked_standing_spots, unreachable
 from favor.schemas.motion import Grounding, GroundingStep
 from favor.schemas.scene import Scene, SceneObject
 
@@ -93,15 +95,23 @@ def _solve_right(
     ``mesh`` (world frame) replaces the object's own surface when given: the exact reflection of
     an asymmetric asset in the mirrored problem.
     """
-    plans = grasp_candidates(obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates)
+    T_obj = T_from_pose(obj.position, obj.rotation)
+    T_carry = T_target @ invert_T(T_obj)
+    plans = grasp_candidates(
+        obj,
+        spot.shoulder("right"),
+        "right",
+        options.seed,
+        options.palm_candidates,
+        T_carry if options.split_turn else None,
+    )
     sdf: SdfFn = object_sdf(obj) if mesh is None else MeshSDF(mesh)
     mesh = world_mesh(obj) if mesh is None else mesh
     points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     rest = start_params(model, spot, betas)
     centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
-    T_obj = T_from_pose(obj.position, obj.rotation)
-    carry = torch.as_tensor(T_target @ invert_T(T_obj), dtype=torch.float32)
+    carry = torch.as_tensor(T_carry, dtype=torch.float32)
     grasp = solve_grasp(
         model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
         preshape(plans[0].type, model.hand_mean, "right"), options, "right",
@@ -127,8 +137,8 @@ def _settle_left(
     grasp: BodyParams,
     place: BodyParams,
     options: KeyframeOptions,
-) -> tuple[BodyParams, BodyParams]:
-    """Mirrored-back left-hand keyframes, finished in the original scene.
+) -> tuple[BodyParams, Solution]:
+    """Mirrored-back left-hand keyframes, finished in the original scene: (grasp, place solution).
 
     Joint mirroring of the body model is not exact to the millimetre (the skin is not perfectly
     symmetric), which is what contact is about: the closing phase runs again on the left hand,
@@ -143,15 +153,66 @@ def _settle_left(
     target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
     place = replace(place.clone(), left_hand_pose=grasp.left_hand_pose.clone())
     settled = follow_wrist(model, start, place, T_wrist, Scenery(obstacles, target_centre), options, "left")
-    return grasp, settled.params
+    return grasp, settled
 
 
-def _side_for(
+def _spots_for(
     scene: Scene, obj: SceneObject, T_target: np.ndarray, options: KeyframeOptions, start: StandingSpot | None = None
-) -> tuple[StandingSpot, str]:
+) -> list[tuple[StandingSpot, str]]:
     grasp_point = _centre(obj)
     place_point = _centre(_posed(obj, T_target))
-    return choose_standing_spot(scene, [grasp_point, place_point], options.hand, options.reach, start=start)
+    return ranked_standing_spots(scene, [grasp_point, place_point], options.hand, options.reach, start=start)
+
+
+PLACE_MISS_MM = 2.0
+"""A place whose wrist ends farther than this from its held pose (millimetres) is tried from another spot."""
+
+
+def _place_key(step: StepKeyframes) -> tuple[bool, bool, float]:
+    """Order of a step's results: the place clear of the static objects, then holding the object, then the miss."""
+    terms = step.place_solution.terms
+    miss = terms.get("place_position_mm", 0.0)
+    return (terms.get("place_collision_mm", 0.0) >= CLEAR_MM, miss >= PLACE_MISS_MM, miss)
+
+
+def _solve_at(
+    model: BodyModel,
+    scene: Scene,
+    step: GroundingStep,
+    obj: SceneObject,
+    spot: StandingSpot,
+    hand: str,
+    betas: torch.Tensor | None,
+    options: KeyframeOptions,
+) -> StepKeyframes:
+    T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
+    T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
+    if hand == "right":
+        plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options)
+        start, g, p = rest, grasp.params, place.params
+    else:
+        mirror = SagittalMirror(spot)
+        m_obj = _posed(obj, mirror.pose(T_start))
+        m_scene = mirror.scene(scene)
+        m_mesh = None if obj.shape.type in ("box", "cylinder", "sphere") else mirror.mesh(world_mesh(obj))
+        plan, rest, grasp, place = _solve_right(
+            model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options, m_mesh
+        )
+        start, g, p = (mirror.params(x, model) for x in (rest, grasp.params, place.params))
+        t0 = time.perf_counter()
+        g, settled = _settle_left(model, scene, obj, T_target, start, g, p, options)
+        p = settled.params
+        # the settle is part of the keyframes' cost: its closing to the grasp, its follow to the place
+        closing_s = time.perf_counter() - t0 - settled.seconds
+        grasp = replace(grasp, seconds=grasp.seconds + closing_s)
+        place = replace(
+            place,
+            seconds=place.seconds + settled.seconds,
+            iterations=place.iterations + settled.iterations,
+            terms=place.terms | {k: v for k, v in settled.terms.items() if k.startswith("place_")},
+        )
+    metrics = measure(model, scene, obj, T_target, start, g, p, hand)
+    return StepKeyframes(step.object, hand, spot, plan.type, start, g, p, T_start, T_target, grasp, place, metrics)
 
 
 def solve_step(
@@ -165,29 +226,27 @@ def solve_step(
     """The start, grasp and place keyframes of one step in ``scene`` (objects where the step starts).
 
     ``previous_spot``: where the avatar stands before the step (the previous step's spot); ``scene.human``
-    when None (see :func:`favor.keyframes.standing.choose_standing_spot`).
+    when None (see :func:`favor.keyframes.standing.choose_standing_spot`).  The step is solved from
+    the cheapest standing spot; when its place cannot hold the object there (the wrist ends more
+    than :data:`PLACE_MISS_MM` from its held pose inside the joint limits and out of the static
+    objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
+    ``options.spot_attempts`` spots; the best result is kept.
     """
     obj = scene.object(step.object)
     T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
     T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
     obj = _posed(obj, T_start)
     scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
-    spot, hand = _side_for(scene, obj, T_target, options, previous_spot)
-    if hand == "right":
-        plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options)
-        start, g, p = rest, grasp.params, place.params
-    else:
-        mirror = SagittalMirror(spot)
-        m_obj = _posed(obj, mirror.pose(T_start))
-        m_scene = mirror.scene(scene)
-        m_mesh = None if obj.shape.type in ("box", "cylinder", "sphere") else mirror.mesh(world_mesh(obj))
-        plan, rest, grasp, place = _solve_right(
-            model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options, m_mesh
-        )
-        start, g, p = (mirror.params(x, model) for x in (rest, grasp.params, place.params))
-        g, p = _settle_left(model, scene, obj, T_target, start, g, p, options)
-    metrics = measure(model, scene, obj, T_target, start, g, p, hand)
-    return StepKeyframes(step.object, hand, spot, plan.type, start, g, p, T_start, T_target, grasp, place, metrics)
+    best: StepKeyframes | None = None
+    for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)[: max(options.spot_attempts, 1)]:
+        result = _solve_at(model, scene, step, obj, spot, hand, betas, options)
+        if best is None or _place_key(result) < _place_key(best):
+            best = result
+        if not any(_place_key(result)[:2]):
+            break
+    if best is None:  # ranked_standing_spots raises rather than returning none
+        raise unreachable("no standing spot reaches the object")
+    return best
 
 
 def grasp_keyframes(

@@ -231,7 +231,26 @@ def choose_standing_spot(
     *,
     start: StandingSpot | None = None,
 ) -> tuple[StandingSpot, str]:
-    """The standing spot and the grasping side for a step whose grasp and place points are ``points``.
+    """The cheapest of :func:`ranked_standing_spots` (raises ``unreachable`` when there is none)."""
+    return ranked_standing_spots(scene, points, side, reach, start=start)[0]
+
+
+ALTERNATIVE_M = 0.2
+""":func:`ranked_standing_spots` lists spots at least this far (metres, floor) from every cheaper one."""
+
+
+def ranked_standing_spots(
+    scene: Scene,
+    points: Sequence[np.ndarray],
+    side: str,
+    reach: ReachModel | None = None,
+    *,
+    start: StandingSpot | None = None,
+) -> list[tuple[StandingSpot, str]]:
+    """Standing spots and grasping sides for a step whose grasp and place points are ``points``, cheapest first.
+
+    The first is the step's spot; the others are alternatives for when the optimizer cannot
+    finish from it (each at least :data:`ALTERNATIVE_M` from every cheaper one).
 
     Args:
         scene: the scene; ``scene.human`` is where the avatar starts unless ``start`` says otherwise.
@@ -268,7 +287,7 @@ def choose_standing_spot(
     candidates = [s for s in candidate_spots(scene, pts) if not _blocked(scene, s)]
     centre = np.mean(pts, axis=0)
     ordered = ([start, advance_to_table(scene, start)] if start is not None else []) + candidates
-    best: tuple[float, int, StandingSpot, str] | None = None
+    scored: list[tuple[float, int, StandingSpot, str]] = []
     for k, spot in enumerate(ordered):
         e, s = best_side(spot)
         if not math.isfinite(e):
@@ -277,10 +296,20 @@ def choose_standing_spot(
             cost = _walk(start, spot) + LEAN_COST_M * e
         else:
             cost = LEAN_COST_M * e + NEARNESS_COST * math.hypot(spot.x - centre[0], spot.y - centre[1])
-        if best is None or cost < best[0] - 1e-9:
-            best = (cost, k, spot, s)
-    if best is not None:
-        return best[2], best[3]
+        scored.append((cost, k, spot, s))
+    # the first spot of the cheapest cost (within 1e-9) leads, in candidate order: the start, then
+    # the start at the table edge, then the candidates
+    first = None
+    for c in scored:
+        if first is None or c[0] < first[0] - 1e-9:
+            first = c
+    scored.sort(key=lambda c: (c is not first, c[0], c[1]))
+    ranked: list[tuple[StandingSpot, str]] = []
+    for _, _, spot, s in scored:
+        if all(math.hypot(spot.x - o.x, spot.y - o.y) >= ALTERNATIVE_M for o, _ in ranked):
+            ranked.append((spot, s))
+    if ranked:
+        return ranked
     tried = [start] if start is not None else []
     tried += candidates
     far = min((max(sp.reach_distance(p, s) for p in pts) for sp in tried for s in _sides(side)), default=float("inf"))
