@@ -27,7 +27,8 @@ from favor.motion.config import MotionOptions
 from favor.motion.ik import Chain, ease_jumps, solve_chain
 from favor.motion.interpolate import PoseTrack
 from favor.motion.kinematics import PoseKinematics, transform_of_joint
-from favor.motion.phases import PhaseSpan
+from favor.motion.phases import PhaseSpan, Timeline
+from favor.motion.steps import StepInfo, hand_side
 from favor.motion.trajectories import clearance_path, detour_positions, horizontal_unit, minimum_jerk, phase_taus
 
 J = SMPLX_JOINT_NAMES.index
@@ -148,3 +149,35 @@ def plan_free_arm(
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
     return reports
+
+
+def plan_free_arms(
+    kin: PoseKinematics,
+    track: PoseTrack,
+    tl: Timeline,
+    steps: list[StepInfo],
+    around: dict[int, tuple[PrimitiveSet, PrimitiveSet]],
+    options: MotionOptions,
+) -> list[FreeArmReport]:
+    """:func:`plan_free_arm` over the timeline: the object is an obstacle where it rests, not while carried."""
+    regions = kin.model.regions
+    sides = tl.side
+
+    def obstacles(ph: PhaseSpan) -> PrimitiveSet:
+        reach, back = around[ph.step]
+        if ph.first <= tl.span("grasp", ph.step).last:
+            return reach
+        if ph.first <= tl.span("release", ph.step).last:
+            return steps[ph.step].obstacles
+        return back
+
+    collision = np.asarray(regions.collision_vertices)
+    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
+    arm_ids = {}
+    for s in ("left", "right"):
+        forearm = np.isin(dominant, [SMPLX_JOINT_NAMES.index(f"{s}_elbow"), SMPLX_JOINT_NAMES.index(f"{s}_wrist")])
+        arm_ids[s] = np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(s)).vertices[::4]]))
+    return plan_free_arm(
+        kin, track, tl.phases, lambda ph: sides[ph.first], obstacles,
+        lambda s: regions.hand(hand_side(s)).vertices[::8], arm_ids.__getitem__, options,
+    )  # fmt: skip

@@ -28,10 +28,11 @@ import torch
 
 from favor.body import SMPLX_JOINT_NAMES
 from favor.geometry.sdf import PrimitiveSet
-from favor.motion.config import Gait
+from favor.motion.config import Gait, MotionOptions
 from favor.motion.ik import leg_chain, solve_chain
 from favor.motion.interpolate import PoseTrack
-from favor.motion.kinematics import PoseKinematics
+from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
+from favor.motion.phases import Timeline
 from favor.motion.trajectories import minimum_jerk, slerp_rotmats
 
 SIDES = ("right", "left")
@@ -214,3 +215,38 @@ def clearance_detour(
     if norm < 1e-6:
         return None
     return out / norm * (depth + CLEARANCE_M)
+
+
+@dataclass(frozen=True)
+class Walk:
+    """A walk phase of the timeline: its frames, its footsteps, the key it starts from."""
+
+    frames: np.ndarray
+    plan: WalkPlan
+    key_from: int
+    start: dict[str, np.ndarray]
+    end: dict[str, np.ndarray]
+    """Ankle transforms per side at the walk's two ends."""
+    obstacles: PrimitiveSet
+
+
+def add_walk(
+    tl: Timeline,
+    step: int,
+    key_a: int,
+    key_b: int,
+    key_posed: Posed,
+    side: str,
+    fingers: np.ndarray,
+    obstacles: PrimitiveSet,
+    options: MotionOptions,
+) -> Walk:
+    """Append a walk from key ``key_a``'s spot to ``key_b``'s (:mod:`favor.motion.walk`)."""
+    ankles = {s: transform_of_joint(key_posed, ANKLE[s]).double().numpy() for s in SIDES}
+    start, end = {s: ankles[s][key_a] for s in SIDES}, {s: ankles[s][key_b] for s in SIDES}
+    plan = plan_walk(start, end, options.fps, options.gait)
+    n = plan.num_frames
+    span = tl.add(
+        "walk", step, key_a, key_b, plan.progress, fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=False
+    )
+    return Walk(np.arange(span.first, span.last + 1), plan, key_a, start, end, obstacles)

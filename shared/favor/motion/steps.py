@@ -1,0 +1,262 @@
+"""The steps of a rearrangement as the synthesizer plans them: what each moves, and its phases.
+
+:func:`read_steps` reads the grounding steps against the keyframe document (three keys per step:
+start, grasp, place); :func:`plan_step` appends one step's phases to the timeline -- reach and
+approach (a minimum-jerk wrist path with a clearance detour, then straight onto the grasp), the
+fingers closing, lift / carry / place along the object's own path (the wrist follows through the
+grasp binding), the fingers opening, retreat and return to rest (see :mod:`favor.motion.phases`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from favor.body import SMPLX_JOINT_NAMES, BodyParams
+from favor.errors import FavorError
+from favor.geometry.primitives import world_mesh
+from favor.geometry.sdf import PrimitiveSet
+from favor.geometry.transforms import T_from_pose, invert_T, rotmat_to_quat_wxyz
+from favor.motion.config import MotionOptions
+from favor.motion.kinematics import PoseKinematics
+from favor.motion.phases import Timeline
+from favor.motion.trajectories import (
+    Detour,
+    clearance_path,
+    detour_positions,
+    frames_for,
+    horizontal_unit,
+    minimum_jerk,
+    move_seconds,
+    phase_taus,
+    slerp_rotmats,
+)
+from favor.schemas.motion import Grounding, Motion
+from favor.schemas.scene import Scene, SceneObject
+
+UP = np.array([0.0, 0.0, 1.0])
+
+REACH_SHARE = 0.85
+"""Share of the rest->grasp joint interpolation done by the end of the reach (the rest in the approach)."""
+
+
+def hand_side(side: str) -> Literal["right", "left"]:
+    """The contract's hand literal for a step's side string."""
+    return "left" if side == "left" else "right"
+
+
+@dataclass
+class StepInfo:
+    """One grounding step as the synthesizer sees it."""
+
+    index: int
+    object_id: str
+    side: str
+    key_start: int
+    key_grasp: int
+    key_place: int
+    key_end: int
+    T_start: np.ndarray
+    T_target: np.ndarray
+    obstacles: PrimitiveSet
+    """Static objects and every other object where this step finds it (not the carried one)."""
+    start_pose: tuple[list[float], list[float]]
+    target_pose: tuple[list[float], list[float]]
+
+
+def posed_object(obj: SceneObject, T: np.ndarray) -> SceneObject:
+    q = rotmat_to_quat_wxyz(T[:3, :3])
+    return obj.model_copy(update={"position": T[:3, 3].tolist(), "rotation": np.asarray(q).tolist()})
+
+
+def read_steps(scene: Scene, grounding: Grounding, kf: Motion) -> list[StepInfo]:
+    n = len(grounding.steps)
+    if kf.num_frames != 3 * n:
+        raise FavorError(
+            "invalid-request",
+            f"the keyframe document has {kf.num_frames} frames; {n} grounding steps need {3 * n} (start, grasp, place)",
+        )
+    grasps = {e.frame: e for e in kf.events if e.type == "grasp"}
+    state = {o.id: o for o in scene.objects}
+    out = []
+    for i, step in enumerate(grounding.steps):
+        event = grasps.get(3 * i + 1)
+        if event is None or event.object != step.object:
+            raise FavorError(
+                "invalid-request", f"the keyframe document lacks the grasp event of step {i} at frame {3 * i + 1}"
+            )
+        if step.object not in state:
+            raise FavorError("invalid-request", f"step {i} moves {step.object!r}, which is not in the scene")
+        T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
+        T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
+        others = [o for oid, o in state.items() if oid != step.object]
+        out.append(
+            StepInfo(
+                i, step.object, event.hand, 3 * i, 3 * i + 1, 3 * i + 2, 3 * (i + 1), T_start, T_target,
+                PrimitiveSet.from_objects(others),
+                (list(step.start_pose.position), list(step.start_pose.rotation)),
+                (list(step.target_pose.position), list(step.target_pose.rotation)),
+            )
+        )  # fmt: skip
+        state[step.object] = posed_object(state[step.object], T_target)
+    return out
+
+
+def steps_of(steps: list[StepInfo]) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(object id, hand, start pose, target pose) per step, for the metrics."""
+    return [(s.object_id, s.side, s.T_start, s.T_target) for s in steps]
+
+
+def wrist_joint(side: str) -> int:
+    """SMPL-X index of a side's wrist joint."""
+    return SMPLX_JOINT_NAMES.index(f"{side}_wrist")
+
+
+def object_points(obj: SceneObject, count: int = 200) -> np.ndarray:
+    """``(count, 3)`` surface samples of the object in its own frame."""
+    at_origin = obj.model_copy(update={"position": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]})
+    return np.asarray(world_mesh(at_origin).sample(count, seed=0), dtype=np.float64)
+
+
+def _with_position(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    out = T.copy()
+    out[:3, 3] = p
+    return out
+
+
+def _wrist_path(T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, detour: Detour) -> np.ndarray:
+    out = np.tile(np.eye(4), (len(s), 1, 1))
+    out[:, :3, :3] = slerp_rotmats(T_a[:3, :3], T_b[:3, :3], s)
+    out[:, :3, 3] = detour_positions(T_a[:3, 3], T_b[:3, 3], s, detour)
+    return out
+
+
+def _towards(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Horizontal unit vector from the middle of a path towards the body's axis."""
+    return horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0]))
+
+
+def plan_step(
+    tl: Timeline,
+    info: StepInfo,
+    key_wrist: dict[str, np.ndarray],
+    keys: BodyParams,
+    kin: PoseKinematics,
+    palm_normal: np.ndarray,
+    hand_local: np.ndarray,
+    object_local: np.ndarray,
+    reach_obstacles: PrimitiveSet,
+    return_obstacles: PrimitiveSet,
+    body_xy: np.ndarray,
+    options: MotionOptions,
+) -> None:
+    """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`)."""
+    side, fps, timing = info.side, options.fps, options.timing
+    Tw = key_wrist[side]
+    T_rest, T_grasp, T_end = Tw[info.key_start], Tw[info.key_grasp], Tw[info.key_end]
+    hand = (keys.right_hand_pose if side == "right" else keys.left_hand_pose).detach().double().numpy()
+    mean = kin.hand_mean[15:] if side == "right" else kin.hand_mean[:15]
+    f_open = -options.open_hand * mean.double().numpy()
+    f_start, f_grasp, f_end = hand[info.key_start], hand[info.key_grasp], hand[info.key_end]
+    normal_g = T_grasp[:3, :3] @ palm_normal
+    T_pre = _with_position(T_grasp, T_grasp[:3, 3] - options.approach_m * normal_g + options.approach_rise_m * UP)
+    T_wo = invert_T(T_grasp) @ info.T_start
+    T_ow = invert_T(T_wo)
+    T_place = info.T_target @ T_ow
+    normal_p = T_place[:3, :3] @ palm_normal
+    T_post = _with_position(T_place, T_place[:3, 3] - options.approach_m * normal_p + options.approach_rise_m * UP)
+    sdf = reach_obstacles if len(reach_obstacles) else None
+    carry_sdf = info.obstacles if len(info.obstacles) else None
+    hold = lambda a, n: np.repeat(a[None], n, axis=0)  # noqa: E731
+    lerp = lambda a, b, s: a[None] + (b - a)[None] * s[:, None, None]  # noqa: E731
+    step, ks, kg, kp, ke = info.index, info.key_start, info.key_grasp, info.key_place, info.key_end
+
+    def move(
+        Ta: np.ndarray, Tb: np.ndarray, seconds: float, points: np.ndarray, obst: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n = frames_for(seconds, fps)
+        s = minimum_jerk(phase_taus(n))
+        detour = clearance_path(
+            obst, Ta, Tb, points, options.clearance_m, options.max_arc_m,
+            back=_towards(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=options.max_swerve_m,
+        )  # fmt: skip
+        return s, _wrist_path(Ta, Tb, s, detour)
+
+    # reach and approach: rest -> pre-grasp (arc) -> grasp (straight)
+    d = float(np.linalg.norm(T_pre[:3, 3] - T_rest[:3, 3]))
+    s, wrist = move(T_rest, T_pre, move_seconds(d, timing), hand_local, sdf)
+    tl.add("reach", step, ks, kg, REACH_SHARE * s, wrist=wrist, fingers=lerp(f_start, f_open, s), side=side)
+    s, wrist = move(T_pre, T_grasp, timing.approach_s, hand_local, None)
+    tl.add(
+        "approach",
+        step,
+        ks,
+        kg,
+        REACH_SHARE + (1 - REACH_SHARE) * s,
+        wrist=wrist,
+        fingers=hold(f_open, len(s)),
+        side=side,
+    )
+    n = frames_for(timing.fingers_s, fps)
+    s = minimum_jerk(phase_taus(n))
+    tl.add("grasp", step, kg, kg, np.zeros(n), wrist=hold(T_grasp, n), fingers=lerp(f_open, f_grasp, s), side=side)
+
+    # lift, carry, place: the object's path; the wrist follows through the binding
+    up = options.lift_m * UP
+    O_lift, O_above = (
+        _with_position(info.T_start, info.T_start[:3, 3] + up),
+        _with_position(info.T_target, info.T_target[:3, 3] + up),
+    )
+    hand_in_object = (T_ow[:3, :3] @ hand_local.T).T + T_ow[:3, 3]
+    carried_points = np.concatenate([object_local, hand_in_object])
+    shares = (0.15, 0.85)
+    for name, Oa, Ob, seconds, s0, s1, obst in (
+        ("lift", info.T_start, O_lift, timing.lift_s, 0.0, shares[0], None),
+        ("carry", O_lift, O_above, None, shares[0], shares[1], carry_sdf),
+        ("place", O_above, info.T_target, timing.lift_s, shares[1], 1.0, None),
+    ):
+        if seconds is None:
+            seconds = move_seconds(float(np.linalg.norm(Ob[:3, 3] - Oa[:3, 3])), timing, carrying=True)
+        s, obj_path = move(Oa, Ob, seconds, carried_points, obst)
+        tl.add(
+            name, step, kg, kp, s0 + (s1 - s0) * s, wrist=obj_path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
+            carried=info.object_id, object_pose=obj_path,
+        )  # fmt: skip
+    n = frames_for(timing.fingers_s, fps)
+    s = minimum_jerk(phase_taus(n))
+    tl.add("release", step, kp, kp, np.zeros(n), wrist=hold(T_place, n), fingers=lerp(f_grasp, f_open, s), side=side)
+
+    # retreat and return to rest
+    s, wrist = move(T_place, T_post, timing.approach_s, hand_local, None)
+    tl.add("retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side)
+    d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
+    s, wrist = move(
+        T_post, T_end, move_seconds(d, timing), hand_local, return_obstacles if len(return_obstacles) else None
+    )
+    # a next step that stands elsewhere gets a walk (and this return ends here); one closer than the gait's
+    # min_move_m is reached without one, the feet shifting with the interpolation
+    same_spot = bool(torch.allclose(keys.transl[ks], keys.transl[ke], atol=1e-3)) and bool(
+        torch.allclose(keys.global_orient[ks], keys.global_orient[ke], atol=1e-3)
+    )
+    tl.add(
+        "return", step, kp, ke, (1 - REACH_SHARE) + REACH_SHARE * s, wrist=wrist, fingers=lerp(f_open, f_end, s),
+        side=side, pinned=same_spot,
+    )  # fmt: skip
+
+
+def hold_phase(
+    tl: Timeline,
+    name: str,
+    step: int,
+    key: int,
+    seconds: float,
+    fps: int,
+    side: str,
+    fingers: np.ndarray,
+    pinned: bool = True,
+) -> None:
+    n = frames_for(seconds, fps)
+    tl.add(name, step, key, key, np.zeros(n), fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=pinned)
