@@ -63,7 +63,7 @@ def test_undoing_the_alignment_gives_anny_its_own_rest(retarget) -> None:
     """Joint rotations G_j = C_j^-1 must give every Anny bone its rest orientation (the alignment is all there is)."""
     G = torch.as_tensor(np.transpose(retarget.alignment, (0, 2, 1)), dtype=torch.float32)[None]
     D = retarget.pose_parameters(G, torch.zeros(1, 3))
-    out = retarget.model(pose_parameters=D, phenotype_kwargs=retarget._phen)
+    out = retarget.model(pose_parameters=D, phenotype_kwargs=retarget.phenotype_parameters)
     got = out["bone_poses"][0, :, :3, :3].double().numpy()
     np.testing.assert_allclose(got, retarget.rest_rotations, atol=1e-5)
 

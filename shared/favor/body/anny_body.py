@@ -274,6 +274,7 @@ class AnnyRetarget:
         alignment: ``(55, 3, 3)`` rest alignment ``C_j`` per SMPL-X joint (canonical frame).
         tpose_vertices: ``(V, 3)`` Anny in our T-pose, SMPL-X canonical frame (y up), root at our pelvis.
         tpose_joints: ``(55, 3)`` the heads of ``JOINT_BONES`` in that pose (jaw/eyes: the head).
+        phenotype_parameters: ``(1, 6)`` float32 the fitted :data:`PHENOTYPES`, as Anny's forward takes them.
         root: ``"shoulders"`` or ``"pelvis"`` (:data:`ROOT_ALIGNS`); ``delta``: ``(3,)`` Anny's root head
             from our pelvis joint in our T-pose, canonical frame, metres.
         regions: hand, sole and collision vertex sets of Anny (:func:`favor.body.regions.compute_regions`
@@ -302,13 +303,13 @@ class AnnyRetarget:
             if unknown:
                 raise ValueError(f"unknown Anny phenotypes {sorted(unknown)}; valid: {list(PHENOTYPES)}")
             self.fit = AnnyFit({k: float(phenotypes.get(k, 0.5)) for k in PHENOTYPES}, (0.0, 0.0), {})
-        self._phen = torch.tensor([[self.fit.phenotypes[k] for k in PHENOTYPES]], dtype=torch.float32)
+        self.phenotype_parameters = torch.tensor([[self.fit.phenotypes[k] for k in PHENOTYPES]], dtype=torch.float32)
         idx = self._bone = _bone_index(self.model)
         missing = [b for b in self.model.bone_labels if b not in BONE_DRIVER]
         if missing:
             raise _unavailable(f"Anny's rig has bones the joint map does not drive: {missing}")
         with torch.no_grad():
-            _, rot, heads = (t.double().numpy() for t in _rest(self.model, self._phen[0]))
+            _, rot, heads = (t.double().numpy() for t in _rest(self.model, self.phenotype_parameters[0]))
         self.rest_rotations = rot  # (K, 3, 3) Anny rest bone orientations, SMPL-X canonical frame
         self._driver = torch.as_tensor([SMPLX_JOINT_NAMES.index(BONE_DRIVER[b]) for b in self.model.bone_labels])
         J = np.asarray(source.template_joints, dtype=np.float64)
@@ -326,11 +327,11 @@ class AnnyRetarget:
         self.alignment = C
         self._align = torch.as_tensor(C[self._driver.numpy()] @ rot, dtype=torch.float32)  # (K, 3, 3) C_j R_c
         tpose = self.pose_parameters(torch.eye(3, dtype=torch.float32).expand(1, 55, 3, 3), torch.zeros(1, 3))
-        out = self.model(pose_parameters=tpose, phenotype_kwargs=self._phen)
+        out = self.model(pose_parameters=tpose, phenotype_kwargs=self.phenotype_parameters)
         tv = out["vertices"][0].double().numpy()
         bone_heads = out["bone_poses"][0, :, :3, 3].double().numpy()
         tj = np.stack([bone_heads[idx[JOINT_BONES.get(n, "head")]] for n in SMPLX_JOINT_NAMES])
-        # root offset from our pelvis: vertical only, Anny's lowest sole point at our template's sole height
+        # root offset from our pelvis, fixed in the T-pose: vertically the soles on ours, forwards see `root`
         sole_ours = float(np.asarray(source.template_vertices)[source.regions.soles, 1].min())
         regions = compute_regions(tv, tj, self._joint_weights())
         self.delta = np.array([0.0, sole_ours - J[0, 1] - float(tv[regions.soles, 1].min()), 0.0])
@@ -403,7 +404,9 @@ class AnnyRetarget:
         with torch.no_grad():
             for start in range(0, params.batch_size, chunk):
                 G, root = self.pose_source(params.index(slice(start, start + chunk)))
-                out = self.model(pose_parameters=self.pose_parameters(G, root), phenotype_kwargs=self._phen)
+                out = self.model(
+                    pose_parameters=self.pose_parameters(G, root), phenotype_kwargs=self.phenotype_parameters
+                )
                 verts.append(out["vertices"])
                 joints.append(out["bone_poses"][:, rows, :3, 3])
         return torch.cat(verts), torch.cat(joints)
@@ -412,5 +415,5 @@ class AnnyRetarget:
         """``(B, K, 3, 3)`` Anny's posed bone orientations for ``params`` (for tests and inspection)."""
         with torch.no_grad():
             G, root = self.pose_source(params)
-            out = self.model(pose_parameters=self.pose_parameters(G, root), phenotype_kwargs=self._phen)
+            out = self.model(pose_parameters=self.pose_parameters(G, root), phenotype_kwargs=self.phenotype_parameters)
         return out["bone_poses"][..., :3, :3]
