@@ -24,6 +24,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0, help="seed of the generated configurations")
+    parser.add_argument("--first", type=int, default=0, help="skip the first configurations (a run split in parts)")
     parser.add_argument("--seeds", type=int, default=10, help="solver seeds per configuration for APD (< 2: no APD)")
     parser.add_argument("--diversity-count", type=int, default=20, help="configurations of the APD run")
     parser.add_argument("--budget", type=float, default=None, help="stop starting new cases after this many seconds")
@@ -56,6 +57,7 @@ def main() -> int:
             options=KeyframeOptions(hand=args.hand),
             time_budget_s=args.budget,
             on_step=on_step,
+            first=args.first,
         )
     finally:
         if cases is not None:

@@ -211,6 +211,7 @@ def evaluate_keyframes(
     model: BodyModel | None = None,
     time_budget_s: float | None = None,
     on_step: StepCallback | None = None,
+    first: int = 0,
 ) -> EvalReport:
     """What ``favor eval keyframes [--count N] [--seeds K]`` prints (``report.as_dict()``).
 
@@ -218,12 +219,14 @@ def evaluate_keyframes(
     once each for the quality and timing numbers; the first ``diversity_count`` of them are solved
     again with seeds ``0 .. seeds-1`` for APD (``seeds < 2`` skips the diversity run).
     ``time_budget_s`` bounds the quality run (the diversity run gets the same budget again).
-    ``on_step(index, configuration, step)`` sees every solved step of the quality run.
+    ``on_step(index, configuration, step)`` sees every solved step of the quality run.  ``first``
+    skips the first configurations of the quality run (a run split over processes; the diversity
+    run still takes the first ``diversity_count``).
     """
     options = options or KeyframeOptions()
     model = model or get_body_model()
     configs = generate_configurations(count, seed)
-    report, _ = evaluate(configs, options, model, time_budget_s, on_step)
+    report, _ = evaluate(configs[first:], options, model, time_budget_s, _offset(on_step, first))
     if seeds >= 2 and diversity_count > 0:
         t0 = time.perf_counter()
         apd = diversity(configs[:diversity_count], seeds, options, model, time_budget_s)
@@ -234,6 +237,12 @@ def evaluate_keyframes(
         report.apd_contact_ratio = apd["apd_contact_ratio"]
         report.wall_seconds += time.perf_counter() - t0
     return report
+
+
+def _offset(on_step: StepCallback | None, first: int) -> StepCallback | None:
+    if on_step is None or first == 0:
+        return on_step
+    return lambda index, config, step: on_step(first + index, config, step)
 
 
 def evaluate(
