@@ -88,3 +88,17 @@ def test_adam_stops_before_a_step_once_the_state_passes() -> None:
     it, _, _ = _adam([([x], 0.5)], objective, 10, KeyframeOptions(), done=lambda terms: True)
     assert it == 1
     assert x.detach().tolist() == [1.0, 2.0]
+
+
+def test_the_forearm_inside_the_grasped_object_is_penetration(reaching) -> None:  # type: ignore[no-untyped-def]
+    """A side grasp laid the forearm 7 mm into a cylinder with every hand vertex outside it (SIV 8 cm^3)."""
+    from favor.keyframes import losses
+    from favor.keyframes.optimize import HandFrame, object_penetration
+
+    model, params = reaching
+    hand = HandFrame.of(model, "right")
+    block = _box(_elbow(model, params) - [0.0, 0.0, 0.04 + 0.05], 0.10)  # around the elbow, far from the hand
+    with torch.no_grad():
+        out = model(params)
+        assert float(losses.penetration(block(out.vertices[0, hand.vertices]))) == 0.0
+        assert float(object_penetration(out, hand, block)) > 0.01

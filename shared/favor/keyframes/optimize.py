@@ -54,6 +54,9 @@ class HandFrame:
     axis_c: torch.Tensor
     collision: torch.Tensor
     """The body's collision vertices on this hand (the static-collision term's density)."""
+    forearm: torch.Tensor
+    """Vertices skinned mostly to this side's elbow: they must stay out of the grasped object too (a side
+    grasp can lay the forearm into a glass with every hand vertex outside it: SIV of several cm^3)."""
 
     @classmethod
     def of(cls, model: BodyModel, side: str) -> HandFrame:
@@ -69,6 +72,9 @@ class HandFrame:
             normal_c=torch.as_tensor(hand.palm_normal, dtype=torch.float32),
             axis_c=torch.as_tensor(axis / np.linalg.norm(axis), dtype=torch.float32),
             collision=torch.as_tensor(np.intersect1d(model.regions.collision_vertices, hand.vertices)),
+            forearm=torch.as_tensor(
+                np.flatnonzero(np.argmax(np.asarray(model.skin_weights), axis=1) == _J(f"{side}_elbow"))
+            ),
         )
 
     def palm_pose(self, out: BodyOutput) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -88,6 +94,18 @@ class Solution:
     terms: dict[str, float] = field(default_factory=dict)
     candidate: int = 0
     """Grasp keyframes: the index of the palm-pose candidate kept."""
+
+
+def object_penetration(
+    out: BodyOutput, hand: HandFrame, object_sdf: losses.SdfFn, hand_sdf: torch.Tensor | None = None
+) -> torch.Tensor:
+    """eq. 1 over the hand and the forearm of batch item 0: summed depth (metres) inside the grasped object.
+
+    ``hand_sdf``: the object SDF at ``hand.vertices`` when already computed.
+    """
+    if hand_sdf is None:
+        hand_sdf = object_sdf(out.vertices[0, hand.vertices])
+    return losses.penetration(hand_sdf) + losses.penetration(object_sdf(out.vertices[0, hand.forearm]))
 
 
 def body_reg_weights(side: str) -> torch.Tensor:
@@ -337,7 +355,7 @@ def solve_grasp(
         anchors = out.vertices[0, hand.anchors]
         hand_sdf = object_sdf(out.vertices[0, hand.vertices])
         terms = {
-            "penetration": losses.penetration(hand_sdf),
+            "penetration": object_penetration(out, hand, object_sdf, hand_sdf),
             "touch": losses.touch(hand_sdf),
             "contact": losses.contact(anchors, object_points, options.contact_radius)
             + losses.anchor_attraction(anchors, object_sdf, options.contact_radius),
