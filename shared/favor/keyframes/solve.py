@@ -97,25 +97,35 @@ def _solve_right(
     """
     T_obj = T_from_pose(obj.position, obj.rotation)
     T_carry = T_target @ invert_T(T_obj)
-    plans = grasp_candidates(
-        obj,
-        spot.shoulder("right"),
-        "right",
-        options.seed,
-        options.palm_candidates,
-        T_carry if options.split_turn else None,
-    )
     sdf: SdfFn = object_sdf(obj) if mesh is None else MeshSDF(mesh)
     mesh = world_mesh(obj) if mesh is None else mesh
     points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     rest = start_params(model, spot, betas)
-    centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
     carry = torch.as_tensor(T_carry, dtype=torch.float32)
-    grasp = solve_grasp(
-        model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
-        preshape(plans[0].type, model.hand_mean, "right"), options, "right",
-    )  # fmt: skip
+    hand_ids = torch.as_tensor(model.regions.right_hand.vertices)
+
+    def grasp_with(turned: bool) -> tuple[list[GraspPlan], Solution, float]:
+        plans = grasp_candidates(
+            obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None
+        )
+        centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
+        solution = solve_grasp(
+            model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
+            preshape(plans[0].type, model.hand_mean, "right"), options, "right",
+        )  # fmt: skip
+        with torch.no_grad():
+            gap = float(sdf(model(solution.params).vertices[0, hand_ids]).min())
+        return plans, solution, gap
+
+    plans, grasp, gap = grasp_with(options.split_turn)
+    if options.split_turn and gap > TURNED_MISS_M:
+        # the approach turned for the place could not be reached at the grasp: the plain one instead
+        plain_plans, plain, plain_gap = grasp_with(False)
+        if plain_gap < gap:
+            plain.seconds += grasp.seconds
+            plain.iterations += grasp.iterations
+            plans, grasp = plain_plans, plain
     plan = plans[grasp.candidate]
     T_object_wrist = invert_T(T_obj) @ wrist_pose(model, grasp.params, "right")
     target_centre = torch.as_tensor(
@@ -126,6 +136,11 @@ def _solve_right(
         model, rest, grasp.params, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
     )
     return plan, rest, grasp, place
+
+
+TURNED_MISS_M = 0.003
+"""A grasp whose approach was turned for the place (``options.split_turn``) and whose hand ends farther than
+this from the object (metres) is solved again with the plain approach; the nearer of the two is kept."""
 
 
 def _settle_left(
