@@ -187,3 +187,17 @@ def test_rotation_matrix_matches_the_geometry_library() -> None:
     for q in rng.normal(size=(20, 4)):
         q = q / np.linalg.norm(q)
         assert np.allclose(_rotmat(list(q)), np.asarray(quat_wxyz_to_rotmat(q)), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "name, instruction",
+    [("shelf", "put the candle in front of the lamp"), ("kitchen_counter", "put the mug in front of the plate")],
+)
+def test_a_side_placement_leaves_room_for_the_releasing_hand(name: str, instruction: str) -> None:
+    """Gaps of 1.5 and 2.5 cm fit too, but the fingers round the object would end inside the reference."""
+    from favor.grounding.placement import HAND_ROOM_M
+
+    r = ground_detailed(scene(name), instruction, GroundingOptions(physics=False))
+    step = r.grounding.steps[0]
+    gap = r.world[step.object].footprint.distance(r.world[step.reference].footprint)
+    assert HAND_ROOM_M <= gap <= 0.30

@@ -14,7 +14,8 @@ direction limits, and are reachable from a standing spot, (4) sorts them by
 Score (lower is better; docs/grounding.md):
 ``on``/``in``: distance of the centre of mass from the surface's centre / surface
 radius + overhang fraction; side relations: gap / limit (+ angle off the asked
-direction / 45°); ``at``: distance from the region's anchor / support size.
+direction / 45°, + 1 for a gap under :data:`HAND_ROOM_M`, too narrow for the
+releasing fingers); ``at``: distance from the region's anchor / support size.
 All add ``0.5 × walk / 0.6 m`` (steps the avatar must take to reach it),
 ``0.2 × travel / 1 m`` (how far the object moves) and 0.05 for turning a box.
 """
@@ -34,6 +35,9 @@ from favor.grounding.solids import Solid, World, convex_hull, polygons_at, yaw_q
 
 STABILITY_MARGIN = 0.005
 GAP_LIMIT = {"next_to": 0.15, "left_of": 0.30, "right_of": 0.30, "in_front_of": 0.30, "behind": 0.30}
+HAND_ROOM_M = 0.03
+"""A hand sets the object down and lets go beside its reference: fingers wrapped round the object
+reach ~2 cm past its surface, so a gap narrower than this is taken only when no wider one fits."""
 DIRECTION = {"left_of": "left", "right_of": "right", "in_front_of": "front", "behind": "back"}
 REGION_CHOICES = {
     "corner": ("front_left", "front_right", "back_left", "back_right"),
@@ -316,6 +320,7 @@ class PlacementSolver:
             ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
             ok &= ang <= 45.0
             cost = 0.6 * cost + 0.5 * ang / 45.0
+        cost = cost + (gap < HAND_ROOM_M)  # too narrow for the releasing fingers: only if nothing wider fits
         return xy[ok], cost[ok]
 
     def _region(self, surface: Polygon, name: str) -> tuple[np.ndarray, np.ndarray]:
