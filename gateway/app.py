@@ -78,9 +78,7 @@ API_KEY_SCHEME = APIKeyHeader(name=API_KEY_HEADER, auto_error=False, description
 async def identify(request: Request, _key: Annotated[str | None, Security(API_KEY_SCHEME)] = None) -> str:
     """The authenticated caller's id (the API key's digest or the client address), refused at once
     when it is already known to be over its rate limit; the route counts the request itself."""
-    who = client_id(request, request.app.state.settings)
-    request.app.state.limiter.refuse_known(who)
-    return who
+    return _who(request)
 
 
 async def caller(request: Request, who: Annotated[str, Depends(identify)]) -> str:
@@ -94,7 +92,7 @@ Caller = Annotated[str, Depends(caller)]
 
 
 def _who(request: Request) -> str:
-    """:func:`identify` called from a hot route's body: FastAPI's dependency solving costs more
+    """:func:`identify`, called from a hot route's body: FastAPI's dependency solving costs more
     than the route's own work (it inspects each parameter's annotation on every request), so the
     job routes take the request and read their headers themselves; :func:`_documented` puts the
     headers and the key requirement back into the OpenAPI document."""
