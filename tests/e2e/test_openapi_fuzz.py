@@ -22,6 +22,7 @@ PER_OPERATION = 200
 PER_MODE_ON_POST = 400
 
 
+@pytest.mark.timeout(600)  # >= 1,000 real HTTP requests: ~60-110 s on 2 busy cores, more than the default 120 s allows
 def test_generated_requests_never_get_a_server_error(stack: Stack) -> None:
     schema = schemathesis.openapi.from_url(f"{stack.url}/openapi.json")
     sent: dict[str, int] = {}
