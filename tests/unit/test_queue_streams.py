@@ -452,3 +452,14 @@ def test_async_lean_connection_keeps_replies_in_order_and_recovers_from_a_timeou
             await dead.call("PING")
 
     asyncio.run(go())
+
+
+def test_lean_connections_refuse_a_tls_client_instead_of_speaking_plain_tcp_to_it() -> None:
+    import redis.asyncio
+
+    from favor.queue.resp import AsyncLeanConnection, LeanConnection
+
+    with pytest.raises(ValueError, match="TLS"):
+        LeanConnection(redis.Redis.from_url("rediss://127.0.0.1:6380/0"))
+    with pytest.raises(ValueError, match="TLS"):
+        AsyncLeanConnection(redis.asyncio.Redis.from_url("rediss://127.0.0.1:6380/0"))

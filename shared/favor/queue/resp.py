@@ -26,6 +26,7 @@ from typing import Any
 
 import hiredis
 import redis
+import redis.asyncio
 from redis.exceptions import ConnectionError, NoScriptError, ResponseError, TimeoutError
 
 _READ = 65536
@@ -44,8 +45,17 @@ class Script:
 
 
 def _endpoint(client: redis.Redis | Any) -> dict[str, Any]:
-    """Where and how a redis-py client connects (host/port or unix path, db, credentials, timeout)."""
-    kw = client.connection_pool.connection_kwargs
+    """Where and how a redis-py client connects (host/port or unix path, db, credentials, timeout).
+
+    Raises:
+        ValueError: the client speaks TLS (a ``rediss://`` URL): these connections are plain TCP.
+    """
+    pool = client.connection_pool
+    connection_class = getattr(pool, "connection_class", None)
+    tls = (redis.SSLConnection, redis.asyncio.SSLConnection)
+    if isinstance(connection_class, type) and issubclass(connection_class, tls):
+        raise ValueError("the queue's lean connections speak plain TCP or a unix socket, not TLS (rediss://)")
+    kw = pool.connection_kwargs
     return {
         "host": kw.get("host", "127.0.0.1"),
         "port": int(kw.get("port", 6379)),
