@@ -36,6 +36,7 @@ def test_evaluate_reports_what_issue_4_asks() -> None:
     assert set(report.contact_ratio_by_grasp) == {steps[0].grasp_type}
 
 
+@pytest.mark.timeout(300)  # four full keyframe solves: ~40 s on 2 idle cores, past 120 s at load 7
 def test_eval_entry_point_reports_apd_over_seeds() -> None:
     report = evaluate_keyframes(count=1, seeds=2, diversity_count=1, options=KeyframeOptions().fast())
     d = report.as_dict()
