@@ -4,7 +4,7 @@ Between two keyframes the free arm follows the joint interpolation of the whole 
 trunk bends towards a high target, the arm hanging from it sweeps through whatever is in front
 (a sideboard under a wall shelf), and eq. 5 alone then has to shove the hand out within a few
 frames -- a fingertip faster than 3 m/s.  So, phase by phase, wherever the free hand comes closer
-than ``trigger_m`` to an obstacle, its wrist gets a path of its own: from where it is at the
+than ``MotionOptions.free_arm_trigger_m`` to an obstacle, its wrist gets a path of its own: from where it is at the
 phase's start to where it is at its end, a straight line bent over and around the obstacles by
 the same clearance search as the grasping hand (:func:`favor.motion.trajectories.clearance_path`),
 travelled with a minimum-jerk profile, the wrist keeping the orientation the interpolation gives
@@ -24,18 +24,14 @@ import torch
 from favor.body import SMPLX_JOINT_NAMES
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
-from favor.motion.ik import Chain, ease_jumps, solve_chain
+from favor.motion.ik import Chain, ease_branch_flips, solve_chain
 from favor.motion.interpolate import PoseTrack
 from favor.motion.kinematics import PoseKinematics, transform_of_joint
 from favor.motion.phases import PhaseSpan, Timeline
-from favor.motion.steps import StepInfo, hand_side
-from favor.motion.trajectories import clearance_path, detour_positions, horizontal_unit, minimum_jerk, phase_taus
+from favor.motion.steps import StepInfo, hand_side, towards_body
+from favor.motion.trajectories import clearance_path, detour_positions, minimum_jerk, phase_taus
 
 J = SMPLX_JOINT_NAMES.index
-MAX_JOINT_STEP_RAD_S = 8.0
-"""A free-arm joint turning faster than this between two frames is an IK branch flip (eased)."""
-EASE_S = 0.15
-"""Half-width of the window a branch flip is spread over, seconds."""
 COARSE_M = 0.15
 """Every forearm or hand vertex lies within this distance of its elbow, wrist or a finger joint (the coarse
 test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
@@ -128,7 +124,7 @@ def plan_free_arm(
         a, b = T[0, :3, 3], T[-1, :3, 3]
         detour = clearance_path(
             sdf, T[0], T[-1], hand_local, options.clearance_m, options.max_arc_m,
-            back=horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0])), body_xy=body_xy,
+            back=towards_body(body_xy, a, b), body_xy=body_xy,
             max_offset=options.max_swerve_m,
         )  # fmt: skip
         s = np.concatenate([[0.0], minimum_jerk(phase_taus(len(rows) - 1))])
@@ -139,10 +135,7 @@ def plan_free_arm(
             kin, local, transl, chain, target, torch.as_tensor(T[:, :3, :3], dtype=local.dtype),
             iters=options.ik_iters, damping=options.ik_damping, active=active,
         )  # fmt: skip
-        eased, _ = ease_jumps(
-            solved.local, chain.joints, active, max_step_rad=MAX_JOINT_STEP_RAD_S / options.fps,
-            radius=round(EASE_S * options.fps),
-        )  # fmt: skip
+        eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
         after = _gaps(kin, eased, transl, check, sdf)
         kept = float(after.min()) > float(before.min())
         if kept:
@@ -175,7 +168,7 @@ def plan_free_arms(
     dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
     arm_ids = {}
     for s in ("left", "right"):
-        forearm = np.isin(dominant, [SMPLX_JOINT_NAMES.index(f"{s}_elbow"), SMPLX_JOINT_NAMES.index(f"{s}_wrist")])
+        forearm = np.isin(dominant, [J(f"{s}_elbow"), J(f"{s}_wrist")])
         arm_ids[s] = np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(s)).vertices[::4]]))
     return plan_free_arm(
         kin, track, tl.phases, lambda ph: sides[ph.first], obstacles,

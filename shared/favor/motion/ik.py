@@ -187,6 +187,17 @@ def ease_jumps(
     return out, count
 
 
+MAX_JOINT_STEP_RAD_S = 8.0
+"""An arm joint turning faster than this (rad/s) between two IK'd frames has flipped branch."""
+EASE_S = 0.15
+"""A branch flip is spread over this long either side, seconds."""
+
+
+def ease_branch_flips(local: torch.Tensor, chain: Chain, active: torch.Tensor, fps: int) -> tuple[torch.Tensor, int]:
+    """:func:`ease_jumps` on an IK'd chain at ``fps`` with the arm's branch-flip limits."""
+    return ease_jumps(local, chain.joints, active, max_step_rad=MAX_JOINT_STEP_RAD_S / fps, radius=round(EASE_S * fps))
+
+
 def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, torch.Tensor]:
     """Axis-angle pose fields of ``(B, 55, 3, 3)`` local rotations (hands back to offsets from the mean)."""
     rv = roma.rotmat_to_rotvec(local)

@@ -134,7 +134,7 @@ def _wrist_path(T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, detour: Detour)
     return out
 
 
-def _towards(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+def towards_body(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """Horizontal unit vector from the middle of a path towards the body's axis."""
     return horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0]))
 
@@ -181,7 +181,7 @@ def plan_step(
         s = minimum_jerk(phase_taus(n))
         detour = clearance_path(
             obst, Ta, Tb, points, options.clearance_m, options.max_arc_m,
-            back=_towards(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=options.max_swerve_m,
+            back=towards_body(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=options.max_swerve_m,
         )  # fmt: skip
         return s, _wrist_path(Ta, Tb, s, detour)
 

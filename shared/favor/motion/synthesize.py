@@ -36,7 +36,7 @@ from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
 from favor.motion.free_arm import FreeArmReport, plan_free_arms
-from favor.motion.ik import arm_chain, ease_jumps, solve_chain
+from favor.motion.ik import arm_chain, ease_branch_flips, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
 from favor.motion.kinematics import PoseKinematics, transform_of_joint
 from favor.motion.objects import object_poses
@@ -55,11 +55,6 @@ from favor.motion.steps import (
 from favor.motion.walk import Walk, add_walk, clearance_detour, needs_walk, plan_walk, solve_legs
 from favor.schemas.motion import Event, Frames, Grounding, Motion, ObjectTrack
 from favor.schemas.scene import Scene
-
-MAX_JOINT_STEP_RAD_S = 8.0
-"""An arm joint turning faster than this (rad/s) between two IK'd frames has flipped branch."""
-EASE_S = 0.15
-"""A branch flip is spread over this long either side, seconds."""
 
 
 @dataclass
@@ -221,11 +216,7 @@ def synthesize_detailed(
                 torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping,
                 active=torch.as_tensor(mask),
             )  # fmt: skip
-            eased, _ = ease_jumps(
-                result.local, arm_chain(side).joints, torch.as_tensor(mask),
-                max_step_rad=MAX_JOINT_STEP_RAD_S / options.fps, radius=round(EASE_S * options.fps),
-            )  # fmt: skip
-            track.local = eased
+            track.local, _ = ease_branch_flips(result.local, arm_chain(side), torch.as_tensor(mask), options.fps)
         lap("ik")
 
         for info in steps:
