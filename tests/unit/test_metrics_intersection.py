@@ -111,3 +111,35 @@ def test_siv_rejects_bad_input() -> None:
         solid_intersection_volume(body.vertices, body.faces + 100, np.zeros((1, 3)), 0.01)
     with pytest.raises(FavorError, match="object_voxel_centres"):
         solid_intersection_volume(body.vertices, body.faces, np.zeros((2, 4)), 0.01)
+
+
+def test_part_wise_inside_test_matches_the_whole_mesh_winding_and_visits_only_near_parts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Many closed parts and one open sheet: the part-wise sum gives the whole mesh's answer."""
+    import favor.metrics.intersection as intersection
+
+    cubes = [_cube((0.3 * i, 0.0, 0.0)) for i in range(6)]
+    sheet = trimesh.Trimesh(vertices=[[0, 0.3, 0], [1.6, 0.3, 0], [0, 0.3, 0.2]], faces=[[0, 1, 2]])
+    v, f = _glued(*cubes, sheet)
+    rng = np.random.default_rng(3)
+    near_first = rng.uniform(-0.08, 0.08, size=(2000, 3))  # around cube 0 only
+    everywhere = rng.uniform(v.min(axis=0), v.max(axis=0), size=(4000, 3))
+    whole = {
+        name: np.abs(intersection._winding(p, v, f, False)) > intersection.INSIDE_WINDING
+        for name, p in (("near", near_first), ("everywhere", everywhere))
+    }
+    faces_seen: list[int] = []
+    real_winding = intersection._winding
+
+    def counting(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, exact: bool) -> np.ndarray:
+        faces_seen.append(len(faces))
+        return real_winding(points, vertices, faces, exact)
+
+    monkeypatch.setattr(intersection, "_winding", counting)
+    near = intersection._inside(near_first, v, f, False)
+    assert np.array_equal(near, whole["near"]) and near.sum() > 400
+    assert sum(faces_seen) == len(cubes[0].faces) + len(sheet.faces)  # cube 0 and the open sheet
+    faces_seen.clear()
+    assert np.array_equal(intersection._inside(everywhere, v, f, False), whole["everywhere"])
+    assert faces_seen == [len(f)]  # most parts needed: one tree over the whole mesh

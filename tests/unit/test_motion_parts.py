@@ -49,8 +49,9 @@ def test_durations_grow_with_distance_and_frames_scale_with_fps() -> None:
 
 def test_fast_kinematics_matches_the_body_model(kin: PoseKinematics, rest: BodyParams) -> None:
     model = get_body_model()
-    p = rest.clone()
-    p.body_pose = p.body_pose + 0.2 * torch.sin(torch.arange(63.0)).reshape(1, 21, 3)
+    p = rest.index([0, 0, 0])  # three different poses: the skin's one wide product keeps frames apart
+    wave = torch.sin(torch.arange(63.0)).reshape(21, 3)
+    p.body_pose = p.body_pose + torch.stack([s * wave for s in (0.2, -0.3, 0.5)])
     with torch.no_grad():
         ref = model(p)
         posed = kin.pose(p)
@@ -290,3 +291,45 @@ def test_free_arm_far_from_obstacles_is_left_alone(kin: PoseKinematics, rest) ->
         MotionOptions(),
     )  # fmt: skip
     assert reports == [] and torch.equal(track.local, start)
+
+
+def _carry_case() -> tuple[torch.Tensor, torch.Tensor, PrimitiveSet, torch.Tensor]:
+    """A 10 cm box held at the origin: ten hand points 2 mm inside its +x face, five 0.5 mm inside
+    its -x face, eighty far away."""
+    box = PrimitiveSet([Primitive("box", make_T(np.eye(3), [0.0, 0.0, 0.0]), (0.1, 0.1, 0.1), "held")], torch.float64)
+    frames = 12
+    rng = np.random.default_rng(5)
+    inside = np.column_stack([np.full(10, 0.048), rng.uniform(-0.03, 0.03, (10, 2))])
+    shallow = np.column_stack([np.full(5, -0.0495), rng.uniform(-0.03, 0.03, (5, 2))])
+    far = rng.uniform(0.12, 0.3, (80, 3)) * rng.choice([-1.0, 1.0], (80, 3))
+    pts = torch.as_tensor(np.concatenate([inside, shallow, far]), dtype=torch.float64)
+    hand = pts[None].repeat(frames, 1, 1)
+    window = torch.ones(frames, dtype=torch.float64)
+    window[0] = window[-1] = 0.0
+    return torch.eye(4, dtype=torch.float64).repeat(frames, 1, 1), hand, box, window
+
+
+def test_eq6_culling_gives_the_same_correction_as_every_vertex(monkeypatch: pytest.MonkeyPatch) -> None:
+    import favor.motion.carry as carry
+
+    T, hand, box, window = _carry_case()
+    culled = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
+    monkeypatch.setattr(carry, "CULL_M", math.inf)
+    full = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
+    assert culled[3] == full[3] == 10  # the ten inner frames refined
+    assert torch.allclose(culled[0], full[0], atol=1e-12)
+    assert culled[2] == pytest.approx(full[2])
+    # leave out the shallow vertices on the far face: pushing the deep ones out drives them in, the
+    # check sees a left-out vertex inside and re-runs with all of them -- the full answer again
+    monkeypatch.setattr(carry, "CULL_M", -0.001)
+    loops: list[int] = []
+    real_loop = carry._adam_correction
+
+    def counted(pts: torch.Tensor, *args: object) -> torch.Tensor:
+        loops.append(pts.shape[1])
+        return real_loop(pts, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(carry, "_adam_correction", counted)
+    fallback = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
+    assert loops == [10, 95]
+    assert torch.allclose(fallback[0], full[0], atol=1e-12)

@@ -25,10 +25,13 @@ exact sum over all faces (``exact=True``) is O(F) per query and kept as the refe
 
 from __future__ import annotations
 
+import hashlib
+from dataclasses import dataclass
 from typing import Any
 
 import igl
 import numpy as np
+import trimesh
 
 from favor.metrics._arrays import FloatArray, as_faces, as_points, metric_input_error, positive
 
@@ -104,6 +107,46 @@ def solid_intersection_volume(
     return count * size**3 * CM3_PER_M3
 
 
+@dataclass(frozen=True)
+class _Parts:
+    """A face array split into its closed parts (connected components with every edge shared by
+    exactly two of the part's faces) and the rest (open or non-manifold pieces)."""
+
+    closed: tuple[tuple[np.ndarray, np.ndarray], ...]
+    """``(faces, vertex ids)`` per closed part."""
+    rest: np.ndarray
+    """Faces of the parts that are not closed, ``(R, 3)``."""
+
+
+_PARTS_CACHE: dict[bytes, _Parts] = {}
+_PARTS_CACHE_SIZE = 8
+
+
+def _parts(faces: np.ndarray) -> _Parts:
+    """The closed parts of ``faces``, cached by content (a body's faces are the same every frame)."""
+    digest = hashlib.blake2b(np.ascontiguousarray(faces).tobytes(), digest_size=16).digest()
+    key = digest + str(faces.shape).encode("ascii")
+    hit = _PARTS_CACHE.get(key)
+    if hit is not None:
+        return hit
+    labels = trimesh.graph.connected_component_labels(trimesh.graph.face_adjacency(faces), node_count=len(faces))
+    closed: list[tuple[np.ndarray, np.ndarray]] = []
+    rest: list[np.ndarray] = []
+    for label in range(int(labels.max()) + 1 if len(labels) else 0):
+        part = faces[labels == label]
+        edges = np.sort(part[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        if np.all(counts == 2):
+            closed.append((part, np.unique(part)))
+        else:
+            rest.append(part)
+    parts = _Parts(tuple(closed), np.concatenate(rest) if rest else np.zeros((0, 3), dtype=faces.dtype))
+    if len(_PARTS_CACHE) >= _PARTS_CACHE_SIZE:
+        _PARTS_CACHE.pop(next(iter(_PARTS_CACHE)))
+    _PARTS_CACHE[key] = parts
+    return parts
+
+
 def _inside(points: FloatArray, vertices: FloatArray, faces: np.ndarray, exact: bool) -> np.ndarray:
     inside = np.zeros(len(points), dtype=bool)
     if len(points) == 0 or len(faces) == 0:
@@ -112,9 +155,31 @@ def _inside(points: FloatArray, vertices: FloatArray, faces: np.ndarray, exact: 
     # against one object most voxel centres are far away.
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     candidates = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
-    if len(candidates):
-        w = _winding(points[candidates], vertices, faces, exact)
-        inside[candidates] = np.abs(w) > INSIDE_WINDING
+    if len(candidates) == 0:
+        return inside
+    pts = points[candidates]
+    # The winding number is a sum over faces, so over parts, and a closed part adds 0 at a point
+    # outside its own bounding box.  Summing only the parts whose box holds a point gives the
+    # same union test at a fraction of the cost when the points meet few parts (a hand against a
+    # mug meets a few knuckle shells of the mannequin's 29, not the torso).
+    parts = _parts(faces)
+    hits = []
+    p_lo, p_hi = pts.min(axis=0), pts.max(axis=0)
+    for part_faces, part_vertices in parts.closed:
+        corners = vertices[part_vertices]
+        c_lo, c_hi = corners.min(axis=0), corners.max(axis=0)
+        if np.any(c_lo > p_hi) or np.any(c_hi < p_lo):
+            continue  # the part's box misses every point: skip the per-point test
+        near = np.flatnonzero(np.all((pts >= c_lo) & (pts <= c_hi), axis=1))
+        if len(near):
+            hits.append((part_faces, near))
+    if len(parts.closed) < 2 or sum(len(f) for f, _ in hits) + len(parts.rest) > len(faces) // 2:
+        w = _winding(pts, vertices, faces, exact)  # most of the mesh is needed anyway: one tree
+    else:
+        w = _winding(pts, vertices, parts.rest, exact) if len(parts.rest) else np.zeros(len(pts))
+        for part_faces, near in hits:
+            w[near] += _winding(pts[near], vertices, part_faces, exact)
+    inside[candidates] = np.abs(w) > INSIDE_WINDING
     return inside
 
 

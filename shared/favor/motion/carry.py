@@ -31,6 +31,12 @@ from favor.schemas.scene import SceneObject
 REG = 10.0
 """Pull of eq. 6's correction to the identity, per (m^2 + rad^2)."""
 
+CULL_M = 0.02
+"""Hand vertices farther than this outside the object in every refined frame are left out of the
+loop (spatial culling): a hinge term that is zero has no gradient, and the correction moves a
+vertex by millimetres.  Checked after the loop; a left-out vertex that ends inside re-runs it
+with every vertex."""
+
 
 def object_frame_sdf(obj: SceneObject) -> SdfFn:
     """The object's SDF in its own frame (origin at its bottom centre), positive outside."""
@@ -96,23 +102,37 @@ def refine_binding(
     rows = torch.nonzero((d < 0).any(dim=1) & (window > 0)).flatten()
     if len(rows) == 0 or iters == 0:
         return eye, before, before, 0
-    pts, w = local[rows], window[rows]
-    xi = torch.zeros(len(rows), 6, dtype=dtype, requires_grad=True)
+    w = window[rows]
+    near = (d[rows] < CULL_M).any(dim=0)
+    every = torch.ones_like(near)
+    for columns in (near, every) if bool(near.any()) else (every,):
+        xi = _adam_correction(local[rows][:, columns], w, sdf_object, iters)
+        with torch.no_grad():
+            D = exp_se3(xi * w[:, None])
+            eye[rows] = D
+            Dinv = torch.linalg.inv(eye)
+            q = (Dinv[:, None, :3, :3] @ local[..., None])[..., 0] + Dinv[:, None, :3, 3]
+            d_after = sdf_object(q)
+        left_out_inside = bool((d_after[rows][:, ~columns] < 0).any())
+        if not left_out_inside:
+            break
+    after = float((-d_after[inner].min()).clamp(min=0.0))
+    return eye, before, after, len(rows)
+
+
+def _adam_correction(pts: torch.Tensor, w: torch.Tensor, sdf_object: SdfFn, iters: int) -> torch.Tensor:
+    """Eq. 6's Adam loop over ``(R, H', 3)`` object-frame hand points; the ``(R, 6)`` correction."""
+    xi = torch.zeros(len(pts), 6, dtype=pts.dtype, requires_grad=True)
     adam = torch.optim.Adam([xi], lr=1e-3)
     for _ in range(iters):
-        D = exp_se3(xi * w[:, None])
-        q = torch.einsum("fhj,fji->fhi", pts - D[:, None, :3, 3], D[:, :3, :3])  # D^-1 p = R^T (p - t)
+        step = xi * w[:, None]
+        R = roma.rotvec_to_rotmat(step[:, :3])
+        q = torch.einsum("fhj,fji->fhi", pts - step[:, None, 3:], R)  # D^-1 p = R^T (p - t)
         loss = torch.relu(-sdf_object(q)).sum() + REG * (xi * xi).sum()
         adam.zero_grad()
         loss.backward()
         adam.step()
-    with torch.no_grad():
-        D = exp_se3(xi * w[:, None])
-        eye[rows] = D
-        Dinv = torch.linalg.inv(eye)
-        q = (Dinv[:, None, :3, :3] @ local[..., None])[..., 0] + Dinv[:, None, :3, 3]
-        after = float((-sdf_object(q[inner]).min()).clamp(min=0.0))
-    return eye, before, after, len(rows)
+    return xi.detach()
 
 
 def ramp_to(T_world_object: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:

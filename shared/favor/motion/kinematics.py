@@ -94,19 +94,23 @@ class PoseKinematics:
     def skin(self, posed: Posed, vertex_ids: torch.Tensor | np.ndarray) -> torch.Tensor:
         """``(B, N, 3)`` positions of the vertices ``vertex_ids`` ``(N,)`` for posed joints.
 
-        Blends the per-joint affine maps ``[R_k | p_k - R_k j_k]`` with a dense ``(N, 55)`` weight
-        matrix (one matmul) and applies the blend to each rest vertex.
+        Linear blend skinning as one wide matrix product: each vertex's weights times its
+        homogeneous rest position form an ``(N, 55 * 4)`` matrix, and every frame's transposed
+        joint affines ``[R_k | p_k - R_k j_k]^T`` stacked side by side an ``(55 * 4, B * 3)`` one.
+        A single product over all frames is several times faster than one per frame.
         """
         ids = torch.as_tensor(vertex_ids, dtype=torch.long)
         R, p = posed.rotations, posed.positions
         batch = R.shape[0]
         shift = p - (R @ self.bind_joints.to(p)[..., None])[..., 0]
-        affines = torch.cat([R, shift[..., None]], dim=-1).reshape(batch, 55, 12)
+        affines = torch.cat([R.transpose(-1, -2), shift[:, :, None, :]], dim=2)  # (B, 55, 4, 3)
+        wide = affines.reshape(batch, 55 * 4, 3).permute(1, 0, 2).reshape(55 * 4, batch * 3)
+        rest = self.rest_vertices[ids].to(p)
+        homogeneous = torch.cat([rest, torch.ones_like(rest[:, :1])], dim=1)  # (N, 4)
         dense = torch.zeros(len(ids), 55, dtype=p.dtype, device=p.device)
         dense.scatter_(1, self.skin_joints[ids], self.skin_weights[ids].to(p))
-        blended = (dense @ affines).reshape(batch, len(ids), 3, 4)
-        rest = self.rest_vertices[ids].to(p)
-        return (blended[..., :3] @ rest[None, :, :, None])[..., 0] + blended[..., 3]
+        features = (dense[:, :, None] * homogeneous[:, None, :]).reshape(len(ids), 55 * 4)
+        return (features @ wide).reshape(len(ids), batch, 3).transpose(0, 1).contiguous()
 
     def vertices_local(
         self, local: torch.Tensor, transl: torch.Tensor, vertex_ids: torch.Tensor | np.ndarray
