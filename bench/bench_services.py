@@ -80,13 +80,13 @@ class LeanClient:
         head += [f"{k}: {v}" for k, v in (headers or {}).items()]
         writer.write(("\r\n".join(head) + "\r\n\r\n").encode() + body)
         sink = _Response()
-        parser = httptools.HttpResponseParser(sink)
+        parser = sink.parser = httptools.HttpResponseParser(sink)
         while not sink.complete:
             data = await reader.read(65536)
             if not data:
                 raise ConnectionError(f"{method} {path}: the gateway closed the connection")
             parser.feed_data(data)
-        if not parser.should_keep_alive():
+        if not sink.keep_alive:
             writer.close()
             self._rw = None
         return parser.get_status_code(), b"".join(sink.body)
@@ -101,12 +101,16 @@ class _Response:
     def __init__(self) -> None:
         self.body: list[bytes] = []
         self.complete = False
+        self.keep_alive = False
+        self.parser: httptools.HttpResponseParser | None = None
 
     def on_body(self, data: bytes) -> None:
         self.body.append(data)
 
     def on_message_complete(self) -> None:
         self.complete = True
+        # asked here: once feed_data returns, the parser has reset and always answers False
+        self.keep_alive = self.parser is not None and self.parser.should_keep_alive()
 
 
 class HttpxClient:
