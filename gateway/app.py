@@ -290,11 +290,11 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         """
         who = _who(request)
         await _well_formed(job_id, who)
-        st, blob, span, last_event = await store.result(job_id, limiter.args(who))
+        st, blob, span = await store.result(job_id, limiter.args(who))
         wait = _prefer_wait(request.headers.get("prefer"), settings.max_wait_s)
         if wait > 0 and st is not None and st.status not in TERMINAL:
-            await store.wait_end(job_id, last_event, wait, settings.sse_keepalive_s)
-            st, blob, span, _ = await store.result(job_id)  # the same request: not counted again
+            await store.wait_end(job_id, wait, settings.sse_keepalive_s)
+            st, blob, span = await store.result(job_id)  # the same request: not counted again
         applied = {"Preference-Applied": f"wait={wait:g}"} if wait > 0 else None
         if st is None:
             raise _job_not_found(job_id)

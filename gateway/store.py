@@ -85,26 +85,22 @@ class AsyncJobStore:
 
     async def result(
         self, job_id: str, rate: RateArgs | None = None
-    ) -> tuple[JobStatus | None, bytes | None, str | None, str | None]:
+    ) -> tuple[JobStatus | None, bytes | None, str | None]:
         """The job's status and, when it succeeded, its last stage's output and that output's
-        motion span (see :func:`favor.queue.store.encode_output`), in one round trip; when it did
-        not, the id of its last event (where :meth:`wait_end` starts)."""
+        motion span (see :func:`favor.queue.store.encode_output`), in one round trip."""
         rate = rate or NO_RATE
         reply = await self.lean.script(
-            self._result,
-            [self.keys.job(job_id), self.keys.events(job_id), rate.key],
-            [self.keys.output(job_id, ""), rate.limit],
+            self._result, [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]
         )
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
-        flat, blob, last = reply[1], reply[2], reply[3]
+        flat, blob = reply[1], reply[2]
         raw = dict(zip(flat[::2], flat[1::2], strict=True))
         st = status_from_hash(raw)
-        last_event = last.decode() if last else None
         if st is None or not blob or not st.stages:
-            return st, None, None, last_event
+            return st, None, None
         span = raw.get(f"{list(st.stages)[-1]}.motion_span".encode())
-        return st, blob, span.decode() if span else None, last_event
+        return st, blob, span.decode() if span else None
 
     async def first_events(
         self, job_id: str, after: str, rate: RateArgs | None = None
@@ -137,19 +133,26 @@ class AsyncJobStore:
     async def read_events(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[str, str]]:
         return [(i.decode(), f[b"data"].decode()) for i, f in await self._xread(job_id, after, block_ms)]
 
-    async def wait_end(self, job_id: str, after: str | None, timeout_s: float, block_s: float) -> bool:
-        """Block until the job's event log (read after the event id ``after``) shows that the job
-        ended, at most ``timeout_s`` (in blocking reads of at most ``block_s``); ``True`` when it
-        ended.  One blocking read per batch of events, none of them decoded but the last."""
+    async def wait_end(self, job_id: str, timeout_s: float, block_s: float) -> bool:
+        """Block until the job has ended, at most ``timeout_s``; ``True`` when it ended (or is gone).
+
+        One blocking read of the job's "ended" stream (:meth:`Keys.ended`, written by the script
+        that ends the job, so the read returns at once when it has ended already): one wake-up at
+        the end, not one per event.  The read is cut into slices of at most ``block_s``; after an
+        empty slice the record's status is looked at, which notices a job that expired meanwhile,
+        or one ended by workers older than the "ended" stream (during a rolling upgrade).
+        """
         deadline = time.monotonic() + timeout_s
-        cursor = after or "0-0"
+        key = self.keys.ended(job_id)
         while (left := deadline - time.monotonic()) > 0:
-            entries = await self._xread(job_id, cursor, max(1, int(min(left, block_s) * 1000)))
-            if not entries:
-                continue
-            cursor = entries[-1][0].decode()
-            # a job's last event is its terminal one: nothing is emitted after it ends
-            if is_terminal(entries[-1][1][b"data"]):
+            block_ms = max(1, int(min(left, block_s) * 1000))
+            got = await self.blocking.call(
+                "XREAD", "COUNT", 1, "BLOCK", block_ms, "STREAMS", key, "0-0", timeout=block_ms / 1000 + 5
+            )
+            if got:
+                return True
+            status = await self.lean.call("HGET", self.keys.job(job_id), "status")
+            if status is None or status.decode() in TERMINAL:
                 return True
         return False
 

@@ -484,6 +484,34 @@ def test_motion_with_prefer_wait_answers_when_the_job_ends(queue: QueueConfig) -
     run(go())
 
 
+def test_motion_with_prefer_wait_notices_an_end_that_was_not_signalled(queue: QueueConfig) -> None:
+    """A job ended without its "ended" entry (by workers older than it, in a rolling upgrade) is
+    noticed from the record after one blocking slice (``sse_keepalive_s``), not after the whole wait."""
+    import threading
+
+    problem = {"type": "https://favor.dev/problems/object-not-found", "title": "x", "status": 422, "detail": "d"}
+
+    def fail_like_an_old_worker(job_id: str) -> None:
+        r = redis.Redis.from_url(REDIS_URL)
+        try:
+            r.hset(f"{queue.prefix}:job:{job_id}", mapping={"status": "failed", "error": json.dumps(problem)})
+        finally:
+            r.close()
+
+    async def go() -> None:
+        async with make_client(queue, sse_keepalive_s=0.5) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            later = threading.Timer(0.2, fail_like_an_old_worker, args=(job["job_id"],))
+            later.start()
+            t0 = time.monotonic()
+            got = await c.get(job["motion_url"], headers={"Prefer": "wait=30"})
+            later.join()
+            assert got.status_code == 422 and got.json()["detail"] == "d"
+            assert 0.4 < time.monotonic() - t0 < 5
+
+    run(go())
+
+
 def test_motion_with_prefer_wait_answers_a_failed_job_with_its_problem(queue: QueueConfig) -> None:
     import threading
 

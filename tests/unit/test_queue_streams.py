@@ -229,6 +229,43 @@ def test_a_user_error_fails_the_job_at_once_with_its_problem(r: redis.Redis, cfg
     assert st.stages["keyframe"].status == "pending"
 
 
+def _ended(r: redis.Redis, store: JobStore, job: str) -> list[str]:
+    return [f[b"status"].decode() for _, f in r.xrange(store.keys.ended(job))]
+
+
+def test_the_ended_entry_is_written_once_by_whatever_ends_the_job(r: redis.Redis, cfg: QueueConfig) -> None:
+    from favor.errors import FavorError
+
+    store = JobStore(r, cfg)
+
+    def crash(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise RuntimeError("crash")
+
+    def user_error(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise FavorError("object-not-found", "no unicorn", 422)
+
+    # a job that runs: nothing while its stages run, one "succeeded" entry after the last commit
+    ok = store.create(REQUEST, STAGES).job_id
+    ws = workers(r, cfg)
+    ws["grounding"].step()
+    ws["keyframe"].step()
+    assert store.status(ok).status == "running" and _ended(r, store, ok) == []
+    ws["inbetween"].step()
+    assert store.status(ok).status == "succeeded" and _ended(r, store, ok) == ["succeeded"]
+    assert 0 < r.ttl(store.keys.ended(ok)) <= cfg.job_ttl_s
+    # a duplicate delivery of the last stage (acknowledged as such) writes no second entry
+    r.xadd(store.keys.stream("inbetween"), {"job_id": ok})
+    ws["inbetween"].step()
+    assert _ended(r, store, ok) == ["succeeded"]
+    # a user error (FAIL) and the dead-letter limit (BEGIN) end jobs too
+    failed = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg, grounding=user_error))
+    assert _ended(r, store, failed) == ["failed"]
+    dead = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg, keyframe=crash))
+    assert store.status(dead).status == "failed" and _ended(r, store, dead) == ["failed"]
+
+
 def test_trimming_keeps_pending_and_undelivered_entries(r: redis.Redis, cfg: QueueConfig) -> None:
     store = JobStore(r, cfg)
     w = StageWorker("grounding", echo("grounding"), r, "grounding-1", cfg)

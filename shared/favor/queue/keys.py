@@ -42,6 +42,10 @@ class Keys:
     def events(self, job_id: str) -> str:
         return f"{self.prefix}:job:{job_id}:events"
 
+    def ended(self, job_id: str) -> str:
+        """A stream holding one entry once the job has ended (written by the script that ends it)."""
+        return f"{self.prefix}:job:{job_id}:ended"
+
     def idempotency(self, scope: str, key: str) -> str:
         return f"{self.prefix}:idem:{scope}:{key}"
 

@@ -7,7 +7,10 @@ JSON or absent), ``fingerprint`` and per stage ``<s>.status``,
 token of the current attempt) and ``<s>.last_error``.
 
 Every script that changes the record appends a snapshot of it to the job's
-event stream (the SSE log), in the same script.
+event stream (the SSE log), in the same script.  The scripts that end a job
+(COMMIT of the last stage, FAIL, BEGIN past the dead-letter limit) also write
+its one "ended" entry (``Keys.ended``), so a client waiting for the end
+(``Prefer: wait``) is woken once, not by every event.
 """
 
 from __future__ import annotations
@@ -57,6 +60,12 @@ local function emit(job, events, maxlen, ttl)
   redis.call('EXPIRE', events, ttl)
 end
 
+-- the job's one "ended" entry: what a wait for the end blocks on
+local function mark_ended(ended, status, ttl)
+  redis.call('XADD', ended, 'MAXLEN', 1, '*', 'status', status)
+  redis.call('EXPIRE', ended, ttl)
+end
+
 local function next_stage(job, stage)
   local found = false
   for s in string.gmatch(field(job, 'stages') or '', '[^,]+') do
@@ -98,7 +107,7 @@ return {'created', ARGV[1]}
 """
 )
 
-# KEYS: job, stream, events, dead-letter stream, request
+# KEYS: job, stream, events, dead-letter stream, request, ended
 # ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
 #       dead-letter maxlen, consumer, output key prefix of the job ('<prefix>:job:<id>:out:')
 # -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...}
@@ -133,6 +142,7 @@ if n > tonumber(ARGV[4]) then
              'stage', stage, 'entry', entry, 'attempts', n, 'consumer', ARGV[10], 'reason', last or '')
   redis.call('XACK', KEYS[2], group, entry)
   emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+  mark_ended(KEYS[6], 'failed', tonumber(ARGV[7]))
   return {'dead', n}
 end
 redis.call('HSET', KEYS[1], 'status', 'running', 'stage', stage, stage .. '.status', 'running',
@@ -149,7 +159,7 @@ return reply
 """
 )
 
-# KEYS: job, output, stream, events, stage metrics
+# KEYS: job, output, stream, events, stage metrics, ended
 # ARGV: stage, group, entry id, attempt token, output json, now, ttl, events maxlen, stream prefix,
 #       duration seconds, histogram bucket label, motion span ('<start>:<end>' of the motion
 #       document inside the output json, or '')
@@ -184,11 +194,12 @@ redis.call('HINCRBY', KEYS[5], 'b:' .. ARGV[11], 1)
 redis.call('HINCRBY', KEYS[5], 'count', 1)
 redis.call('HINCRBYFLOAT', KEYS[5], 'sum', ARGV[10])
 emit(KEYS[1], KEYS[4], ARGV[8], ttl)
+if not nxt then mark_ended(KEYS[6], 'succeeded', ttl) end
 return {'ok', nxt or ''}
 """
 )
 
-# KEYS: job, stream, events
+# KEYS: job, stream, events, ended
 # ARGV: stage, group, entry id, attempt token, problem json, now, ttl, events maxlen
 FAIL = (
     _PRELUDE
@@ -199,33 +210,31 @@ redis.call('HSET', KEYS[1], 'status', 'failed', 'error', ARGV[5], stage .. '.sta
            stage .. '.finished_at', ARGV[6])
 redis.call('XACK', KEYS[2], ARGV[2], ARGV[3])
 emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]))
 return 'failed'
 """
 )
 
-# KEYS: job, events, rate key ('' when off); ARGV: output key prefix of the job
+# KEYS: job, rate key ('' when off); ARGV: output key prefix of the job
 # ('<prefix>:job:<id>:out:'), rate limit
-# -> {'ok', flat job hash, the last stage's output or false, the job's last event id or false}
-#    | {'limited'}
+# -> {'ok', flat job hash, the last stage's output or false} | {'limited'}
 # (GET /jobs/{id}/motion in one round trip: the rate count, the record and the result it points
-# to; the output only when the job succeeded, the last event id (where a wait for the end starts
-# reading) only when it did not.)
+# to; the output only when the job succeeded.)
 RESULT = (
     _RATE
     + r"""
-if over_rate(KEYS[3], ARGV[2]) then return {'limited'} end
+if over_rate(KEYS[2], ARGV[2]) then return {'limited'} end
 local flat = redis.call('HGETALL', KEYS[1])
 local status, stages = nil, nil
 for i = 1, #flat, 2 do
   if flat[i] == 'status' then status = flat[i + 1] elseif flat[i] == 'stages' then stages = flat[i + 1] end
 end
 if status ~= 'succeeded' or not stages then
-  local last = redis.call('XREVRANGE', KEYS[2], '+', '-', 'COUNT', 1)
-  return {'ok', flat, false, last[1] and last[1][1] or false}
+  return {'ok', flat, false}
 end
 local final = nil
 for s in string.gmatch(stages, '[^,]+') do final = s end
-return {'ok', flat, redis.call('GET', ARGV[1] .. final), false}
+return {'ok', flat, redis.call('GET', ARGV[1] .. final)}
 """
 )
 

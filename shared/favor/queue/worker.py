@@ -231,6 +231,7 @@ class StageWorker:
                 self.keys.events(job_id),
                 self.keys.dead_letter,
                 self.keys.request(job_id),
+                self.keys.ended(job_id),
             ],
             [
                 self.stage,
@@ -276,7 +277,7 @@ class StageWorker:
             problem.setdefault("stage", self.stage)
             self._lean.script(
                 self._fail,
-                [self.keys.job(job_id), self.stream, self.keys.events(job_id)],
+                [self.keys.job(job_id), self.stream, self.keys.events(job_id), self.keys.ended(job_id)],
                 [
                     self.stage,
                     self.group,
@@ -311,6 +312,7 @@ class StageWorker:
                 self.stream,
                 self.keys.events(job_id),
                 self.keys.stage_metrics(self.stage),
+                self.keys.ended(job_id),
             ],
             args=[
                 self.stage,
