@@ -5,7 +5,9 @@
 Runs grounding -> keyframe -> inbetween in-process on examples/kitchen_counter.json with
 "please put the wine bottle on top of the rack", warm (one dropped call first), for each torch
 thread count in ``--threads`` interleaved run by run so both see the same machine load.  Prints
-one JSON line per thread count: p50 / p95 of the whole and p50 per stage, with the load average.
+one JSON line per thread count: p50 / p95 of the whole and p50 per stage, the p50 CPU seconds of the process
+(close to the wall time on an idle machine, and much less inflated on a busy one), with the load
+average.
 ``--cold`` also times one ``favor rearrange`` process (imports, model loading and all).
 """
 
@@ -36,11 +38,13 @@ def run_once(scene, threads: int) -> dict[str, float]:
     torch.set_num_threads(threads)
     previous: dict[str, dict] = {}
     seconds: dict[str, float] = {}
+    cpu0 = time.process_time()
     for name in stage_names():
         t0 = time.perf_counter()
         previous[name] = get_stage(name)(StageInput(scene, INSTRUCTION, Options(), None, previous=dict(previous)))
         seconds[name] = time.perf_counter() - t0
     seconds["total"] = sum(seconds.values())
+    seconds["cpu"] = time.process_time() - cpu0
     return seconds
 
 
@@ -83,6 +87,8 @@ def main() -> None:
             "p50_s": round(statistics.median(totals), 3),
             "p95_s": round(p95(totals), 3),
             "p50_per_stage_s": {k: round(statistics.median(r[k] for r in runs[t]), 3) for k in stage_names()},
+            # CPU seconds of this process: on a loaded machine the wall time waits for a core, this does not
+            "cpu_p50_s": round(statistics.median(r["cpu"] for r in runs[t]), 3),
             "n": len(totals),
             "target_s": 5.0,
             "loadavg": os.getloadavg()[0],

@@ -36,11 +36,14 @@ class Skeleton:
             depth[j] = depth[parents[j]] + 1
         levels = [[j for j in range(len(parents)) if depth[j] == d] for d in range(max(depth) + 1)]
         order = [j for level in levels for j in level]
-        slot = {j: i for i, j in enumerate(order)}
         self.parents = tuple(parents)
         self.num_joints = len(parents)
         self.levels = [torch.tensor(level, dtype=torch.long) for level in levels]
-        self.parent_slots = [torch.tensor([slot[parents[j]] for j in level], dtype=torch.long) for level in levels[1:]]
+        # every parent of a level sits in the level above: its place there, so a level reads only that one
+        self._parent_in_level = [
+            torch.tensor([levels[d].index(parents[j]) for j in levels[d + 1]], dtype=torch.long)
+            for d in range(len(levels) - 1)
+        ]
         self.inverse_order = torch.tensor(np.argsort(order), dtype=torch.long)
 
     def forward(self, local_rotmats: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -60,9 +63,9 @@ class Skeleton:
         root = self.levels[0]
         rot_parts = [local_rotmats[:, root]]
         pos_parts = [offsets[:, root]]
-        for level, slots in zip(self.levels[1:], self.parent_slots, strict=True):
-            parent_rot = torch.cat(rot_parts, dim=1)[:, slots]
-            parent_pos = torch.cat(pos_parts, dim=1)[:, slots]
+        for level, above in zip(self.levels[1:], self._parent_in_level, strict=True):
+            parent_rot = rot_parts[-1][:, above]
+            parent_pos = pos_parts[-1][:, above]
             rot_parts.append(parent_rot @ local_rotmats[:, level])
             pos_parts.append(parent_pos + (parent_rot @ offsets[:, level, :, None])[..., 0])
         rotations = torch.cat(rot_parts, dim=1)[:, self.inverse_order]
