@@ -20,6 +20,8 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import APIKeyHeader
 from redis.exceptions import RedisError
+from starlette.routing import Match, Route
+from starlette.types import Scope
 
 import favor
 from favor.errors import FavorError, invalid_request
@@ -403,7 +405,38 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+    # the job routes are dispatched by plain Starlette routes ahead of their FastAPI twins, which
+    # stay in the route list for the OpenAPI document (and are never reached)
+    hot = [
+        ("/rearrange", "POST", rearrange),
+        ("/jobs/{job_id}", "GET", job_status),
+        ("/jobs/{job_id}/events", "GET", job_events),
+        ("/jobs/{job_id}/motion", "GET", job_motion),
+    ]
+    app.router.routes[:0] = [_PlainRoute(path, method, fn) for path, method, fn in hot]
     return app
+
+
+class _PlainRoute(Route):
+    """A hot route served by Starlette's request/response wrapper instead of FastAPI's: the
+    routes read their headers themselves and build their responses, so FastAPI's per-request
+    machinery (dependency solving, two exit stacks, response handling) is pure cost, ~100 µs of
+    CPU per request here.  One method, as the FastAPI route (Starlette would add HEAD to GET);
+    ``scope["route"]`` is set as FastAPI does, so the request metrics keep the route's path."""
+
+    def __init__(self, path: str, method: str, fn: Any) -> None:
+        async def endpoint(request: Request) -> Response:
+            response: Response = await fn(request, **request.path_params)
+            return response
+
+        super().__init__(path, endpoint, methods=[method], name=fn.__name__, include_in_schema=False)
+        self.methods = {method}
+
+    def matches(self, scope: Scope) -> tuple[Match, Scope]:
+        match, child = super().matches(scope)
+        if match != Match.NONE:
+            child["route"] = self
+        return match, child
 
 
 class _Observe:

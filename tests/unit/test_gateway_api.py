@@ -294,6 +294,36 @@ def test_health_ready_metrics_docs(queue: QueueConfig) -> None:
     run(go())
 
 
+def test_job_routes_keep_their_methods_metrics_and_documented_parameters(queue: QueueConfig) -> None:
+    """The job routes are dispatched by plain Starlette routes (their FastAPI twins only document
+    them): other methods, HEAD included, still answer a 405 problem with ``Allow``, the metrics
+    carry the route's template, and the document keeps their headers and path parameter."""
+
+    async def go() -> None:
+        async with make_client(queue) as c:
+            missing = "0" * 32
+            for method, url, allow in [
+                ("HEAD", f"/jobs/{missing}", "GET"),
+                ("POST", f"/jobs/{missing}/motion", "GET"),
+                ("DELETE", f"/jobs/{missing}/events", "GET"),
+                ("GET", "/rearrange", "POST"),
+            ]:
+                resp = await c.request(method, url)
+                assert resp.status_code == 405 and resp.headers["allow"] == allow, (method, url)
+                assert resp.headers["content-type"] == "application/problem+json"
+            assert (await c.get(f"/jobs/{missing}/motion")).json()["type"].endswith("/job-not-found")
+            text = (await c.get("/metrics")).text
+            assert 'favor_http_requests_total{method="GET",route="/jobs/{job_id}/motion",status="404"} 1.0' in text
+            assert 'route="/jobs/{job_id}",status="405"' in text
+            spec = (await c.get("/openapi.json")).json()
+            motion = spec["paths"]["/jobs/{job_id}/motion"]["get"]
+            assert {(p["in"], p["name"]) for p in motion["parameters"]} == {("path", "job_id"), ("header", "Prefer")}
+            assert motion["security"] == [{"APIKeyHeader": []}]
+            assert set(spec["paths"]["/rearrange"]) == {"post"}
+
+    run(go())
+
+
 def test_readyz_is_503_without_redis(queue: QueueConfig) -> None:
     async def go() -> None:
         settings = GatewaySettings(redis_url="redis://127.0.0.1:1/0")
