@@ -161,3 +161,29 @@ def test_mesh_sdf_moves_without_rebuilding():
     assert field.query(np.array([[0.0, 0.0, 0.1]])).sdf[0] == pytest.approx(-0.1)
     field.set_pose(T_from_pose([1.0, 0.0, 0.0], [1, 0, 0, 0]))
     assert field.query(np.array([[0.0, 0.0, 0.1]])).sdf[0] == pytest.approx(0.9)
+
+
+def test_primitive_set_bounds_hold_every_inside_point_and_are_tight():
+    from favor.geometry.sdf import Primitive
+    from favor.geometry.transforms import make_T
+
+    turn = np.array([[np.cos(0.6), -np.sin(0.6), 0.0], [np.sin(0.6), np.cos(0.6), 0.0], [0.0, 0.0, 1.0]])
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(0.4), -np.sin(0.4)], [0.0, np.sin(0.4), np.cos(0.4)]])
+    prims = PrimitiveSet(
+        [
+            Primitive("box", make_T(turn, [0.3, 0.0, 0.7]), (0.8, 0.4, 0.05), "table"),
+            Primitive("cylinder", make_T(tilt, [-0.2, 0.5, 0.9]), (0.05, 0.3, 0.0), "bottle"),
+            Primitive("sphere", make_T(np.eye(3), [0.0, -0.4, 1.2]), (0.1, 0.0, 0.0), "ball"),
+        ],
+        torch.float64,
+    )
+    lo, hi = prims.bounds()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(lo - 0.3, hi + 0.3, size=(200_000, 3))
+    d = prims(torch.as_tensor(pts)).numpy()
+    outside_box = ~np.all((pts >= lo) & (pts <= hi), axis=1)
+    assert d[outside_box].min() > 0  # nothing outside the box is inside a primitive
+    inside = pts[d < 0]
+    assert np.all(inside.min(axis=0) - lo < 0.02) and np.all(hi - inside.max(axis=0) < 0.02)  # and it is tight
+    empty_lo, empty_hi = PrimitiveSet([]).bounds()
+    assert np.all(empty_lo > empty_hi)

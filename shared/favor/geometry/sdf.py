@@ -165,6 +165,24 @@ class PrimitiveSet:
     def __len__(self) -> int:
         return len(self.owners)
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box ``(lo, hi)`` ``(3,)`` holding every primitive (metres).
+
+        A point outside it is outside every primitive (its SDF is positive), so callers after a
+        minimum depth can skip it.  An empty set gives an empty box (``lo > hi``).
+        """
+        if not self.primitives:
+            return np.full(3, np.inf), np.full(3, -np.inf)
+        corners = []
+        for p in self.primitives:
+            a, b, c = p.dims
+            half = {"box": (a / 2, b / 2, c / 2), "cylinder": (a, a, b / 2), "sphere": (a, a, a)}[p.kind]
+            R, t = p.T_world_centre[:3, :3], p.T_world_centre[:3, 3]
+            extent = np.abs(R) @ np.asarray(half, dtype=np.float64)
+            corners += [t - extent, t + extent]
+        pts = np.asarray(corners)
+        return pts.min(axis=0), pts.max(axis=0)
+
     def per_primitive(self, points: torch.Tensor) -> torch.Tensor:
         """SDF to every primitive, ``(..., K)`` in :attr:`owners` order."""
         lead = points.shape[:-1]

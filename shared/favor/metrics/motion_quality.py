@@ -136,7 +136,8 @@ def max_vertex_speed(vertices: Any, fps: float) -> float:
     rate = positive(fps, "fps")
     if x.shape[0] < 2 or x.shape[1] == 0:
         return 0.0
-    return float(np.linalg.norm(np.diff(x, axis=0), axis=-1).max() * rate)
+    step = np.diff(x, axis=0)
+    return float(np.sqrt(np.einsum("tvi,tvi->tv", step, step).max()) * rate)  # the root of the largest square
 
 
 def floor_offset(sole_points: Any, *, floor_height: float = 0.0, up_axis: int = 2) -> float:

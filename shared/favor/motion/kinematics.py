@@ -16,6 +16,7 @@ shapes); the final motion and its metrics always come from the model itself.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,19 @@ from favor.body.kinematics import Skeleton
 
 INFLUENCES = 4
 """Skin weights kept per vertex (the mannequin uses 4; SMPL-X's fifth and later are tiny)."""
+
+_STRONGEST: weakref.WeakKeyDictionary[BodyModel, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
+"""Per body model: its ``INFLUENCES`` strongest skin joints and their renormalized weights (the
+dense ``(V, 55)`` weights and their sort cost tens of milliseconds; they never change)."""
+
+
+def _strongest_weights(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    if model not in _STRONGEST:
+        weights = np.asarray(model.skin_weights, dtype=np.float64)
+        top = np.argsort(-weights, axis=1)[:, :INFLUENCES]
+        w = np.take_along_axis(weights, top, axis=1)
+        _STRONGEST[model] = top, w / w.sum(axis=1, keepdims=True)
+    return _STRONGEST[model]
 
 
 @dataclass(frozen=True)
@@ -70,11 +84,9 @@ class PoseKinematics:
         offsets[1:] = self.bind_joints[1:] - self.bind_joints[parents]
         self.offsets = offsets
         self.skeleton = Skeleton(SMPLX_PARENTS)
-        weights = np.asarray(model.skin_weights, dtype=np.float64)
-        top = np.argsort(-weights, axis=1)[:, :INFLUENCES]
-        w = np.take_along_axis(weights, top, axis=1)
+        top, w = _strongest_weights(model)
         self.skin_joints = torch.as_tensor(top, dtype=torch.long)  # (V, K)
-        self.skin_weights = torch.as_tensor(w / w.sum(axis=1, keepdims=True), dtype=dtype)  # (V, K)
+        self.skin_weights = torch.as_tensor(w, dtype=dtype)  # (V, K)
 
     def local_rotmats(self, params: BodyParams) -> torch.Tensor:
         """``(B, 55, 3, 3)`` local joint rotations (hands include the model's mean hand)."""

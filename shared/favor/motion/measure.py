@@ -75,7 +75,11 @@ def measure_motion(
         with torch.no_grad():
             return static(torch.as_tensor(p, dtype=torch.float32)).double().numpy()
 
-    depth = penetration_depth(probe, static_sdf) if len(static) else 0.0
+    depth = 0.0
+    if len(static):
+        lo, hi = static.bounds()  # only a point inside the obstacles' box can be inside an obstacle
+        inside_box = probe[np.all((probe >= lo) & (probe <= hi), axis=-1)]
+        depth = penetration_depth(inside_box, static_sdf) if len(inside_box) else 0.0
     grasp_frames = [e.frame for e in motion.events if e.type == "grasp"]
     release_frames = [e.frame for e in motion.events if e.type == "release"]
     objects = {o.id: o for o in scene.objects}
