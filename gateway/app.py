@@ -295,8 +295,8 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         st, blob, span = await store.result(job_id, limiter.args(who))
         wait = _prefer_wait(request.headers.get("prefer"), settings.max_wait_s)
         if wait > 0 and st is not None and st.status not in TERMINAL:
-            await store.wait_end(job_id, wait, settings.sse_keepalive_s)
-            st, blob, span = await store.result(job_id)  # the same request: not counted again
+            # the same request: the result read after the wait is not counted again
+            st, blob, span = await store.wait_result(job_id, wait, settings.sse_keepalive_s)
         applied = {"Preference-Applied": f"wait={wait:g}"} if wait > 0 else None
         if st is None:
             raise _job_not_found(job_id)

@@ -14,7 +14,7 @@ from typing import Any
 
 import redis.asyncio as aioredis
 from pydantic_core import from_json
-from redis.exceptions import ResponseError
+from redis.exceptions import NoScriptError, ResponseError
 
 from favor.queue import CreateResult, Keys, QueueConfig, scripts
 from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script, stream_entries
@@ -89,11 +89,16 @@ class AsyncJobStore:
         """The job's status and, when it succeeded, its last stage's output and that output's
         motion span (see :func:`favor.queue.store.encode_output`), in one round trip."""
         rate = rate or NO_RATE
-        reply = await self.lean.script(
-            self._result, [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]
-        )
+        reply = await self.lean.script(self._result, *self._result_args(job_id, rate))
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
+        return self._parse_result(reply)
+
+    def _result_args(self, job_id: str, rate: RateArgs) -> tuple[list[Any], list[Any]]:
+        return [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]
+
+    @staticmethod
+    def _parse_result(reply: list[Any]) -> tuple[JobStatus | None, bytes | None, str | None]:
         flat, blob = reply[1], reply[2]
         raw = dict(zip(flat[::2], flat[1::2], strict=True))
         st = status_from_hash(raw)
@@ -133,28 +138,36 @@ class AsyncJobStore:
     async def read_events(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[str, str]]:
         return [(i.decode(), f[b"data"].decode()) for i, f in await self._xread(job_id, after, block_ms)]
 
-    async def wait_end(self, job_id: str, timeout_s: float, block_s: float) -> bool:
-        """Block until the job has ended, at most ``timeout_s``; ``True`` when it ended (or is gone).
+    async def wait_result(
+        self, job_id: str, timeout_s: float, block_s: float
+    ) -> tuple[JobStatus | None, bytes | None, str | None]:
+        """:meth:`result` once the job has ended (or is gone), or after ``timeout_s`` as it is then.
 
-        One blocking read of the job's "ended" stream (:meth:`Keys.ended`, written by the script
-        that ends the job, so the read returns at once when it has ended already): one wake-up at
-        the end, not one per event.  The read is cut into slices of at most ``block_s``; after an
-        empty slice the record's status is looked at, which notices a job that expired meanwhile,
-        or one ended by workers older than the "ended" stream (during a rolling upgrade).
+        Each wait is a blocking read of the job's "ended" stream (:meth:`Keys.ended`, written by the
+        script that ends the job; the read returns at once when it has ended already) with the
+        RESULT script sent right behind it on the same connection: Redis runs it as soon as the
+        read returns, so the gateway is woken once, at the end, with the result in hand (no round
+        trip after the wake, and no wake-up per event).  The wait is cut into reads of at most
+        ``block_s``; the result after each says whether the job ended meanwhile without the entry
+        (by workers older than it, during a rolling upgrade) or expired.
         """
         deadline = time.monotonic() + timeout_s
         key = self.keys.ended(job_id)
+        result = self._result.command(*self._result_args(job_id, NO_RATE))
+        got: tuple[JobStatus | None, bytes | None, str | None] = (None, None, None)
         while (left := deadline - time.monotonic()) > 0:
             block_ms = max(1, int(min(left, block_s) * 1000))
-            got = await self.blocking.call(
-                "XREAD", "COUNT", 1, "BLOCK", block_ms, "STREAMS", key, "0-0", timeout=block_ms / 1000 + 5
-            )
-            if got:
-                return True
-            status = await self.lean.call("HGET", self.keys.job(job_id), "status")
-            if status is None or status.decode() in TERMINAL:
-                return True
-        return False
+            read = ("XREAD", "COUNT", 1, "BLOCK", block_ms, "STREAMS", key, "0-0")
+            _, reply = await self.blocking.pipeline(read, result, timeout=block_ms / 1000 + 5)
+            if isinstance(reply, NoScriptError):  # a restarted Redis: load it, and ask again
+                got = await self.result(job_id)
+            elif isinstance(reply, ResponseError):
+                raise reply
+            else:
+                got = self._parse_result(reply)
+            if got[0] is None or got[0].status in TERMINAL:
+                return got
+        return await self.result(job_id) if got[0] is None else got
 
     async def stream_stats(self, stage: str) -> tuple[int, int]:
         try:

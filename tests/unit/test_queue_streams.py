@@ -491,6 +491,42 @@ def test_async_lean_connection_keeps_replies_in_order_and_recovers_from_a_timeou
     asyncio.run(go())
 
 
+def test_async_lean_pipeline_runs_commands_behind_a_blocking_one_when_it_returns(
+    r: redis.Redis, cfg: QueueConfig
+) -> None:
+    import asyncio
+
+    from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script
+
+    key = f"{cfg.prefix}:pipe"
+
+    async def go() -> None:
+        lean, pool = AsyncLeanConnection(r, timeout=2), AsyncLeanPool(r)
+        try:
+            # error replies come back in their place; the commands around them still run
+            script = Script(f"-- {uuid.uuid4().hex}\nreturn 7")  # never loaded: NOSCRIPT
+            got = await lean.pipeline(("SET", key, "a"), ("NOSUCHCOMMAND",), script.command([], []), ("GET", key))
+            assert got[0] == b"OK" and got[3] == b"a"
+            assert type(got[1]) is redis.ResponseError and isinstance(got[2], redis.exceptions.NoScriptError)
+            # the GET queued behind a blocking read runs when the read returns: it sees what woke it
+            waiting = asyncio.ensure_future(
+                pool.pipeline(("BLPOP", f"{key}:list", 5), ("GET", f"{key}:seen"), timeout=10)
+            )
+            await asyncio.sleep(0.1)
+            assert not waiting.done()
+            await lean.pipeline(("SET", f"{key}:seen", "yes"), ("RPUSH", f"{key}:list", "x"))
+            assert await waiting == [[f"{key}:list".encode(), b"x"], b"yes"]
+            # a timeout fails the whole pipeline; the lent connection is not reused
+            with pytest.raises(redis.TimeoutError):
+                await pool.pipeline(("BLPOP", f"{key}:none", 2), ("PING",), timeout=0.3)
+            assert await pool.pipeline(("PING",), timeout=1) == [b"PONG"]
+        finally:
+            lean.close()
+            pool.close()
+
+    asyncio.run(go())
+
+
 def test_lean_connections_refuse_a_tls_client_instead_of_speaking_plain_tcp_to_it() -> None:
     import redis.asyncio
 

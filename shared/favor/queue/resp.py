@@ -80,10 +80,12 @@ def _reader() -> Any:
     return hiredis.Reader(replyError=ResponseError)
 
 
+def _as_error(reply: ResponseError) -> ResponseError:
+    return NoScriptError(str(reply)) if str(reply).startswith("NOSCRIPT") else reply
+
+
 def _raise_error(reply: ResponseError) -> None:
-    if str(reply).startswith("NOSCRIPT"):
-        raise NoScriptError(str(reply))
-    raise reply
+    raise _as_error(reply)
 
 
 class LeanConnection:
@@ -274,6 +276,19 @@ class AsyncLeanConnection:
             await self.call("SCRIPT", "LOAD", script.source)
             return await self.call(*script.command(keys, args))
 
+    async def pipeline(self, *commands: tuple[Any, ...], timeout: float | None = None) -> list[Any]:
+        """Send ``commands`` at once and await every reply, in order.  An error reply comes back
+        as its exception object (``ResponseError``, ``NoScriptError``) in its place, for the caller
+        to judge; a lost connection or a timeout raises.  Commands queued behind a blocking one run
+        as soon as it returns, on the server, without another round trip."""
+        proto = await self._connection()
+        futures = [proto.send(cmd, timeout or self._timeout) for cmd in commands]
+        replies = await asyncio.gather(*futures, return_exceptions=True)
+        for reply in replies:
+            if isinstance(reply, BaseException) and not isinstance(reply, ResponseError):
+                raise reply
+        return [_as_error(r) if isinstance(r, ResponseError) else r for r in replies]
+
     def close(self) -> None:
         if self._proto is not None and self._proto.transport is not None:
             self._proto.transport.close()
@@ -289,9 +304,20 @@ class AsyncLeanPool:
         self._keep = keep
 
     async def call(self, *args: Any, timeout: float) -> Any:
+        return await self._lend(args, timeout=timeout)
+
+    async def pipeline(self, *commands: tuple[Any, ...], timeout: float) -> list[Any]:
+        """:meth:`AsyncLeanConnection.pipeline` on a lent connection."""
+        replies: list[Any] = await self._lend(*commands, timeout=timeout, many=True)
+        return replies
+
+    async def _lend(self, *commands: tuple[Any, ...], timeout: float, many: bool = False) -> Any:
         conn = self._idle.pop() if self._idle else AsyncLeanConnection(self._client)
         try:
-            reply = await conn.call(*args, timeout=timeout)
+            if many:
+                reply = await conn.pipeline(*commands, timeout=timeout)
+            else:
+                reply = await conn.call(*commands[0], timeout=timeout)
         except BaseException:
             conn.close()  # cancelled or failed mid-command: its reply could still come
             raise
