@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import threading
 import time
 import uuid
+from datetime import UTC, datetime
 from typing import Any
 
 import pytest
@@ -264,6 +266,98 @@ def test_the_ended_entry_is_written_once_by_whatever_ends_the_job(r: redis.Redis
     dead = store.create(REQUEST, STAGES).job_id
     drain(workers(r, cfg, keyframe=crash))
     assert store.status(dead).status == "failed" and _ended(r, store, dead) == ["failed"]
+
+
+class _Spy:
+    """The worker's lean connection, recording what it sends (first word of each command)."""
+
+    def __init__(self, lean: Any) -> None:
+        self.lean, self.sent = lean, []
+
+    def _name(self, cmd: tuple[Any, ...]) -> str:
+        return str(cmd[0]) if cmd[0] != "EVALSHA" else f"EVALSHA {cmd[1]}"
+
+    def call(self, *args: Any) -> Any:
+        self.sent.append([self._name(args)])
+        return self.lean.call(*args)
+
+    def script(self, script: Any, keys: list[Any], args: list[Any]) -> Any:
+        self.sent.append([self._name(script.command(keys, args))])
+        return self.lean.script(script, keys, args)
+
+    def pipeline(self, *cmds: tuple[Any, ...]) -> Any:
+        self.sent.append([self._name(c) for c in cmds])
+        return self.lean.pipeline(*cmds)
+
+
+def test_a_new_entry_is_begun_by_the_round_trip_that_delivers_it(r: redis.Redis, cfg: QueueConfig) -> None:
+    from favor.queue import scripts
+    from favor.queue.resp import Script
+
+    store = JobStore(r, cfg)
+    ws = workers(r, cfg)
+    g = ws["grounding"]
+    g.step()  # idle: loads the scripts
+    spy = _Spy(g._lean)
+    g._lean = spy  # type: ignore[assignment]
+    job = store.create(REQUEST, STAGES).job_id
+    assert g.step()
+    delivered, commit = Script(scripts.BEGIN_DELIVERED).sha, Script(scripts.COMMIT).sha
+    # two round trips for the stage: the read with BEGIN_DELIVERED behind it, then COMMIT
+    assert spy.sent == [["XREADGROUP", f"EVALSHA {delivered}"], [f"EVALSHA {commit}"]]
+    st = store.status(job)
+    assert st.stages["grounding"].status == "succeeded" and st.stages["grounding"].attempts == 1
+    # started_at is Redis's clock in the record's format
+    started = st.stages["grounding"].started_at
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z", started)
+    seconds = datetime.fromisoformat(started.replace("Z", "+00:00")).timestamp()
+    assert abs(seconds - time.time()) < 5
+    drain(ws)
+    assert store.status(job).status == "succeeded"
+
+
+def test_the_lua_clock_formats_dates_as_now_iso_does(r: redis.Redis) -> None:
+    from favor.queue import scripts
+
+    # leap days, year and century ends, the epoch, and today
+    stamps = [0, 951_782_400, 951_868_799, 1_078_012_800, 4_107_542_399, 1_703_980_800, int(time.time())]
+    for secs in stamps:
+        got = r.eval(scripts._PRELUDE + "return iso_utc(tonumber(ARGV[1]), 7)", 0, secs).decode()
+        want = datetime.fromtimestamp(secs, UTC).strftime("%Y-%m-%dT%H:%M:%S") + ".007Z"
+        assert got == want, secs
+
+
+def test_an_entry_pending_before_a_read_is_begun_first_and_the_delivered_one_next(
+    r: redis.Redis, cfg: QueueConfig
+) -> None:
+    store = JobStore(r, cfg)
+    g = workers(r, cfg)["grounding"]
+    first = store.create(REQUEST, STAGES).job_id
+    r.xreadgroup(g.group, g.consumer, {g.stream: ">"}, count=1)  # pending, as after a lost reply
+    g._check_own = False  # the worker does not know: it reads new entries
+    second = store.create(REQUEST, STAGES).job_id
+    assert g.step()
+    assert store.status(first).stages["grounding"].status == "succeeded"
+    assert store.status(second).stages["grounding"].status == "pending"
+    assert g._check_own  # the delivered one is next, from the pending list
+    assert g.step()
+    assert store.status(second).stages["grounding"].status == "succeeded"
+    assert r.xpending(g.stream, g.group)["pending"] == 0
+
+
+def test_a_flushed_script_cache_or_a_malformed_entry_on_delivery(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    g = workers(r, cfg)["grounding"]
+    outcomes: list[str] = []
+    g.on_outcome = lambda o: outcomes.append(o.result)
+    job = store.create(REQUEST, STAGES).job_id
+    r.script_flush()  # a restarted Redis: the entry is still run in the step that delivered it
+    assert g.step()
+    assert store.status(job).stages["grounding"].status == "succeeded"
+    r.xadd(g.stream, {"other": "x"})
+    assert g.step()
+    assert outcomes == ["committed", "malformed"]
+    assert r.xpending(g.stream, g.group)["pending"] == 0
 
 
 def test_trimming_keeps_pending_and_undelivered_entries(r: redis.Redis, cfg: QueueConfig) -> None:

@@ -30,21 +30,27 @@ class Keys:
         """The consumer group of the service that runs ``stage``."""
         return f"{stage}-svc"
 
+    @property
+    def job_prefix(self) -> str:
+        """What a job's keys start with: ``job_prefix + job_id`` is its record, and its other keys
+        add a suffix to that (the BEGIN_DELIVERED script derives them so from the job id)."""
+        return f"{self.prefix}:job:"
+
     def job(self, job_id: str) -> str:
-        return f"{self.prefix}:job:{job_id}"
+        return self.job_prefix + job_id
 
     def request(self, job_id: str) -> str:
-        return f"{self.prefix}:job:{job_id}:request"
+        return f"{self.job(job_id)}:request"
 
     def output(self, job_id: str, stage: str) -> str:
-        return f"{self.prefix}:job:{job_id}:out:{stage}"
+        return f"{self.job(job_id)}:out:{stage}"
 
     def events(self, job_id: str) -> str:
-        return f"{self.prefix}:job:{job_id}:events"
+        return f"{self.job(job_id)}:events"
 
     def ended(self, job_id: str) -> str:
         """A stream holding one entry once the job has ended (written by the script that ends it)."""
-        return f"{self.prefix}:job:{job_id}:ended"
+        return f"{self.job(job_id)}:ended"
 
     def idempotency(self, scope: str, key: str) -> str:
         return f"{self.prefix}:idem:{scope}:{key}"

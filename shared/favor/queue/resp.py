@@ -126,16 +126,36 @@ class LeanConnection:
 
     def call(self, *args: Any) -> Any:
         """Send one command and return its reply (bytes, int, list or None)."""
-        sock = self._sock or self._connect()
+        reply = self.pipeline(args)[0]
+        if isinstance(reply, ResponseError):
+            raise reply
+        return reply
+
+    def script(self, script: Script, keys: list[Any], args: list[Any]) -> Any:
         try:
-            sock.sendall(hiredis.pack_command(args))
-            reply = self._reader.gets()
-            while reply is False:
-                data = sock.recv(_READ)
-                if not data:
-                    raise ConnectionError("Redis closed the connection")
-                self._reader.feed(data)
+            return self.call(*script.command(keys, args))
+        except NoScriptError:
+            self.call("SCRIPT", "LOAD", script.source)
+            return self.call(*script.command(keys, args))
+
+    def pipeline(self, *commands: tuple[Any, ...]) -> list[Any]:
+        """Send ``commands`` at once and read every reply, in order.  An error reply comes back as
+        its exception object (``ResponseError``, ``NoScriptError``) in its place; a lost
+        connection or a timeout raises.  Commands queued behind a blocking one run on the server
+        as soon as it returns, without another round trip."""
+        sock = self._sock or self._connect()
+        replies: list[Any] = []
+        try:
+            sock.sendall(b"".join(hiredis.pack_command(cmd) for cmd in commands))
+            while len(replies) < len(commands):
                 reply = self._reader.gets()
+                while reply is False:
+                    data = sock.recv(_READ)
+                    if not data:
+                        raise ConnectionError("Redis closed the connection")
+                    self._reader.feed(data)
+                    reply = self._reader.gets()
+                replies.append(reply)
         except _SocketTimeout as e:
             self.close()
             raise TimeoutError(f"no reply from Redis within {self._ep['timeout']} s") from e
@@ -145,16 +165,7 @@ class LeanConnection:
         except ConnectionError:
             self.close()
             raise
-        if isinstance(reply, ResponseError):
-            _raise_error(reply)
-        return reply
-
-    def script(self, script: Script, keys: list[Any], args: list[Any]) -> Any:
-        try:
-            return self.call(*script.command(keys, args))
-        except NoScriptError:
-            self.call("SCRIPT", "LOAD", script.source)
-            return self.call(*script.command(keys, args))
+        return [_as_error(r) if isinstance(r, ResponseError) else r for r in replies]
 
 
 class _Protocol(asyncio.Protocol):

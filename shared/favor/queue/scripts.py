@@ -66,6 +66,30 @@ local function mark_ended(ended, status, ttl)
   redis.call('EXPIRE', ended, ttl)
 end
 
+-- Redis's clock as '2026-12-18T12:34:56.789Z' (what now_iso() writes), for a script that cannot be
+-- told the time: days to a civil date after H. Hinnant's days_from_civil inverse
+local function iso_utc(secs, ms)
+  local z = math.floor(secs / 86400) + 719468
+  local rem = secs % 86400
+  local era = math.floor(z / 146097)
+  local doe = z - era * 146097
+  local yoe = math.floor((doe - math.floor(doe / 1460) + math.floor(doe / 36524) - math.floor(doe / 146096)) / 365)
+  local doy = doe - (365 * yoe + math.floor(yoe / 4) - math.floor(yoe / 100))
+  local mp = math.floor((5 * doy + 2) / 153)
+  local d = doy - math.floor((153 * mp + 2) / 5) + 1
+  local m = mp + 3
+  if mp >= 10 then m = mp - 9 end
+  local y = yoe + era * 400
+  if m <= 2 then y = y + 1 end
+  return string.format('%04d-%02d-%02dT%02d:%02d:%02d.%03dZ', y, m, d, math.floor(rem / 3600),
+                       math.floor(rem % 3600 / 60), rem % 60, ms)
+end
+
+local function server_now()
+  local t = redis.call('TIME')
+  return iso_utc(tonumber(t[1]), math.floor(tonumber(t[2]) / 1000))
+end
+
 local function next_stage(job, stage)
   local found = false
   for s in string.gmatch(field(job, 'stages') or '', '[^,]+') do
@@ -107,6 +131,54 @@ return {'created', ARGV[1]}
 """
 )
 
+# BEGIN's work on one delivered entry, shared by BEGIN and BEGIN_DELIVERED.  k: the keys (job, stream,
+# events, dead, request, ended); a: stage, group, entry, max deliveries, now, dead-letter problem json,
+# ttl, events maxlen, dead-letter maxlen, consumer, output key prefix of the job
+_BEGIN_FN = r"""
+local function begin(k, a)
+  local stage, group, entry = a.stage, a.group, a.entry
+  if redis.call('EXISTS', k.job) == 0 then
+    redis.call('XACK', k.stream, group, entry)
+    return {'gone', 0}
+  end
+  local status = field(k.job, 'status')
+  if status == 'failed' or status == 'succeeded' then
+    redis.call('XACK', k.stream, group, entry)
+    return {'finished', 0}
+  end
+  if field(k.job, stage .. '.status') == 'succeeded' then
+    redis.call('XACK', k.stream, group, entry)
+    return {'duplicate', 0}
+  end
+  local n = redis.call('HINCRBY', k.job, stage .. '.attempts', 1)
+  if n > tonumber(a.max_deliveries) then
+    n = redis.call('HINCRBY', k.job, stage .. '.attempts', -1)
+    local problem = cjson.decode(a.problem)
+    local last = field(k.job, stage .. '.last_error')
+    if last then problem['last_error'] = last end
+    redis.call('HSET', k.job, 'status', 'failed', 'error', cjson.encode(problem),
+               stage .. '.status', 'failed', stage .. '.finished_at', a.now)
+    redis.call('XADD', k.dead, 'MAXLEN', '~', a.dl_maxlen, '*', 'job_id', field(k.job, 'job_id'),
+               'stage', stage, 'entry', entry, 'attempts', n, 'consumer', a.consumer, 'reason', last or '')
+    redis.call('XACK', k.stream, group, entry)
+    emit(k.job, k.events, a.maxlen, tonumber(a.ttl))
+    mark_ended(k.ended, 'failed', tonumber(a.ttl))
+    return {'dead', n}
+  end
+  redis.call('HSET', k.job, 'status', 'running', 'stage', stage, stage .. '.status', 'running',
+             stage .. '.started_at', a.now)
+  redis.call('HDEL', k.job, stage .. '.finished_at')
+  emit(k.job, k.events, a.maxlen, tonumber(a.ttl))
+  local stages = field(k.job, 'stages')
+  local reply = {'run', n, stages, redis.call('GET', k.request)}
+  for s in string.gmatch(stages or '', '[^,]+') do
+    if s == stage then break end
+    reply[#reply + 1] = redis.call('GET', a.out_prefix .. s)
+  end
+  return reply
+end
+"""
+
 # KEYS: job, stream, events, dead-letter stream, request, ended
 # ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
 #       dead-letter maxlen, consumer, output key prefix of the job ('<prefix>:job:<id>:out:')
@@ -115,47 +187,55 @@ return {'created', ARGV[1]}
 # (The inputs come back with the go-ahead: one round trip per attempt instead of two.)
 BEGIN = (
     _PRELUDE
+    + _BEGIN_FN
     + r"""
-local stage, group, entry = ARGV[1], ARGV[2], ARGV[3]
-if redis.call('EXISTS', KEYS[1]) == 0 then
-  redis.call('XACK', KEYS[2], group, entry)
-  return {'gone', 0}
+return begin(
+  {job = KEYS[1], stream = KEYS[2], events = KEYS[3], dead = KEYS[4], request = KEYS[5], ended = KEYS[6]},
+  {stage = ARGV[1], group = ARGV[2], entry = ARGV[3], max_deliveries = ARGV[4], now = ARGV[5],
+   problem = ARGV[6], ttl = ARGV[7], maxlen = ARGV[8], dl_maxlen = ARGV[9], consumer = ARGV[10],
+   out_prefix = ARGV[11]})
+"""
+)
+
+# KEYS: stream, dead-letter stream
+# ARGV: stage, group, consumer, max deliveries, dead-letter problem json, ttl, events maxlen,
+#       dead-letter maxlen, job key prefix ('<prefix>:job:')
+# -> {'begun', entry id, job id, <BEGIN's reply>...} | {'malformed', entry id} | {'none'}
+# BEGIN for the entry this consumer was just delivered, sent right behind its blocking
+# XREADGROUP on the same connection: Redis runs it as soon as the read returns, so the wake-up
+# that delivers an entry brings its go-ahead and inputs too (one round trip fewer per stage).
+# It begins the consumer's oldest pending entry: the worker reads new entries only when it has
+# none pending, so that is the one just delivered (the worker checks, and otherwise takes the
+# delivered one from its pending list next).  The job's keys are derived from its id, as
+# ``Keys`` names them (single-instance Redis, as for the next stream in COMMIT).  The stage's
+# started_at is Redis's clock here (sent before the read blocked, the worker cannot know when the
+# entry came); the other timestamps are the workers' and the gateway's clocks.
+BEGIN_DELIVERED = (
+    _PRELUDE
+    + _BEGIN_FN
+    + r"""
+local p = redis.call('XPENDING', KEYS[1], ARGV[2], '-', '+', 1, ARGV[3])
+if #p == 0 then return {'none'} end
+local entry = p[1][1]
+local got = redis.call('XRANGE', KEYS[1], entry, entry)
+local id = nil
+if #got == 1 then
+  local f = got[1][2]
+  for i = 1, #f, 2 do
+    if f[i] == 'job_id' then id = f[i + 1] end
+  end
 end
-local status = field(KEYS[1], 'status')
-if status == 'failed' or status == 'succeeded' then
-  redis.call('XACK', KEYS[2], group, entry)
-  return {'finished', 0}
-end
-if field(KEYS[1], stage .. '.status') == 'succeeded' then
-  redis.call('XACK', KEYS[2], group, entry)
-  return {'duplicate', 0}
-end
-local n = redis.call('HINCRBY', KEYS[1], stage .. '.attempts', 1)
-if n > tonumber(ARGV[4]) then
-  n = redis.call('HINCRBY', KEYS[1], stage .. '.attempts', -1)
-  local problem = cjson.decode(ARGV[6])
-  local last = field(KEYS[1], stage .. '.last_error')
-  if last then problem['last_error'] = last end
-  redis.call('HSET', KEYS[1], 'status', 'failed', 'error', cjson.encode(problem),
-             stage .. '.status', 'failed', stage .. '.finished_at', ARGV[5])
-  redis.call('XADD', KEYS[4], 'MAXLEN', '~', ARGV[9], '*', 'job_id', field(KEYS[1], 'job_id'),
-             'stage', stage, 'entry', entry, 'attempts', n, 'consumer', ARGV[10], 'reason', last or '')
-  redis.call('XACK', KEYS[2], group, entry)
-  emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
-  mark_ended(KEYS[6], 'failed', tonumber(ARGV[7]))
-  return {'dead', n}
-end
-redis.call('HSET', KEYS[1], 'status', 'running', 'stage', stage, stage .. '.status', 'running',
-           stage .. '.started_at', ARGV[5])
-redis.call('HDEL', KEYS[1], stage .. '.finished_at')
-emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
-local stages = field(KEYS[1], 'stages')
-local reply = {'run', n, stages, redis.call('GET', KEYS[5])}
-for s in string.gmatch(stages or '', '[^,]+') do
-  if s == stage then break end
-  reply[#reply + 1] = redis.call('GET', ARGV[11] .. s)
-end
-return reply
+if not id then return {'malformed', entry} end
+local job = ARGV[9] .. id
+local reply = begin(
+  {job = job, stream = KEYS[1], events = job .. ':events', dead = KEYS[2], request = job .. ':request',
+   ended = job .. ':ended'},
+  {stage = ARGV[1], group = ARGV[2], entry = entry, max_deliveries = ARGV[4], now = server_now(),
+   problem = ARGV[5], ttl = ARGV[6], maxlen = ARGV[7], dl_maxlen = ARGV[8], consumer = ARGV[3],
+   out_prefix = job .. ':out:'})
+local out = {'begun', entry, id}
+for i = 1, #reply do out[#out + 1] = reply[i] end
+return out
 """
 )
 

@@ -33,6 +33,7 @@ from typing import Any
 
 import redis
 from pydantic_core import from_json
+from redis.exceptions import NoScriptError
 
 from favor.errors import FavorError
 from favor.queue import scripts
@@ -59,6 +60,15 @@ class Outcome:
     result: str
     attempt: int = 0
     seconds: float = 0.0
+
+
+@dataclass
+class _Begun:
+    """An entry BEGIN_DELIVERED began as it was delivered, with BEGIN's reply."""
+
+    entry_id: str
+    job_id: str
+    reply: list[Any]
 
 
 class StageWorker:
@@ -92,6 +102,7 @@ class StageWorker:
         timeout = max(client.connection_pool.connection_kwargs.get("socket_timeout") or 0, self.cfg.block_ms / 1000 + 5)
         self._lean = LeanConnection(client, timeout=timeout)
         self._begin, self._commit, self._fail = Script(scripts.BEGIN), Script(scripts.COMMIT), Script(scripts.FAIL)
+        self._begin_delivered = Script(scripts.BEGIN_DELIVERED)
         self._heartbeat = client.register_script(scripts.HEARTBEAT)
         self._trim = client.register_script(scripts.TRIM)
         self._autoclaim = client.register_script(scripts.AUTOCLAIM)
@@ -151,9 +162,15 @@ class StageWorker:
             if self._reclaim_one():
                 entry = self._own_pending()
         if entry is None:
-            entry = self._read_new()
-        if entry is None:
-            return False
+            taken = self._read_new()
+            if taken is None:
+                return False
+            if isinstance(taken, Outcome):
+                return True
+            if isinstance(taken, _Begun):
+                self._after_begin(taken.entry_id, taken.job_id, taken.reply)
+                return True
+            entry = taken
         self.handle(*entry)
         return True
 
@@ -185,16 +202,59 @@ class StageWorker:
             return _s(entry_id), fields
         return None
 
-    def _read_new(self) -> tuple[str, dict[bytes, bytes] | None] | None:
+    def _read_new(
+        self,
+    ) -> _Begun | tuple[str, dict[bytes, bytes] | None] | Outcome | None:
+        """Wait up to ``block_ms`` for a new entry: :class:`_Begun` when one came and was begun;
+        (entry id, fields) when it came but was not (for :meth:`handle`); the outcome of a
+        malformed one; ``None`` when none came.
+
+        BEGIN_DELIVERED rides behind the blocking XREADGROUP on the same connection, so Redis
+        begins the entry as the read returns: the wake-up that delivers it brings the go-ahead and
+        the inputs (two round trips per stage, not three).  Only called with nothing of this
+        consumer's pending, so the entry begun is the one delivered; if it is not, the delivered
+        one is taken from the pending list next; if the script was not loaded, it is loaded and
+        the delivered entry goes through BEGIN.
+        """
         if self._stop.is_set():
             return None
-        got = self._lean.call(
+        read = (
             "XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "BLOCK", self.cfg.block_ms,
             "STREAMS", self.stream, ">",
         )  # fmt: skip
-        for entry_id, fields in stream_entries(got):
-            return _s(entry_id), fields
-        return None
+        begin = self._begin_delivered.command(
+            [self.stream, self.keys.dead_letter],
+            [
+                self.stage,
+                self.group,
+                self.consumer,
+                self.cfg.max_deliveries,
+                self._dead_problem,
+                self.cfg.job_ttl_s,
+                self.cfg.events_maxlen,
+                self.cfg.dead_letter_maxlen,
+                self.keys.job_prefix,
+            ],
+        )
+        got, begun = self._lean.pipeline(read, begin)
+        if isinstance(got, redis.ResponseError):
+            raise got  # NOGROUP after a flush, LOADING: the run loop's caller handles them
+        delivered = [(_s(i), f) for i, f in stream_entries(got)]
+        if isinstance(begun, NoScriptError):
+            self._lean.call("SCRIPT", "LOAD", self._begin_delivered.source)
+            return delivered[0] if delivered else None
+        if isinstance(begun, redis.ResponseError):
+            raise begun
+        kind = _s(begun[0])
+        if kind == "none":  # nothing pending: nothing was delivered
+            return delivered[0] if delivered else None
+        entry_id = _s(begun[1])
+        if delivered and entry_id != delivered[0][0]:
+            self._check_own = True  # the delivered entry waits in this consumer's pending list
+        if kind == "malformed":
+            self.r.xack(self.stream, self.group, entry_id)
+            return self._report(Outcome(entry_id, None, "malformed"))
+        return _Begun(entry_id, _s(begun[2]), begun[3:])
 
     def _reclaim_one(self) -> bool:
         """XAUTOCLAIM one idle entry; the cursor carries over between calls."""
@@ -223,7 +283,7 @@ class StageWorker:
             self.r.xack(self.stream, self.group, entry_id)
             return self._report(Outcome(entry_id, None, "malformed"))
         job_id = _s(fields[b"job_id"])
-        reply = self._lean.script(
+        reply: list[Any] = self._lean.script(
             self._begin,
             [
                 self.keys.job(job_id),
@@ -247,6 +307,10 @@ class StageWorker:
                 self.keys.output(job_id, ""),
             ],
         )
+        return self._after_begin(entry_id, job_id, reply)
+
+    def _after_begin(self, entry_id: str, job_id: str, reply: list[Any]) -> Outcome:
+        """Run the attempt BEGIN (or BEGIN_DELIVERED) went ahead with, or report why not."""
         kind, attempt = _s(reply[0]), int(reply[1])
         if kind != "run":
             level = logging.WARNING if kind == "dead" else logging.INFO
