@@ -40,10 +40,11 @@ def run_once(scene, threads: int) -> dict[str, float]:
     seconds: dict[str, float] = {}
     cpu0 = time.process_time()
     for name in stage_names():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         previous[name] = get_stage(name)(StageInput(scene, INSTRUCTION, Options(), None, previous=dict(previous)))
         seconds[name] = time.perf_counter() - t0
-    seconds["total"] = sum(seconds.values())
+        seconds[f"cpu_{name}"] = time.process_time() - c0
+    seconds["total"] = sum(seconds[name] for name in stage_names())
     seconds["cpu"] = time.process_time() - cpu0
     return seconds
 
@@ -89,6 +90,9 @@ def main() -> None:
             "p50_per_stage_s": {k: round(statistics.median(r[k] for r in runs[t]), 3) for k in stage_names()},
             # CPU seconds of this process: on a loaded machine the wall time waits for a core, this does not
             "cpu_p50_s": round(statistics.median(r["cpu"] for r in runs[t]), 3),
+            "cpu_p50_per_stage_s": {
+                k: round(statistics.median(r[f"cpu_{k}"] for r in runs[t]), 3) for k in stage_names()
+            },
             "n": len(totals),
             "target_s": 5.0,
             "loadavg": os.getloadavg()[0],

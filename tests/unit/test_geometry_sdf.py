@@ -187,3 +187,25 @@ def test_primitive_set_bounds_hold_every_inside_point_and_are_tight():
     assert np.all(inside.min(axis=0) - lo < 0.02) and np.all(hi - inside.max(axis=0) < 0.02)  # and it is tight
     empty_lo, empty_hi = PrimitiveSet([]).bounds()
     assert np.all(empty_lo > empty_hi)
+
+
+def test_primitive_set_near_keeps_every_distance_up_to_the_margin():
+    from favor.geometry.sdf import Primitive
+    from favor.geometry.transforms import make_T
+
+    rng = np.random.default_rng(1)
+    prims = PrimitiveSet(
+        [
+            Primitive("box", make_T(np.eye(3), c), (0.1, 0.1, 0.1), f"b{i}")
+            for i, c in enumerate(rng.uniform(-2, 2, (60, 3)))
+        ],
+        torch.float64,
+    )
+    lo, hi, margin = np.array([-0.5, -0.5, -0.5]), np.array([0.5, 0.5, 0.5]), 0.3
+    sub = prims.near(lo, hi, margin)
+    assert 0 < len(sub) < len(prims)
+    pts = torch.as_tensor(rng.uniform(lo, hi, (50_000, 3)))
+    full, part = prims(pts).numpy(), sub(pts).numpy()
+    close = full <= margin
+    assert close.any() and np.array_equal(full[close], part[close])
+    assert np.all(part[~close] > margin)

@@ -333,3 +333,20 @@ def test_eq6_culling_gives_the_same_correction_as_every_vertex(monkeypatch: pyte
     fallback = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
     assert loops == [10, 95]
     assert torch.allclose(fallback[0], full[0], atol=1e-12)
+
+
+def test_clearance_search_among_many_obstacles_matches_the_search_over_all_of_them() -> None:
+    """The search looks only at obstacles within reach; a plain SDF callable sees them all."""
+    rng = np.random.default_rng(2)
+    clutter = [Primitive("box", make_T(np.eye(3), c), (0.08, 0.08, 0.3), f"c{i}") for i, c in enumerate(
+        np.column_stack([rng.uniform(-3, 3, 80), rng.uniform(-3, 3, 80), rng.uniform(0.2, 1.5, 80)])
+    )]  # fmt: skip
+    wall = Primitive("box", make_T(np.eye(3), [0.5, 0.0, 0.95]), (0.04, 0.6, 0.3), "wall")
+    obstacles = PrimitiveSet([*clutter, wall])
+    T_a, T_b = make_T(np.eye(3), [0.2, 0.0, 1.0]), make_T(np.eye(3), [0.8, 0.0, 1.0])
+    hand = rng.uniform(-0.04, 0.04, (40, 3))
+    fast = clearance_path(obstacles, T_a, T_b, hand, 0.05, 0.4)
+    every = clearance_path(lambda p: obstacles(p), T_a, T_b, hand, 0.05, 0.4)
+    assert len(obstacles.near(T_a[:3, 3] - 0.5, T_b[:3, 3] + 0.5, 0.1)) < len(obstacles)
+    assert fast.height == every.height > 0 and np.array_equal(fast.offset, every.offset)
+    assert fast.gap == pytest.approx(every.gap)

@@ -173,15 +173,36 @@ class PrimitiveSet:
         """
         if not self.primitives:
             return np.full(3, np.inf), np.full(3, -np.inf)
-        corners = []
+        lo, hi = self._boxes()
+        return lo.min(axis=0), hi.max(axis=0)
+
+    def near(self, lo: np.ndarray, hi: np.ndarray, margin: float) -> PrimitiveSet:
+        """The primitives whose box comes within ``margin`` of the box ``[lo, hi]`` (same dtype).
+
+        For any point in ``[lo, hi]`` the subset's SDF equals this set's wherever this set's is at
+        most ``margin``, and is above ``margin`` elsewhere: a search that only compares distances
+        with gaps up to ``margin`` gets the same answers from far fewer primitives.
+        """
+        if not self.primitives:
+            return self
+        box_lo, box_hi = self._boxes()
+        reach_lo, reach_hi = np.asarray(lo) - margin, np.asarray(hi) + margin
+        keep = np.all((box_lo <= reach_hi) & (box_hi >= reach_lo), axis=1)
+        if bool(keep.all()):
+            return self
+        return PrimitiveSet([p for p, k in zip(self.primitives, keep, strict=True) if k], self.dtype)
+
+    def _boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(P, 3)`` lower and upper corners of each primitive's world axis-aligned box."""
+        lo, hi = [], []
         for p in self.primitives:
             a, b, c = p.dims
             half = {"box": (a / 2, b / 2, c / 2), "cylinder": (a, a, b / 2), "sphere": (a, a, a)}[p.kind]
             R, t = p.T_world_centre[:3, :3], p.T_world_centre[:3, 3]
             extent = np.abs(R) @ np.asarray(half, dtype=np.float64)
-            corners += [t - extent, t + extent]
-        pts = np.asarray(corners)
-        return pts.min(axis=0), pts.max(axis=0)
+            lo.append(t - extent)
+            hi.append(t + extent)
+        return np.asarray(lo), np.asarray(hi)
 
     def per_primitive(self, points: torch.Tensor) -> torch.Tensor:
         """SDF to every primitive, ``(..., K)`` in :attr:`owners` order."""

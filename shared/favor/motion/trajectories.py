@@ -19,10 +19,14 @@ import numpy as np
 import roma
 import torch
 
+from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import Timing
 
 SdfFn = Callable[[torch.Tensor], torch.Tensor]
 UP = np.array([0.0, 0.0, 1.0])
+
+SEARCH_MARGIN_M = 0.05
+"""The clearance search looks at the obstacles within ``clearance`` + this of its candidates."""
 
 
 def minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -133,7 +137,9 @@ def clearance_path(
     Candidates rise in 2 cm steps up to ``max_height`` and may also swerve (5 cm steps up to
     ``max_offset``) towards the body -- to pull an object out from under a shelf before raising
     it -- or to either side; they are tried shortest first.  When none keeps the clearance the
-    one that misses it by the least is returned.
+    one that misses it by the least is returned.  Only the obstacles within ``clearance`` + 5 cm of
+    some candidate are evaluated (the answer is the same); a gap beyond that reach is reported as
+    measured to those obstacles alone.
 
     Args:
         sdf: obstacle SDF (positive outside); None means no obstacles.
@@ -167,6 +173,13 @@ def clearance_path(
     want = np.minimum(clearance, np.minimum(gap_a + rate * s, gap_b + rate * (1.0 - s)))  # (S,)
     vecs = _candidates(a, b, max_height, back, max_offset)
     paths = bulged(a, b, np.linspace(0.0, 1.0, 17), vecs)  # (C, 17, 3)
+    if isinstance(sdf, PrimitiveSet):
+        # only the obstacles within reach of some candidate decide; a kitchen has many more
+        reach = np.concatenate([bulged(a, b, s, vecs).reshape(-1, 3), a[None], b[None]])
+        spread = rotated.reshape(-1, 3).numpy()
+        lo = reach.min(axis=0) + np.minimum(spread.min(axis=0), 0.0)
+        hi = reach.max(axis=0) + np.maximum(spread.max(axis=0), 0.0)
+        sdf = sdf.near(lo, hi, clearance + SEARCH_MARGIN_M)
     length = np.linalg.norm(np.diff(paths, axis=1), axis=-1).sum(axis=1)
     keep = np.ones(len(vecs), dtype=bool)
     if body_xy is not None:
