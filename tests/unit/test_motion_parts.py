@@ -350,3 +350,26 @@ def test_clearance_search_among_many_obstacles_matches_the_search_over_all_of_th
     assert len(obstacles.near(T_a[:3, 3] - 0.5, T_b[:3, 3] + 0.5, 0.1)) < len(obstacles)
     assert fast.height == every.height > 0 and np.array_equal(fast.offset, every.offset)
     assert fast.gap == pytest.approx(every.gap)
+
+
+def test_coarse_then_fine_clearance_search_gives_the_exhaustive_answer() -> None:
+    """Random clutter, both when some path keeps the clearance and when none does (least miss)."""
+    rng = np.random.default_rng(0)
+    missed = 0
+    for trial in range(24):
+        centres = rng.uniform([-0.2, -0.4, 0.6], [1.0, 0.4, 1.3], (int(rng.integers(1, 8)), 3))
+        boxes = [
+            Primitive("box", make_T(np.eye(3), c), tuple(rng.uniform(0.03, 0.5, 3)), f"b{i}")
+            for i, c in enumerate(centres)
+        ]
+        obstacles = PrimitiveSet(boxes)
+        T_a = make_T(np.eye(3), [0.2, rng.uniform(-0.2, 0.2), 1.0])
+        T_b = make_T(np.eye(3), [0.8, rng.uniform(-0.2, 0.2), rng.uniform(0.8, 1.2)])
+        hand = rng.uniform(-0.05, 0.05, (100, 3))
+        body = {"back": np.array([-1.0, 0.0, 0.0]), "body_xy": np.array([-0.2, 0.0])} if trial % 2 else {}
+        fast = clearance_path(obstacles, T_a, T_b, hand, 0.05, 0.4, **body)  # type: ignore[arg-type]
+        every = clearance_path(obstacles, T_a, T_b, hand, 0.05, 0.4, coarse=(1, 1), **body)  # type: ignore[arg-type]
+        assert (fast.height, tuple(fast.offset)) == (every.height, tuple(every.offset)), trial
+        assert fast.gap == pytest.approx(every.gap)
+        missed += every.gap < 0.05
+    assert 4 <= missed <= 20  # both branches were exercised

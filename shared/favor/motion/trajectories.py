@@ -131,6 +131,7 @@ def clearance_path(
     ramp: float = 0.15,
     max_points: int = 64,
     batch: int = 48,
+    coarse: tuple[int, int] = (4, 8),
 ) -> Detour:
     """The shortest detour keeping rigid points ``clearance`` off the obstacles.
 
@@ -157,6 +158,8 @@ def clearance_path(
             itself has (a grasp or a placement touches things on purpose) to ``clearance``.
         max_points: the moving points are thinned to this many for the search.
         batch: candidates evaluated per SDF call.
+        coarse: every how many samples and points the first pass looks at (``(1, 1)``: the first
+            pass is the full one -- the exhaustive reference; the answer is the same).
     """
     if sdf is None or len(points_local) == 0:
         return STRAIGHT
@@ -188,22 +191,58 @@ def clearance_path(
         far = float(radial[0].max()) + 0.05
         keep = (radial.min(axis=1) >= near - 1e-6) & (radial.max(axis=1) <= far + 1e-6)
         keep[0] = True  # the straight rise-free path is always allowed
-    order = [int(i) for i in np.argsort(length, kind="stable") if keep[i]]
-    best = (-math.inf, 0, -math.inf)
-    for start in range(0, len(order), batch):
-        idx = order[start : start + batch]
-        pos = bulged(a, b, s, vecs[idx])  # (B, S, 3)
-        world = rotated[None] + torch.as_tensor(pos, dtype=torch.float64)[:, :, None]  # (B, S, K, 3)
-        with torch.no_grad():
-            d = sdf(world.reshape(-1, 3).float()).reshape(len(idx), samples, -1).min(dim=2).values.double().numpy()
-        gaps = (d - want).min(axis=1)  # (B,): by how much the worst sample beats its wanted gap
+    order = np.asarray([int(i) for i in np.argsort(length, kind="stable") if keep[i]])
+
+    def evaluate(rows: np.ndarray, sample_rows: np.ndarray, point_step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per candidate of ``rows`` (indices into ``order``): how much its worst sample beats the
+        wanted gap, and its smallest gap, over ``sample_rows`` and every ``point_step``-th point."""
+        out_gaps, out_min = np.empty(len(rows)), np.empty(len(rows))
+        pts = rotated[sample_rows][:, ::point_step]
+        for start in range(0, len(rows), batch):
+            idx = order[rows[start : start + batch]]
+            pos = bulged(a, b, s[sample_rows], vecs[idx])  # (B, S', 3)
+            world = pts[None] + torch.as_tensor(pos, dtype=torch.float64)[:, :, None]  # (B, S', K', 3)
+            with torch.no_grad():
+                raw = sdf(world.reshape(-1, 3).float()).reshape(len(idx), len(sample_rows), -1)
+                d = raw.min(dim=2).values.double().numpy()
+            out_gaps[start : start + len(idx)] = (d - want[sample_rows]).min(axis=1)
+            out_min[start : start + len(idx)] = d.min(axis=1)
+        return out_gaps, out_min
+
+    # Coarse pass over every candidate (by default every fourth sample, an eighth of the points): a
+    # subset of the fine pass's points, so a coarse gap is never below the fine one.  A candidate failing
+    # coarse fails fine; the fine pass then runs shortest first over the coarse survivors, and the
+    # first to keep the clearance is the answer -- the same one the fine pass over all would give.
+    every = np.arange(len(order))
+    all_samples = np.arange(samples)
+    coarse_gap, _ = evaluate(every, all_samples[:: coarse[0]], coarse[1])
+    fine_gap: dict[int, tuple[float, float]] = {}
+    survivors = every[coarse_gap >= 0.0]
+    for start in range(0, len(survivors), batch):
+        rows = survivors[start : start + batch]
+        gaps, lows = evaluate(rows, all_samples, 1)
+        fine_gap.update({int(r): (float(g), float(m)) for r, g, m in zip(rows, gaps, lows, strict=True)})
         ok = np.flatnonzero(gaps >= 0.0)
         if len(ok):
-            return _detour(vecs[idx[ok[0]]], float(d[ok[0]].min()))
-        j = int(np.argmax(gaps))
-        if gaps[j] > best[0]:
-            best = (float(gaps[j]), idx[j], float(d[j].min()))
-    return _detour(vecs[best[1]], best[2])
+            return _detour(vecs[order[rows[ok[0]]]], float(lows[ok[0]]))
+    # None keeps it: the one missing by the least (the shortest among equals).  Branch and bound
+    # on the coarse gap, an upper bound of the fine one: candidates are refined best-bound first
+    # until no remaining bound reaches the best fine gap found.
+    best_row, best = -1, (-math.inf, -math.inf)
+    by_bound = every[np.argsort(-coarse_gap, kind="stable")]
+    for start in range(0, len(by_bound), batch):
+        rows = by_bound[start : start + batch]
+        if best_row >= 0 and coarse_gap[rows[0]] < best[0]:
+            break
+        todo = np.asarray([r for r in rows if int(r) not in fine_gap], dtype=np.int64)
+        if len(todo):
+            gaps, lows = evaluate(todo, all_samples, 1)
+            fine_gap.update({int(r): (float(g), float(m)) for r, g, m in zip(todo, gaps, lows, strict=True)})
+        for r in rows:
+            g = fine_gap[int(r)]
+            if g[0] > best[0] or (g[0] == best[0] and r < best_row):
+                best_row, best = int(r), g
+    return _detour(vecs[order[best_row]], best[1])
 
 
 def _detour(vec: np.ndarray, gap: float) -> Detour:
