@@ -33,6 +33,8 @@ if TYPE_CHECKING:
 
 def _norm(v: torch.Tensor) -> torch.Tensor:
     """Euclidean norm over the last axis whose gradient at 0 is 0 (``torch.linalg.norm`` gives NaN there)."""
+    if not v.requires_grad:
+        return torch.linalg.vector_norm(v, dim=-1)  # no gradient wanted: the fused kernel
     sq = (v * v).sum(-1)
     pos = sq > 0
     return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), torch.zeros_like(sq))
