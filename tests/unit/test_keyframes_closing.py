@@ -65,8 +65,11 @@ def test_hand_offset_closes_the_gap_or_lifts_the_hand_out() -> None:
     outside = torch.tensor([[0.0, 0.0, 0.06], [0.0, 0.08, 0.0]])
     shift = closing.hand_offset(ball(outside), ball, outside, gap=0.001)
     np.testing.assert_allclose(shift, [0.0, 0.0, -0.009], atol=1e-6)
+    # 5 mm inside: out to 1 mm outside (a palm left 1 mm inside over its area is cm^3 of intersection)
     inside = torch.tensor([[0.0, 0.0, 0.045], [0.0, 0.08, 0.0]])
-    np.testing.assert_allclose(closing.hand_offset(ball(inside), ball, inside, 0.001), [0, 0, 0.004], atol=1e-6)
+    np.testing.assert_allclose(closing.hand_offset(ball(inside), ball, inside, 0.001), [0, 0, 0.006], atol=1e-6)
+    barely = torch.tensor([[0.0, 0.0, 0.0497]])  # 0.3 mm inside is inside too
+    np.testing.assert_allclose(closing.hand_offset(ball(barely), ball, barely, 0.001), [0, 0, 0.0013], atol=1e-6)
     touching = torch.tensor([[0.0, 0.0, 0.0505]])
     assert not closing.hand_offset(ball(touching), ball, touching, 0.001).any()
 

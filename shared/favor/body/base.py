@@ -363,5 +363,14 @@ class BodyModel(abc.ABC):
     def __call__(self, params: BodyParams) -> BodyOutput:
         return self.forward(params)
 
+    def forward_vertices(self, params: BodyParams, vertex_ids: np.ndarray) -> BodyOutput:
+        """:meth:`forward` with ``vertices (B, len(vertex_ids), 3)``: only the skin rows ``vertex_ids`` (int, any
+        order), joints and joint frames in full.  The same values as ``forward`` at those rows; a backend
+        that can skin a subset (the mannequin) skips the rest, which is what an optimizer over a few vertex
+        sets pays for in every forward and backward pass."""
+        out = self.forward(params)
+        index = torch.as_tensor(np.asarray(vertex_ids), dtype=torch.long, device=out.vertices.device)
+        return BodyOutput(out.vertices[:, index], out.joints, out.joint_rotmats)
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, vertices={self.num_vertices})"

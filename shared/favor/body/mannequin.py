@@ -148,6 +148,7 @@ class MannequinBody(BodyModel):
         # jaw and eyes are absent: report the head joint for them
         self._to_smplx = torch.tensor([own.index(n) if n in own else head for n in SMPLX_JOINT_NAMES])
         self._tensors: dict[tuple[bytes, torch.dtype, torch.device], tuple[torch.Tensor, ...]] = {}
+        self._subsets: dict[tuple[bytes, bytes], SparseSkin] = {}
 
     # availability -------------------------------------------------------------------------------
 
@@ -242,8 +243,30 @@ class MannequinBody(BodyModel):
             joint_rotmats=torch.cat([p.joint_rotmats for p in parts])[order],
         )
 
-    def _forward_shape(self, params: BodyParams, betas: np.ndarray) -> BodyOutput:
+    def forward_vertices(self, params: BodyParams, vertex_ids: np.ndarray) -> BodyOutput:
+        """:meth:`forward` skinning only the rows ``vertex_ids``: ``vertices (B, len(vertex_ids), 3)``."""
+        ids = np.asarray(vertex_ids, dtype=np.int64)
+        betas = params.betas.detach().to("cpu", torch.float32).numpy()
+        unique = np.unique(betas, axis=0)
+        if len(unique) > 1:
+            return super().forward_vertices(params, ids)
+        return self._forward_shape(params, unique[0], ids)
+
+    def _subset_skin(self, betas: np.ndarray, ids: np.ndarray) -> SparseSkin:
+        key = (np.asarray(betas, np.float32).tobytes(), ids.tobytes())
+        if key not in self._subsets:
+            if len(self._subsets) >= 4 * _SHAPE_CACHE_SIZE:
+                self._subsets.clear()
+            package, rest = self._package, self._package.shape(betas).rest_vertices
+            self._subsets[key] = SparseSkin(
+                rest[ids], package.skin_joints[ids], package.skin_weights[ids], len(package.parents)
+            )
+        return self._subsets[key]
+
+    def _forward_shape(self, params: BodyParams, betas: np.ndarray, vertex_ids: np.ndarray | None = None) -> BodyOutput:
         offsets, bind, hand_mean, skin = self._shape_tensors(betas, params.dtype, params.device)
+        if vertex_ids is not None:
+            skin = self._subset_skin(betas, vertex_ids)
         batch = params.batch_size
         hands = torch.cat([params.left_hand_pose, params.right_hand_pose], dim=1)
         if not self.flat_hand_mean:

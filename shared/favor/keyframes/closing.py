@@ -5,7 +5,7 @@ Adam on the full objective stops a few millimetres short of the surface or a lit
 Two cheap, nearly analytic steps finish the job:
 
 - :func:`hand_offset` — the rigid hand translation along the object's SDF gradient that puts the
-  nearest hand vertex ``gap`` from the surface (or lifts the deepest one out).  The SDF is
+  nearest hand vertex ``gap`` from the surface (or lifts the deepest one out to ``gap`` outside).  The SDF is
   1-Lipschitz, so translating the whole hand by less than its clearance cannot push another
   vertex inside; the arm realizes the translation (:func:`favor.keyframes.optimize.follow_wrist`).
 - :func:`close_fingers` — each finger curls (or opens) along the mean hand's curl direction until
@@ -57,23 +57,79 @@ class FingerSets:
         return cls(tuple(sets), tuple(slice(3 * f, 3 * f + 3) for f in range(len(FINGERS))))
 
 
+SURFACE_SPACING_M = 0.004
+"""Hand surface samples (:class:`HandSurface`): a face is subdivided so its samples are about this far apart."""
+
+
+@dataclass(frozen=True)
+class HandSurface:
+    """Points on the faces of one hand (barycentric in its vertices), where the vertices are too sparse.
+
+    The mannequin's palm has faces up to 2 cm across: pressed onto a convex object (a vase, a bowl)
+    a face's middle goes a millimetre or two into it with every vertex of the face outside, and
+    over a whole palm that is 15 cm^3 of solid intersection that a vertex SDF does not see.
+    """
+
+    vertices: np.ndarray
+    """``(N,)`` the hand's vertex ids (sorted), what :meth:`points` is given posed."""
+    corners: torch.Tensor
+    """``(P, 3)`` rows of ``vertices`` of each sample's face."""
+    weights: torch.Tensor
+    """``(P, 3)`` barycentric weights."""
+
+    @classmethod
+    def of(cls, model: BodyModel, side: str) -> HandSurface:
+        key = (model.cache_key, side)
+        if key not in _SURFACES:
+            _SURFACES[key] = cls._of(model, side)
+        return _SURFACES[key]
+
+    @classmethod
+    def _of(cls, model: BodyModel, side: str) -> HandSurface:
+        hand = np.unique(np.asarray(model.regions.hand(side).vertices))  # type: ignore[arg-type]
+        faces = np.asarray(model.faces)
+        faces = faces[np.isin(faces, hand).all(axis=1)]
+        rest = np.asarray(model.template_vertices, dtype=np.float64)[faces]  # (F, 3, 3)
+        longest = np.linalg.norm(rest - rest[:, [1, 2, 0]], axis=2).max(axis=1)
+        corners, weights = [], []
+        for n in range(2, int(np.ceil(longest.max() / SURFACE_SPACING_M)) + 1):
+            # the barycentric grid of order n, without the three corners (they are vertices already)
+            grid = np.array([(i, j, n - i - j) for i in range(n + 1) for j in range(n + 1 - i)], dtype=np.float64) / n
+            grid = grid[(grid < 1.0).all(axis=1)]
+            chosen = np.flatnonzero(np.ceil(longest / SURFACE_SPACING_M).clip(min=2) == n)
+            corners.append(np.repeat(faces[chosen], len(grid), axis=0))
+            weights.append(np.tile(grid, (len(chosen), 1)))
+        rows = np.searchsorted(hand, np.concatenate(corners))
+        return cls(hand, torch.as_tensor(rows), torch.as_tensor(np.concatenate(weights), dtype=torch.float32))
+
+    def points(self, posed: torch.Tensor) -> torch.Tensor:
+        """``(N + P, 3)`` the posed hand vertices ``(N, 3)`` (rows of :attr:`vertices`) and the samples."""
+        samples = (posed[self.corners] * self.weights[..., None].to(posed)).sum(dim=1)
+        return torch.cat([posed, samples])
+
+
+_SURFACES: dict[tuple[str, str], HandSurface] = {}
+
+
 def hand_offset(hand_sdf: torch.Tensor, gradient_at: SdfFn, hand_points: torch.Tensor, gap: float) -> np.ndarray:
     """``(3,)`` world translation (metres) of the hand that brings it ``gap`` from the object.
 
-    Outside (nearest vertex farther than ``gap``): along minus the SDF gradient at the nearest
-    vertex, by its clearance minus ``gap``.  Inside by more than ``gap``: along the gradient at the
-    deepest vertex, by its depth minus ``gap``.  Zero when the hand is already within ``gap``.
+    Outside (nearest point farther than ``gap``): along minus the SDF gradient at the nearest
+    point, by its clearance minus ``gap``.  Inside: along the gradient at the deepest point, by its
+    depth plus ``gap`` — out, not to ``gap`` inside as before (a palm left 1-2 mm inside a vase
+    over its whole area is 15 cm^3 of solid intersection).  Zero when the hand already touches from
+    outside (nearest point within ``gap``).
     """
     k = int(torch.argmin(hand_sdf))
     d = float(hand_sdf[k])
-    if abs(d) <= gap:
+    if 0.0 <= d <= gap:
         return np.zeros(3)
     p = hand_points[k : k + 1].detach().clone().requires_grad_(True)
     with torch.enable_grad():
         (grad,) = torch.autograd.grad(gradient_at(p).sum(), p)
     g = grad[0].double().numpy()
     g /= max(float(np.linalg.norm(g)), 1e-9)
-    return -(d - np.sign(d) * gap) * g
+    return -(d - gap) * g
 
 
 def close_fingers(
@@ -98,8 +154,10 @@ def close_fingers(
     steps = torch.as_tensor(CURL_STEPS, dtype=base.dtype)
     batch = params.detach().index([0] * len(steps))
     setattr(batch, field, base[None] + steps[:, None, None] * curl[None].to(base))
+    skinned = np.concatenate([ids.numpy() for ids in fingers.vertices])
     with torch.no_grad():
-        verts = model(batch).vertices
+        verts = model.forward_vertices(batch, skinned).vertices  # the fingers' vertices only, in finger order
+    starts = np.cumsum([0, *(len(ids) for ids in fingers.vertices)])
     # the anatomical range of each curl amount, per finger (absolute pose = offsets + mean hand)
     limits = model.joint_limits
     first = SMPLX_JOINT_NAMES.index(f"{side}_index1")
@@ -111,8 +169,8 @@ def close_fingers(
     excess = (torch.relu(lower - absolute) + torch.relu(absolute - upper)).amax(dim=2)  # (steps, 15)
     chosen = base.clone()
     zero = int(np.argmin(np.abs(CURL_STEPS)))
-    for f, ids in enumerate(fingers.vertices):
-        sdf = object_sdf(verts[:, ids].reshape(-1, 3)).reshape(len(steps), -1)
+    for f in range(len(fingers.vertices)):
+        sdf = object_sdf(verts[:, starts[f] : starts[f + 1]].reshape(-1, 3)).reshape(len(steps), -1)
         near_mm, deep_mm = 1e3 * sdf.min(dim=1).values, 1e3 * torch.relu(-sdf).max(dim=1).values
         # an amount may not take the finger further out of its range than the as-optimized pose is
         finger_excess = excess[:, fingers.rows[f]].amax(dim=1)

@@ -12,12 +12,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyOutput, BodyParams, standing_at
 from favor.body.limits import absolute_full_pose
+from favor.body.regions import JointLimits
 from favor.keyframes import closing, losses, place_ik
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.grasp_choice import GraspPlan
@@ -39,6 +41,23 @@ FOLLOW_ATTEMPTS = 3
 """Wrist following: Adam + constrained least squares rounds at most (each with fewer Adam iterations)."""
 FOLLOW_BOOST = 10.0
 """Wrist following: each further round multiplies the wrist position and soles weights by this."""
+REFINE_WARMUP = 5
+"""Refine: Adam's learning rate ramps up over this many iterations.  Its first step moves every joint and
+finger by the full rate whatever the gradient: from a reach that ends with the hand 2 mm from an apple,
+that pressed it 3 cm in (see :func:`_lift_out` for what Adam does next)."""
+LIFT_CLEARANCE_M = 0.002
+"""Before the refine, a hand that the reach left inside the object (the reach has no object terms) is
+lifted rigidly out along the SDF gradient until its deepest vertex is this far outside, metres."""
+BOUNDS_MARGIN_M = 0.01
+"""The object's bounds from its surface samples, grown by this (metres): what the samples may miss of it."""
+LIFT_ROUNDS = 3
+"""Before the refine: lifts at most (each along the gradient at the then deepest point)."""
+DIRECT_ITERATIONS = 30
+"""Wrist following: Levenberg-Marquardt iterations of the first try, the trunk and the arm alone from the start."""
+
+
+_HAND_SETS = ("vertices", "anchors", "palm", "collision", "forearm")
+"""The vertex-index fields of :class:`HandFrame`."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +79,13 @@ class HandFrame:
 
     @classmethod
     def of(cls, model: BodyModel, side: str) -> HandFrame:
+        key = (model.cache_key, side)
+        if key not in _HAND_FRAMES:
+            _HAND_FRAMES[key] = cls._of(model, side)
+        return _HAND_FRAMES[key]
+
+    @classmethod
+    def _of(cls, model: BodyModel, side: str) -> HandFrame:
         hand = model.regions.hand(side)  # type: ignore[arg-type]
         tj = np.asarray(model.template_joints, dtype=np.float64)
         axis = tj[_J(f"{side}_middle1")] - tj[_J(f"{side}_wrist")]
@@ -81,6 +107,61 @@ class HandFrame:
         """Palm centre ``(3,)``, palm normal and hand axis (unit ``(3,)``) of batch item 0."""
         R = out.joint_rotmats[0, self.wrist]
         return out.vertices[0, self.palm].mean(dim=0), R @ self.normal_c, R @ self.axis_c
+
+    def within(self, skinned: VertexRows, sets: Sequence[str] = _HAND_SETS) -> HandFrame:
+        """The vertex ``sets`` as rows of ``skinned``'s posed subset (:meth:`VertexRows.pose`); the other
+        sets of :data:`_HAND_SETS` empty (a reach reads the palm alone)."""
+        empty = torch.zeros(0, dtype=torch.long)
+        mapped: dict[str, Any] = {k: skinned.rows(getattr(self, k)) if k in sets else empty for k in _HAND_SETS}
+        return replace(self, **mapped)
+
+
+_HAND_FRAMES: dict[tuple[str, str], HandFrame] = {}
+
+
+@dataclass(frozen=True)
+class VertexRows:
+    """The skin vertices an objective reads, posed alone (:meth:`BodyModel.forward_vertices`).
+
+    The objectives read a few vertex sets — the hand, the forearm, the soles, the collision
+    vertices: a fifth of the skin at most; skinning only those is the same values for less work
+    in every forward and backward pass.  ``ids`` is sorted; :meth:`rows` maps model vertex
+    indices to rows of the posed subset.
+    """
+
+    ids: np.ndarray
+
+    @classmethod
+    def union(cls, *sets: np.ndarray | torch.Tensor) -> VertexRows:
+        return cls(np.unique(np.concatenate([np.asarray(s, dtype=np.int64).reshape(-1) for s in sets])))
+
+    def rows(self, vertex_ids: np.ndarray | torch.Tensor) -> torch.Tensor:
+        ids = np.asarray(vertex_ids, dtype=np.int64)
+        rows = np.searchsorted(self.ids, ids)
+        if ids.size and (rows.max() >= len(self.ids) or not np.array_equal(self.ids[rows], ids)):
+            raise ValueError("vertices outside the posed subset")
+        return torch.as_tensor(rows, dtype=torch.long)
+
+    def pose(self, model: BodyModel, params: BodyParams) -> BodyOutput:
+        return model.forward_vertices(params, self.ids)
+
+
+@dataclass(frozen=True)
+class BodyRows:
+    """The rows of a posed subset that the body terms read: soles and collision vertices."""
+
+    skinned: VertexRows
+    soles: torch.Tensor
+    collision: torch.Tensor
+
+    @classmethod
+    def of(cls, model: BodyModel, *extra: np.ndarray | torch.Tensor, collision: bool = True) -> BodyRows:
+        """Soles, collision vertices (unless ``collision`` is false) and ``extra`` sets posed together."""
+        regions = model.regions
+        sets = [regions.soles, *extra] + ([regions.collision_vertices] if collision else [])
+        skinned = VertexRows.union(*sets)
+        coll = skinned.rows(regions.collision_vertices) if collision else torch.zeros(0, dtype=torch.long)
+        return cls(skinned, skinned.rows(regions.soles), coll)
 
 
 @dataclass
@@ -141,6 +222,10 @@ Groups = list[tuple[list[torch.Tensor], float]]
 """Adam parameter groups: (tensors, learning rate)."""
 
 
+AdamMoments = list[dict[str, torch.Tensor]]
+"""Adam's per-tensor state (``step``, ``exp_avg``, ``exp_avg_sq``), in the order of the groups' tensors."""
+
+
 def _adam(
     groups: Groups,
     objective: Objective,
@@ -148,17 +233,28 @@ def _adam(
     options: KeyframeOptions,
     lr_end: float = 1.0,
     done: Callable[[dict[str, torch.Tensor]], bool] | None = None,
+    moments: AdamMoments | None = None,
+    warmup: int = 0,
 ) -> tuple[int, float, dict[str, float]]:
     """Adam with an exponential lr decay to ``lr_end`` x the start and an early stop; (iterations, loss, terms).
 
     Stops when the loss improved by less than ``options.tol`` over ``options.patience`` iterations
-    (after ``options.min_iters``), or as soon as ``done(terms)`` holds.
+    (after ``options.min_iters``), or as soon as ``done(terms)`` holds.  ``moments``: Adam's state to
+    start from (a continued run) instead of zero moments; it is updated in place with the final state.
+    ``warmup``: the learning rates ramp up linearly over this many first iterations.
     """
     opt = torch.optim.Adam([{"params": v, "lr": lr} for v, lr in groups])
+    tensors = [v for vs, _ in groups for v in vs]
+    if moments:
+        for v, state in zip(tensors, moments, strict=True):
+            opt.state[v] = {k: x.clone() for k, x in state.items()}
     decay = lr_end ** (1.0 / max(iters, 1))
+    scheduled = [g["lr"] for g in opt.param_groups]
     history: list[float] = []
     it = 0
     for it in range(1, iters + 1):
+        for g, lr in zip(opt.param_groups, scheduled, strict=True):
+            g["lr"] = lr * min(1.0, it / warmup) if warmup else lr
         opt.zero_grad()
         loss, terms = objective()
         if done is not None and done(terms):
@@ -167,13 +263,14 @@ def _adam(
             break
         loss.backward()
         opt.step()
-        for g in opt.param_groups:
-            g["lr"] *= decay
+        scheduled = [lr * decay for lr in scheduled]
         history.append(float(loss.detach()))
         if it >= max(options.min_iters, options.patience + 1):
             old = history[-options.patience - 1]
             if old - history[-1] <= options.tol * max(abs(old), 1e-9):
                 break
+    if moments is not None:
+        moments[:] = [dict(opt.state[v]) for v in tensors]
     with torch.no_grad():
         loss, terms = objective()
     return it, float(loss), {k: float(v) for k, v in terms.items()}
@@ -194,19 +291,24 @@ def _body_terms(
     soles_ref: torch.Tensor,
     scenery: Scenery,
     options: KeyframeOptions,
+    rows: BodyRows,
+    limits: JointLimits,
 ) -> dict[str, torch.Tensor]:
-    regions = model.regions
-    soles = out.vertices[0, torch.as_tensor(regions.soles)]
-    collision = out.vertices[0, torch.as_tensor(regions.collision_vertices)]
-    return {
+    """The body terms of batch item 0 of ``out`` (posed with ``rows.skinned``); without collision and gaze
+    when ``rows`` has no collision vertices (the reach: the resting hand starts below the table top)."""
+    soles = out.vertices[0, rows.soles]
+    terms = {
         "reg_body": losses.pose_regularizer(params.body_pose[0], rest.body_pose[0], body_reg_weights(side))
         + (params.global_orient[0] - rest.global_orient[0]).abs().sum(),
-        "joint_limits": model.joint_limits.excess(absolute_full_pose(params, model.hand_mean)).sum(),
+        "joint_limits": limits.excess(absolute_full_pose(params, model.hand_mean)).sum(),
         "feet": losses.feet_on_floor(soles, soles_ref),
-        "collision": losses.static_collision(collision, scenery.obstacles, margin=0.004),
         "balance": losses.balance(out.joints[0], soles_ref[:, :2].mean(dim=0), options.balance_radius),
-        "gaze": losses.gaze(out.joints[0], out.joint_rotmats[0], scenery.gaze_target),
     }
+    if len(rows.collision):
+        collision = out.vertices[0, rows.collision]
+        terms["collision"] = losses.static_collision(collision, scenery.obstacles, margin=0.004)
+        terms["gaze"] = losses.gaze(out.joints[0], out.joint_rotmats[0], scenery.gaze_target)
+    return terms
 
 
 def start_params(model: BodyModel, spot: StandingSpot, betas: torch.Tensor | None) -> BodyParams:
@@ -229,6 +331,11 @@ def _settled(num_soles: int) -> Callable[[dict[str, torch.Tensor]], bool]:
     return lambda terms: float(terms["feet"].detach()) < limit
 
 
+def _in_rows(out: BodyOutput, skinned: VertexRows) -> BodyOutput:
+    """A full posed body as the subset ``skinned`` would have posed it."""
+    return BodyOutput(out.vertices[:, torch.as_tensor(skinned.ids)], out.joints, out.joint_rotmats)
+
+
 def _item(out: BodyOutput, b: int) -> BodyOutput:
     return BodyOutput(out.vertices[b : b + 1], out.joints[b : b + 1], out.joint_rotmats[b : b + 1])
 
@@ -247,14 +354,17 @@ def _reach_candidates(
     options: KeyframeOptions,
     side: str,
     iters: int,
-) -> tuple[int, BodyParams, int]:
+    moments: AdamMoments | None = None,
+) -> tuple[int, BodyParams, int, AdamMoments]:
     """The reach phase for every candidate palm pose at once (one batched body), the best kept.
 
     Adam's update is elementwise, so a batch of candidates is as many independent problems for
     the price of one batched forward pass; ``iters`` iterations at most.  The best candidate has
     the lowest reach objective plus its static collision at the grasp and, carried with the
-    object, at the place.
-    Returns (index of the best plan, its parameters (batch 1, detached), iterations).
+    object, at the place.  ``moments``: Adam's state of a batch-1 run to continue (the best
+    candidate's, from the ranking run).
+    Returns (index of the best plan, its parameters (batch 1, detached), iterations, the best
+    candidate's Adam state).
     """
     w = options.weights
     soles_ref = _soles(model, rest)
@@ -265,19 +375,21 @@ def _reach_candidates(
     for v in (params.global_orient, params.transl, params.body_pose):
         v.requires_grad_(True)
     targets = [_targets(p) for p in plans]
+    # no static collision (from the rest pose the hand starts below the table top: let it pass), no gaze
+    rows = BodyRows.of(model, hand.palm, collision=False)
+    posed_hand = hand.within(rows.skinned, ["palm"])
+    limits = model.joint_limits
 
     def item_terms(out: BodyOutput, b: int) -> dict[str, torch.Tensor]:
         one = _item(out, b)
-        centre, normal, axis = hand.palm_pose(one)
+        centre, normal, axis = posed_hand.palm_pose(one)
         palm_pos, palm_rot = losses.palm_target(centre, normal, axis, *targets[b])
         terms = {"palm": palm_pos, "palm_rotation": palm_rot}
-        terms |= _body_terms(model, one, params.index(b), rest, side, soles_ref, scenery, options)
-        terms.pop("gaze")
-        terms.pop("collision")  # from the rest pose the hand starts below the table top: let it pass
+        terms |= _body_terms(model, one, params.index(b), rest, side, soles_ref, scenery, options, rows, limits)
         return terms
 
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = model(params)
+        out = rows.skinned.pose(model, params)
         per = [item_terms(out, b) for b in range(n)]
         loss = torch.stack([sum(getattr(w, k) * v for k, v in t.items()) for t in per]).sum()
         worst = {k: torch.stack([t[k] for t in per]).max() for k in ("palm", "palm_rotation", "feet")}
@@ -289,18 +401,19 @@ def _reach_candidates(
         palm, rot = float(terms["palm"].detach()), float(terms["palm_rotation"].detach())
         return palm < REACHED_M**2 and rot < REACHED_ROTATION and settled(terms)
 
+    state: AdamMoments = list(moments or [])
     iters, _, _ = _adam(
         _groups(params, options, options.reach_lr), objective, iters, replace(options, min_iters=iters),
-        options.reach_lr_end, done=reached,
+        options.reach_lr_end, done=reached, moments=state,
     )  # fmt: skip
     if n == 1:
-        return 0, params.detach(), iters
+        return 0, params.detach(), iters, state
     with torch.no_grad():
         out = model(params)
         scores = []
         collision_ids = torch.as_tensor(model.regions.collision_vertices)
         for b in range(n):
-            terms = item_terms(out, b)
+            terms = item_terms(_in_rows(out, rows.skinned), b)
             score = sum(getattr(w, k) * float(v) for k, v in terms.items())
             clash = losses.static_collision(out.vertices[b, collision_ids], scenery.obstacles, margin=0.004)
             if scenery.carry is not None:
@@ -308,7 +421,44 @@ def _reach_candidates(
                 clash = clash + losses.static_collision(carried, scenery.obstacles, margin=0.004)
             scores.append(score + w.collision * float(clash))
     best = int(np.argmin(scores))
-    return best, params.index(best).detach(), iters
+    # the best row's moments: its run goes on where the ranking left it, without a fresh Adam's first
+    # step (every parameter kicked by its learning rate, the root's too: the soles ~6 cm off)
+    row = [{k: x if x.ndim == 0 else x[best : best + 1].clone() for k, x in st.items()} for st in state]
+    return best, params.index(best).detach(), iters, row
+
+
+def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, side: str) -> tuple[BodyParams, int]:
+    """``params`` with the hand moved rigidly out of the object if the reach left it inside; (params, evaluations).
+
+    An accurate reach puts the palm on its target on the surface, and so fingers or the palm's edge
+    centimetres inside the object (the reach has no object terms).  Adam cannot start there: the
+    penetration's gradient spike fills its second moment, the momentum carries the hand out and on,
+    and the touch term's pull is then too small a step to bring it back (a box: 335 mm from it after
+    the refine).  So the deepest point (vertices and face samples, :class:`closing.HandSurface`, what
+    eq. 1 sees) is lifted :data:`LIFT_CLEARANCE_M` out along the SDF gradient first, by the arm
+    (:func:`closing.move_wrist`, the wrist's world rotation restored), up to :data:`LIFT_ROUNDS` times.
+    """
+    surface = closing.HandSurface.of(model, side)
+    evaluations = 0
+    for _ in range(LIFT_ROUNDS):
+        with torch.no_grad():
+            points = surface.points(model.forward_vertices(params, surface.vertices).vertices[0])
+            hand_sdf = object_sdf(points)
+        evaluations += 1
+        k = int(torch.argmin(hand_sdf))
+        depth = -float(hand_sdf[k])
+        if depth <= 0.0:
+            break
+        p = points[k : k + 1].detach().clone().requires_grad_(True)
+        with torch.enable_grad():
+            (grad,) = torch.autograd.grad(object_sdf(p).sum(), p)
+        g = grad[0].double().numpy()
+        g /= max(float(np.linalg.norm(g)), 1e-9)
+        T = wrist_pose(model, params, side)
+        moved, k_evals = closing.move_wrist(model, params, T[:3, 3] + (depth + LIFT_CLEARANCE_M) * g, side)
+        params = set_wrist_rotation(model, moved, T[:3, :3], side)
+        evaluations += k_evals
+    return params, evaluations
 
 
 def solve_grasp(
@@ -338,34 +488,48 @@ def solve_grasp(
     start = replace(rest.clone(), **{hand_field: hand_preshape[None].clone().to(rest.dtype)})
     # every candidate for a few iterations (enough to rank them), then the best one to the end
     rank = options.rank_iters if len(plans) > 1 else 0
-    best, params, evals = _reach_candidates(model, rest, plans, hand, start, scenery, options, side, rank)
+    best, params, evals, moments = _reach_candidates(model, rest, plans, hand, start, scenery, options, side, rank)
     if options.reach_iters > rank:
-        _, params, more = _reach_candidates(
-            model, rest, [plans[best]], hand, params, scenery, options, side, options.reach_iters - rank
+        _, params, more, _ = _reach_candidates(
+            model, rest, [plans[best]], hand, params, scenery, options, side, options.reach_iters - rank, moments
         )
         evals += more
+    params, lifted = _lift_out(model, params, object_sdf, side)
+    evals += lifted
     for v in (params.global_orient, params.transl, params.body_pose, getattr(params, hand_field)):
         v.requires_grad_(True)
     target = _targets(plans[best])
 
+    rows = BodyRows.of(model, hand.vertices, hand.forearm, hand.palm, hand.anchors)
+    posed_hand = hand.within(rows.skinned)
+    limits = model.joint_limits
+    surface = closing.HandSurface.of(model, side)
+    surface_rows = rows.skinned.rows(surface.vertices)
+    # a face sample outside the object's bounds cannot be inside it: eq. 1 needs the object SDF only within
+    lower = object_points.min(dim=0).values - BOUNDS_MARGIN_M
+    upper = object_points.max(dim=0).values + BOUNDS_MARGIN_M
+
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = model(params)
-        centre, normal, axis = hand.palm_pose(out)
+        out = rows.skinned.pose(model, params)
+        centre, normal, axis = posed_hand.palm_pose(out)
         palm_pos, palm_rot = losses.palm_target(centre, normal, axis, *target)
-        anchors = out.vertices[0, hand.anchors]
-        hand_sdf = object_sdf(out.vertices[0, hand.vertices])
+        anchors = out.vertices[0, posed_hand.anchors]
+        hand_sdf = object_sdf(out.vertices[0, posed_hand.vertices])
+        faces = surface.points(out.vertices[0, surface_rows])[len(surface.vertices) :]
+        faces = faces[((faces > lower) & (faces < upper)).all(dim=1)]
         terms = {
-            "penetration": object_penetration(out, hand, object_sdf, hand_sdf),
+            "penetration": object_penetration(out, posed_hand, object_sdf, hand_sdf)
+            + (losses.penetration(object_sdf(faces)) if len(faces) else faces.sum()),
             "touch": losses.touch(hand_sdf),
             "contact": losses.contact(anchors, object_points, options.contact_radius)
             + losses.anchor_attraction(anchors, object_sdf, options.contact_radius),
             "palm": palm_pos,
             "palm_rotation": palm_rot,
             "reg_hand": (getattr(params, hand_field)[0] - hand_preshape).abs().sum(),
-            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
+            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options, rows, limits),
         }
         if scenery.carry is not None:
-            carried = out.vertices[0, hand.collision] @ scenery.carry[:3, :3].T + scenery.carry[:3, 3]
+            carried = out.vertices[0, posed_hand.collision] @ scenery.carry[:3, :3].T + scenery.carry[:3, 3]
             terms["collision"] = terms["collision"] + losses.static_collision(carried, scenery.obstacles, margin=0.004)
         return sum(getattr(w, k) * v for k, v in terms.items()), terms
 
@@ -373,7 +537,9 @@ def solve_grasp(
     # stay where the reach left them instead of drifting to buy millimetres at the hand
     hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
     joints = [params.body_pose, getattr(params, hand_field)]
-    iters, loss, terms = _adam([(joints, options.lr)], objective, options.max_iters, options, options.lr_end)
+    iters, loss, terms = _adam(
+        [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, warmup=REFINE_WARMUP
+    )
     hook.remove()
     result = params.detach()
     closing_evals = 0
@@ -396,12 +562,13 @@ def close_contact(
     fingers = closing.FingerSets.of(model, side)
     mean = np.asarray(model.hand_mean, dtype=np.float64).reshape(30, 3)
     curl = torch.as_tensor(mean[15:] if side == "right" else mean[:15], dtype=params.dtype)
-    hand_ids = torch.as_tensor(model.regions.hand(side).vertices)  # type: ignore[arg-type]
+    surface = closing.HandSurface.of(model, side)
     gap = 1e-3 * options.closing_gap_mm
     params, evals = closing.close_fingers(model, params, fingers, curl, object_sdf, side)
     for _ in range(options.closing_rounds):
         with torch.no_grad():
-            points = model(params).vertices[0, hand_ids]
+            # the faces' insides too: a palm face can cut into a convex object with its vertices outside
+            points = surface.points(model.forward_vertices(params, surface.vertices).vertices[0])
             hand_sdf = object_sdf(points)
         shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
         if float(np.linalg.norm(shift)) < 0.5 * gap:
@@ -467,10 +634,12 @@ def follow_wrist(
 ) -> Solution:
     """The body (not the hand) from ``start`` so the wrist reaches ``T_world_wrist`` ``(4, 4)``.
 
-    Adam on the body terms, then :func:`favor.keyframes.place_ik.reach_wrist` (inside the joint
-    limits, out of the static objects); when the rotation is met to :data:`WRIST_EXACT_DEG` it is
-    set exactly (:func:`set_wrist_rotation`).  ``Solution.terms`` gets the final ``place_position_mm``,
-    ``place_rotation_deg`` and ``place_collision_mm``.
+    First :func:`favor.keyframes.place_ik.reach_wrist` alone (the trunk and the arm, inside the joint
+    limits, out of the static objects, the legs and the root kept); when that does not hold the
+    wrist within :data:`REACHED_MM` and :data:`WRIST_EXACT_DEG` clear of the static objects, up to
+    :data:`FOLLOW_ATTEMPTS` rounds of Adam on the body terms followed by ``reach_wrist``, the best
+    result of all kept.  The wrist rotation is then set exactly (:func:`set_wrist_rotation`).
+    ``Solution.terms`` gets the final ``place_position_mm``, ``place_rotation_deg`` and ``place_collision_mm``.
     """
     t0 = time.perf_counter()
     w = options.weights
@@ -485,12 +654,15 @@ def follow_wrist(
     boost = [1.0]
     """Wrist position and soles weight multiplier of the current attempt (raised when an attempt ends short)."""
 
+    rows = BodyRows.of(model)
+    limits = model.joint_limits
+
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = model(params)
+        out = rows.skinned.pose(model, params)
         terms = {
             "wrist": (out.joints[0, j] - p_t).square().sum(),
             "wrist_rotation": losses.rotation_misfit(out.joint_rotmats[0, j], R_t),
-            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options),
+            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options, rows, limits),
         }
         scale = {"wrist": boost[0], "feet": boost[0]}
         return sum(scale.get(k, 1.0) * getattr(w, k) * v for k, v in terms.items()), terms
@@ -501,9 +673,15 @@ def follow_wrist(
         return float(terms["wrist"].detach()) < ARRIVED_M**2 and settled(terms)
 
     n = options.place_iters if iters is None else iters
-    done = 0
-    best: place_ik.ReachResult | None = None
-    for attempt in range(FOLLOW_ATTEMPTS):
+    # the trunk and the arm alone first: from the grasp stance they usually hold the object at its
+    # target (the legs and the root stay, so do the feet), in a fraction of the body's Adam
+    best = place_ik.reach_wrist(
+        model, start.detach(), T_world_wrist, scenery.obstacles, side, iterations=DIRECT_ITERATIONS,
+        balance_radius=options.balance_radius,
+    )  # fmt: skip
+    done = best.evaluations
+    direct = best.position_mm < REACHED_MM and best.collision_mm < CLEAR_MM and best.rotation_deg <= WRIST_EXACT_DEG
+    for attempt in range(0 if direct else FOLLOW_ATTEMPTS):
         # Adam brings the whole body (stance, lean) near the target; the constrained least squares
         # finishes on the trunk and the arm, inside the joint limits and out of the static objects.
         # When the wrist ends short, the body gets another go with the wrist position and the soles
@@ -516,23 +694,27 @@ def follow_wrist(
         )  # fmt: skip
         reached = place_ik.reach_wrist(model, params.detach(), T_world_wrist, scenery.obstacles, side)
         done += it + reached.evaluations
-        if best is None or _reach_key(reached) < _reach_key(best):
+        if _reach_key(reached) < _reach_key(best):
             best = reached
         if reached.position_mm < REACHED_MM and reached.collision_mm < CLEAR_MM:
             break
         with torch.no_grad():
             for name, value in reached.params.tensors().items():
                 getattr(params, name).copy_(value)
-    result = start.detach() if best is None else best.params
-    if best is not None:
-        terms |= {
-            "place_position_mm": best.position_mm,
-            "place_rotation_deg": best.rotation_deg,
-            "place_collision_mm": best.collision_mm,
-        }
-        # within WRIST_EXACT_DEG this is a tidy-up; beyond, the carry turns the object more than the trunk,
-        # arm and wrist can inside their ranges, and the hold wins: the wrist leaves its range by the rest
-        result = set_wrist_rotation(model, result, T_world_wrist[:3, :3], side)
+    if direct:
+        with torch.no_grad():
+            for name, value in best.params.tensors().items():
+                getattr(params, name).copy_(value)
+            loss_t, terms_t = objective()
+        loss, terms = float(loss_t), {k: float(v) for k, v in terms_t.items()}
+    terms |= {
+        "place_position_mm": best.position_mm,
+        "place_rotation_deg": best.rotation_deg,
+        "place_collision_mm": best.collision_mm,
+    }
+    # within WRIST_EXACT_DEG this is a tidy-up; beyond, the carry turns the object more than the trunk,
+    # arm and wrist can inside their ranges, and the hold wins: the wrist leaves its range by the rest
+    result = set_wrist_rotation(model, best.params, T_world_wrist[:3, :3], side)
     return Solution(result, done, time.perf_counter() - t0, loss, terms)
 
 

@@ -36,6 +36,9 @@ COLLISION_WEIGHT = 30.0
 ROTATION_WEIGHT = 1.0
 """Residual per degree of wrist rotation misfit (a degree costs what 0.1 mm does: the position is what
 holds the object where it goes; a rotation the limits cannot give is made up at the wrist afterwards)."""
+BALANCE_WEIGHT = 10.0
+"""Residual per millimetre of the centre of mass (mean of the 22 body joints) beyond the balance radius from
+the feet centre (horizontal): the trunk may lean for the target only as far as the body's Adam lets it."""
 REGULARIZER = 2.0
 """Residual per radian of change from the starting pose (picks the nearest pose among the solutions)."""
 STALL = 1e-3
@@ -76,6 +79,7 @@ class _Problem:
         obstacles: SdfFn,
         side: str,
         margin: float,
+        balance_radius: float | None = None,
     ) -> None:
         names = list(SMPLX_JOINT_NAMES)
         self.model = model
@@ -89,35 +93,54 @@ class _Problem:
         self.R_t = np.asarray(T_world_wrist[:3, :3], dtype=np.float64)
         hand = model.regions.hand(side).vertices  # type: ignore[arg-type]
         # the hand is carried with the object to its target: its clearance is the grasp's, not this solve's
-        self.collision = torch.as_tensor(np.setdiff1d(model.regions.collision_vertices, hand))
+        self.collision = np.setdiff1d(model.regions.collision_vertices, hand)
         self.obstacles = obstacles
         self.margin = margin
+        self.balance_radius = balance_radius
+        with torch.no_grad():
+            soles = model(self.base).vertices[0, torch.as_tensor(model.regions.soles)]
+        # the legs and the root do not move here: the feet centre is the starting pose's
+        self.feet_centre = soles[:, :2].double().numpy().mean(axis=0)
+        if balance_radius is not None:  # a start already leaning further may lean as far, no further
+            com = self.base_com()
+            self.balance_radius = max(balance_radius, float(np.linalg.norm(com - self.feet_centre)))
         self.x0 = self.base.body_pose[0, self.rows].double().numpy().reshape(-1)
 
-    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For ``(B, N)`` joint values: wrist errors ``(B, 3)`` mm, ``(B, 3)`` degrees, clearances ``(B, V)`` m."""
+    def base_com(self) -> np.ndarray:
+        """``(2,)`` horizontal centre of mass (mean of the 22 body joints) of the starting pose, metres."""
+        with torch.no_grad():
+            return self.model(self.base).joints[0, :22, :2].double().numpy().mean(axis=0)
+
+    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """For ``(B, N)`` joint values: wrist errors ``(B, 3)`` mm, ``(B, 3)`` degrees, clearances ``(B, V)`` m
+        and the centre of mass beyond the balance radius ``(B, 1)`` mm (zeros without a radius)."""
         batch = self.base.index([0] * len(X))
         pose = batch.body_pose.clone()
         pose[:, self.rows] = torch.as_tensor(X.reshape(len(X), -1, 3), dtype=pose.dtype)
         with torch.no_grad():
-            out = self.model(replace(batch, body_pose=pose))
-            clearance = self.obstacles(out.vertices[:, self.collision]).double().numpy()
+            out = self.model.forward_vertices(replace(batch, body_pose=pose), self.collision)
+            clearance = self.obstacles(out.vertices).double().numpy()
         p = out.joints[:, self.wrist].double().numpy()
         R = out.joint_rotmats[:, self.wrist].double().numpy()
         rot = np.degrees(_rotvec(np.einsum("ji,bjk->bik", self.R_t, R)))
-        return 1e3 * (p - self.p_t), rot, clearance
+        lean = np.zeros((len(X), 1))
+        if self.balance_radius is not None:
+            com = out.joints[:, :22, :2].double().numpy().mean(axis=1)
+            lean[:, 0] = 1e3 * np.maximum(np.linalg.norm(com - self.feet_centre, axis=1) - self.balance_radius, 0.0)
+        return 1e3 * (p - self.p_t), rot, clearance, lean
 
     def residuals(self, X: np.ndarray) -> np.ndarray:
         """``(B, M)`` residuals of ``(B, N)`` joint values: wrist position, rotation, clearances, regularizer."""
-        pos, rot, clearance = self.evaluate(X)
+        pos, rot, clearance, lean = self.evaluate(X)
         deficit_mm = 1e3 * np.maximum(self.margin - clearance, 0.0)
         reg = REGULARIZER * (X - self.x0)
         return np.concatenate(
-            [POSITION_WEIGHT * pos, ROTATION_WEIGHT * rot, COLLISION_WEIGHT * deficit_mm, reg], axis=1
+            [POSITION_WEIGHT * pos, ROTATION_WEIGHT * rot, COLLISION_WEIGHT * deficit_mm, BALANCE_WEIGHT * lean, reg],
+            axis=1,
         )
 
     def result(self, x: np.ndarray, evaluations: int) -> ReachResult:
-        pos, rot, clearance = self.evaluate(x[None])
+        pos, rot, clearance, _ = self.evaluate(x[None])
         out = self.base.clone()
         out.body_pose[0, self.rows] = torch.as_tensor(x.reshape(-1, 3), dtype=out.dtype)
         depth = float(np.maximum(-clearance, 0.0).max(initial=0.0))
@@ -134,6 +157,7 @@ def reach_wrist(
     margin: float = 0.004,
     iterations: int = 10,
     tol_mm: float = 0.1,
+    balance_radius: float | None = None,
 ) -> ReachResult:
     """The trunk and the ``side`` arm turned so its wrist joint frame is ``T_world_wrist`` ``(4, 4)``.
 
@@ -142,8 +166,10 @@ def reach_wrist(
     kept only if it lowers the cost (else the damping goes up).  The body's collision vertices
     (the grasping hand's excepted) are kept ``margin`` out of ``obstacles``.  Stops once the wrist
     is within ``tol_mm`` and a tenth of a degree with nothing inside ``margin``, or when no step helps.
+    With ``balance_radius`` (metres), the centre of mass (mean of the 22 body joints) is kept within it of
+    the feet centre, horizontally (or within the starting pose's distance, when that is larger).
     """
-    problem = _Problem(model, params, T_world_wrist, obstacles, side, margin)
+    problem = _Problem(model, params, T_world_wrist, obstacles, side, margin, balance_radius)
     x = np.clip(problem.x0, problem.lower, problem.upper)
     n = x.size
     damping = 1e-3
@@ -153,7 +179,7 @@ def reach_wrist(
     for _ in range(iterations):
         pos = np.linalg.norm(r[0, :3]) / POSITION_WEIGHT
         rot = np.linalg.norm(r[0, 3:6]) / ROTATION_WEIGHT
-        clear = not np.any(r[0, 6:-n] > 0)
+        clear = not np.any(r[0, 6:-n] > 0)  # no vertex inside the margin, no lean beyond the balance radius
         if pos < tol_mm and rot < 0.1 and clear:
             break
         R = problem.residuals(x[None] + FD_STEP * np.eye(n))
