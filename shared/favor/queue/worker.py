@@ -7,7 +7,11 @@ The loop, one entry at a time so replicas share a stream fairly:
 2. every ``reclaim_interval_s``, XAUTOCLAIM one entry idle for longer than the
    lease from any consumer (the cursor is kept between scans, so a long
    pending list is walked, not rescanned from the start);
-3. otherwise XREADGROUP ``>`` for new entries, blocking ``block_ms``.
+3. otherwise XREADGROUP ``>`` for new entries, blocking ``block_ms``, with the
+   BEGIN_DELIVERED script queued behind it on the same connection, so the
+   wake-up that delivers an entry also brings its go-ahead and inputs: a new
+   entry costs two round trips (that one and COMMIT), a pending or reclaimed
+   one three (the read, BEGIN, COMMIT).
 
 While a stage runs, the worker's heartbeat thread (one per worker, not one per
 attempt) resets the entry's idle time every lease/3 (only while this consumer still
