@@ -59,6 +59,8 @@ class FingerSets:
 
 SURFACE_SPACING_M = 0.004
 """Hand surface samples (:class:`HandSurface`): a face is subdivided so its samples are about this far apart."""
+SURFACE_FACE_M = 0.008
+"""Only faces with an edge longer than this (metres) get samples: a smaller face cannot hide much depth."""
 
 
 @dataclass(frozen=True)
@@ -92,11 +94,12 @@ class HandSurface:
         rest = np.asarray(model.template_vertices, dtype=np.float64)[faces]  # (F, 3, 3)
         longest = np.linalg.norm(rest - rest[:, [1, 2, 0]], axis=2).max(axis=1)
         corners, weights = [], []
+        longest = np.where(longest > SURFACE_FACE_M, longest, 0.0)  # small faces: their vertices suffice
         for n in range(2, int(np.ceil(longest.max() / SURFACE_SPACING_M)) + 1):
             # the barycentric grid of order n, without the three corners (they are vertices already)
             grid = np.array([(i, j, n - i - j) for i in range(n + 1) for j in range(n + 1 - i)], dtype=np.float64) / n
             grid = grid[(grid < 1.0).all(axis=1)]
-            chosen = np.flatnonzero(np.ceil(longest / SURFACE_SPACING_M).clip(min=2) == n)
+            chosen = np.flatnonzero((longest > 0) & (np.ceil(longest / SURFACE_SPACING_M).clip(min=2) == n))
             corners.append(np.repeat(faces[chosen], len(grid), axis=0))
             weights.append(np.tile(grid, (len(chosen), 1)))
         rows = np.searchsorted(hand, np.concatenate(corners))

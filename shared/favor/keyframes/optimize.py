@@ -48,8 +48,6 @@ that pressed it 3 cm in (see :func:`_lift_out` for what Adam does next)."""
 LIFT_CLEARANCE_M = 0.002
 """Before the refine, a hand that the reach left inside the object (the reach has no object terms) is
 lifted rigidly out along the SDF gradient until its deepest vertex is this far outside, metres."""
-BOUNDS_MARGIN_M = 0.01
-"""The object's bounds from its surface samples, grown by this (metres): what the samples may miss of it."""
 LIFT_ROUNDS = 3
 """Before the refine: lifts at most (each along the gradient at the then deepest point)."""
 DIRECT_ITERATIONS = 30
@@ -434,8 +432,8 @@ def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, si
     centimetres inside the object (the reach has no object terms).  Adam cannot start there: the
     penetration's gradient spike fills its second moment, the momentum carries the hand out and on,
     and the touch term's pull is then too small a step to bring it back (a box: 335 mm from it after
-    the refine).  So the deepest point (vertices and face samples, :class:`closing.HandSurface`, what
-    eq. 1 sees) is lifted :data:`LIFT_CLEARANCE_M` out along the SDF gradient first, by the arm
+    the refine).  So the deepest point (vertices and samples on the large faces,
+    :class:`closing.HandSurface`) is lifted :data:`LIFT_CLEARANCE_M` out along the SDF gradient first, by the arm
     (:func:`closing.move_wrist`, the wrist's world rotation restored), up to :data:`LIFT_ROUNDS` times.
     """
     surface = closing.HandSurface.of(model, side)
@@ -503,11 +501,6 @@ def solve_grasp(
     rows = BodyRows.of(model, hand.vertices, hand.forearm, hand.palm, hand.anchors)
     posed_hand = hand.within(rows.skinned)
     limits = model.joint_limits
-    surface = closing.HandSurface.of(model, side)
-    surface_rows = rows.skinned.rows(surface.vertices)
-    # a face sample outside the object's bounds cannot be inside it: eq. 1 needs the object SDF only within
-    lower = object_points.min(dim=0).values - BOUNDS_MARGIN_M
-    upper = object_points.max(dim=0).values + BOUNDS_MARGIN_M
 
     def objective() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = rows.skinned.pose(model, params)
@@ -515,11 +508,8 @@ def solve_grasp(
         palm_pos, palm_rot = losses.palm_target(centre, normal, axis, *target)
         anchors = out.vertices[0, posed_hand.anchors]
         hand_sdf = object_sdf(out.vertices[0, posed_hand.vertices])
-        faces = surface.points(out.vertices[0, surface_rows])[len(surface.vertices) :]
-        faces = faces[((faces > lower) & (faces < upper)).all(dim=1)]
         terms = {
-            "penetration": object_penetration(out, posed_hand, object_sdf, hand_sdf)
-            + (losses.penetration(object_sdf(faces)) if len(faces) else faces.sum()),
+            "penetration": object_penetration(out, posed_hand, object_sdf, hand_sdf),
             "touch": losses.touch(hand_sdf),
             "contact": losses.contact(anchors, object_points, options.contact_radius)
             + losses.anchor_attraction(anchors, object_sdf, options.contact_radius),
