@@ -102,3 +102,19 @@ def test_the_forearm_inside_the_grasped_object_is_penetration(reaching) -> None:
         out = model(params)
         assert float(losses.penetration(block(out.vertices[0, hand.vertices]))) == 0.0
         assert float(object_penetration(out, hand, block)) > 0.01
+
+
+def test_a_grasp_in_contact_ranks_before_a_nearer_place_without_one() -> None:
+    """co-03: both spots missed the place by ~5 cm; the nearer miss had a hand 14 mm off the remote."""
+    from types import SimpleNamespace
+
+    from favor.keyframes.solve import _place_key
+
+    def result(contact: bool, miss_mm: float, collision_mm: float = 0.0) -> SimpleNamespace:
+        terms = {"place_position_mm": miss_mm, "place_collision_mm": collision_mm}
+        return SimpleNamespace(place_solution=SimpleNamespace(terms=terms), metrics=SimpleNamespace(contact=contact))
+
+    touching, nearer_but_open = result(True, 54.2), result(False, 49.1)
+    assert min([nearer_but_open, touching], key=_place_key) is touching  # type: ignore[arg-type]
+    assert min([result(True, 3.0), result(True, 1.0)], key=_place_key).place_solution.terms["place_position_mm"] == 1.0  # type: ignore[arg-type]
+    assert not any(_place_key(result(True, 1.0))[:3]) and any(_place_key(result(False, 1.0))[:3])  # type: ignore[arg-type]

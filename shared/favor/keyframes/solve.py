@@ -183,11 +183,13 @@ PLACE_MISS_MM = 2.0
 """A place whose wrist ends farther than this from its held pose (millimetres) is tried from another spot."""
 
 
-def _place_key(step: StepKeyframes) -> tuple[bool, bool, float]:
-    """Order of a step's results: the place clear of the static objects, then holding the object, then the miss."""
+def _place_key(step: StepKeyframes) -> tuple[bool, bool, bool, float]:
+    """Order of a step's results: a grasp in contact with the object, then the place clear of the static
+    objects, then holding the object, then the miss.  (A place that misses by less is no use when the
+    hand never closed on the object: the motion would carry it without touching it.)"""
     terms = step.place_solution.terms
     miss = terms.get("place_position_mm", 0.0)
-    return (terms.get("place_collision_mm", 0.0) >= CLEAR_MM, miss >= PLACE_MISS_MM, miss)
+    return (not step.metrics.contact, terms.get("place_collision_mm", 0.0) >= CLEAR_MM, miss >= PLACE_MISS_MM, miss)
 
 
 def _solve_at(
@@ -242,9 +244,9 @@ def solve_step(
 
     ``previous_spot``: where the avatar stands before the step (the previous step's spot); ``scene.human``
     when None (see :func:`favor.keyframes.standing.choose_standing_spot`).  The step is solved from
-    the cheapest standing spot; when its place cannot hold the object there (the wrist ends more
-    than :data:`PLACE_MISS_MM` from its held pose inside the joint limits and out of the static
-    objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
+    the cheapest standing spot; when its grasp is not in contact or its place cannot hold the object
+    there (the wrist ends more than :data:`PLACE_MISS_MM` from its held pose inside the joint limits and
+    out of the static objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
     ``options.spot_attempts`` spots; the best result is kept.
     """
     obj = scene.object(step.object)
@@ -257,7 +259,7 @@ def solve_step(
         result = _solve_at(model, scene, step, obj, spot, hand, betas, options)
         if best is None or _place_key(result) < _place_key(best):
             best = result
-        if not any(_place_key(result)[:2]):
+        if not any(_place_key(result)[:3]):
             break
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")

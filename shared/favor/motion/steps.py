@@ -229,8 +229,9 @@ def plan_step(
     s = minimum_jerk(phase_taus(n))
     tl.add("release", step, kp, kp, np.zeros(n), wrist=hold(T_place, n), fingers=lerp(f_grasp, f_open, s), side=side)
 
-    # retreat and return to rest
-    s, wrist = move(T_place, T_post, timing.approach_s, hand_local, None)
+    # retreat and return to rest; the retreat keeps the open hand off what stands beside the placed object
+    # (the wanted gap ramps up from the release's own contact, as at every path end)
+    s, wrist = move(T_place, T_post, timing.approach_s, hand_local, return_obstacles if len(return_obstacles) else None)
     tl.add("retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side)
     d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
     s, wrist = move(
