@@ -175,13 +175,16 @@ def plan_step(
     step, ks, kg, kp, ke = info.index, info.key_start, info.key_grasp, info.key_place, info.key_end
 
     def move(
-        Ta: np.ndarray, Tb: np.ndarray, seconds: float, points: np.ndarray, obst: Any
+        Ta: np.ndarray, Tb: np.ndarray, seconds: float, points: np.ndarray, obst: Any, bend: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist path; ``bend`` caps the detour's rise and swerve (metres; the options' when None)."""
         n = frames_for(seconds, fps)
         s = minimum_jerk(phase_taus(n))
+        rise = options.max_arc_m if bend is None else min(bend, options.max_arc_m)
+        swerve = options.max_swerve_m if bend is None else min(bend, options.max_swerve_m)
         detour = clearance_path(
-            obst, Ta, Tb, points, options.clearance_m, options.max_arc_m,
-            back=towards_body(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=options.max_swerve_m,
+            obst, Ta, Tb, points, options.clearance_m, rise,
+            back=towards_body(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=swerve,
         )  # fmt: skip
         return s, _wrist_path(Ta, Tb, s, detour)
 
@@ -230,8 +233,12 @@ def plan_step(
     tl.add("release", step, kp, kp, np.zeros(n), wrist=hold(T_place, n), fingers=lerp(f_grasp, f_open, s), side=side)
 
     # retreat and return to rest; the retreat keeps the open hand off what stands beside the placed object
-    # (the wanted gap ramps up from the release's own contact, as at every path end)
-    s, wrist = move(T_place, T_post, timing.approach_s, hand_local, return_obstacles if len(return_obstacles) else None)
+    # (the wanted gap ramps up from the release's own contact, as at every path end), bending by no more
+    # than its own length so it stays as slow as the approach
+    s, wrist = move(
+        T_place, T_post, timing.approach_s, hand_local, return_obstacles if len(return_obstacles) else None,
+        bend=options.approach_m,
+    )  # fmt: skip
     tl.add("retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side)
     d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
     s, wrist = move(
