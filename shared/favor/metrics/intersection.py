@@ -134,9 +134,8 @@ def _parts(faces: np.ndarray) -> _Parts:
     rest: list[np.ndarray] = []
     for label in range(int(labels.max()) + 1 if len(labels) else 0):
         part = faces[labels == label]
-        edges = np.sort(part[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        _, counts = np.unique(edges, axis=0, return_counts=True)
-        if np.all(counts == 2):
+        watertight, _ = trimesh.graph.is_watertight(part[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2))
+        if watertight:
             closed.append((part, np.unique(part)))
         else:
             rest.append(part)

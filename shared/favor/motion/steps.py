@@ -170,6 +170,7 @@ def plan_step(
     T_post = _with_position(T_place, T_place[:3, 3] - options.approach_m * normal_p + options.approach_rise_m * UP)
     sdf = reach_obstacles if len(reach_obstacles) else None
     carry_sdf = info.obstacles if len(info.obstacles) else None
+    back_sdf = return_obstacles if len(return_obstacles) else None
     hold = lambda a, n: np.repeat(a[None], n, axis=0)  # noqa: E731
     lerp = lambda a, b, s: a[None] + (b - a)[None] * s[:, None, None]  # noqa: E731
     step, ks, kg, kp, ke = info.index, info.key_start, info.key_grasp, info.key_place, info.key_end
@@ -235,15 +236,10 @@ def plan_step(
     # retreat and return to rest; the retreat keeps the open hand off what stands beside the placed object
     # (the wanted gap ramps up from the release's own contact, as at every path end), bending by no more
     # than its own length so it stays as slow as the approach
-    s, wrist = move(
-        T_place, T_post, timing.approach_s, hand_local, return_obstacles if len(return_obstacles) else None,
-        bend=options.approach_m,
-    )  # fmt: skip
+    s, wrist = move(T_place, T_post, timing.approach_s, hand_local, back_sdf, bend=options.approach_m)
     tl.add("retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side)
     d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
-    s, wrist = move(
-        T_post, T_end, move_seconds(d, timing), hand_local, return_obstacles if len(return_obstacles) else None
-    )
+    s, wrist = move(T_post, T_end, move_seconds(d, timing), hand_local, back_sdf)
     # a next step that stands elsewhere gets a walk (and this return ends here); one closer than the gait's
     # min_move_m is reached without one, the feet shifting with the interpolation
     same_spot = bool(torch.allclose(keys.transl[ks], keys.transl[ke], atol=1e-3)) and bool(
