@@ -74,6 +74,24 @@ def test_hand_offset_closes_the_gap_or_lifts_the_hand_out() -> None:
     assert not closing.hand_offset(ball(touching), ball, touching, 0.001).any()
 
 
+def test_a_hand_sunk_into_a_thin_wall_backs_off_rather_than_sliding_along_it() -> None:
+    # a 6 mm wall (a storage box's), its top at z = 0.1; palm points 4 mm below the top, on both sides
+    # of the wall's middle: the deepest points' gradients point sideways, both ways
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.05]
+    wall = PrimitiveSet([Primitive("box", T, (0.006, 0.2, 0.1), "wall")])
+    y = np.linspace(-0.03, 0.03, 13)
+    points = torch.tensor(
+        np.concatenate([np.stack([np.full_like(y, x), y, np.full_like(y, 0.096)], axis=1) for x in (-0.001, 0.0012)]),
+        dtype=torch.float32,
+    )
+    assert float(wall(points).max()) < 0
+    shift = closing.hand_offset(wall(points), wall, points, 0.001, retreat=np.array([0.0, 0.0, 1.0]))
+    after = wall(points + torch.as_tensor(shift, dtype=torch.float32))
+    assert float(after.min()) >= 0.0  # out, up off the wall's top, not through it
+    assert shift[2] > 0.004 and abs(shift[0]) < 1e-6
+
+
 def test_move_wrist_reaches_the_target_and_leaves_the_legs(rest) -> None:  # type: ignore[no-untyped-def]
     model, params = rest
     T = wrist_pose(model, params, "right")

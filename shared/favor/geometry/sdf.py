@@ -248,12 +248,22 @@ class MeshSDF:
     The AABB tree and the winding-number hierarchy are built once (milliseconds for 5k faces).
     The sign comes from the generalized winding number (inside where it exceeds 0.5), so it is
     exact for watertight meshes and degrades gracefully on meshes with small holes.
+
+    ``exact_within`` (metres): points farther than this from the mesh's bounding box (object
+    frame) get the distance to that box instead — a lower bound of their distance, outside for
+    certain, its gradient pointing at the box — and skip the tree and the winding number (a few
+    microseconds a point).  For callers that only read the SDF near the surface: a grasp's
+    penetration, touch and contact terms read a forearm and a hand of which ~90 % lie farther.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, T_world_object: np.ndarray | None = None) -> None:
+    def __init__(
+        self, mesh: trimesh.Trimesh, T_world_object: np.ndarray | None = None, exact_within: float | None = None
+    ) -> None:
         self.V = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(mesh.faces, dtype=np.int64)
         self.face_normals = np.asarray(mesh.face_normals, dtype=np.float64)
+        self.exact_within = exact_within
+        self._box = (self.V.min(axis=0), self.V.max(axis=0))
         self._tree = igl.AABB()
         self._tree.init(self.V, self.F)
         self._wn = igl.FastWindingNumberBVH()
@@ -275,6 +285,21 @@ class MeshSDF:
         """Signed distance, closest points and gradients for ``points`` ``(N, 3)`` (world)."""
         p = apply_T(self._T_object_world, np.asarray(points, dtype=np.float64).reshape(-1, 3))
         p = np.ascontiguousarray(p)
+        if self.exact_within is None:
+            sdf, closest, grad = self._exact(p)
+        else:
+            on_box = np.clip(p, *self._box)
+            box_dist = np.linalg.norm(p - on_box, axis=1)
+            near = np.flatnonzero(box_dist <= self.exact_within)
+            sdf, closest = box_dist, on_box
+            grad = (p - on_box) / np.maximum(box_dist, 1e-12)[:, None]
+            if near.size:
+                sdf[near], closest[near], grad[near] = self._exact(np.ascontiguousarray(p[near]))
+        R = self.T_world_object[:3, :3]
+        return MeshQuery(sdf, apply_T(self.T_world_object, closest), grad @ R.T)
+
+    def _exact(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SDF, closest points and gradients of object-frame points ``(N, 3)`` (C-contiguous)."""
         d2, face, closest = self._tree.squared_distance(self.V, self.F, p)
         inside = self._wn.winding_number(p) > 0.5
         dist = np.sqrt(np.maximum(d2, 0.0))
@@ -284,8 +309,7 @@ class MeshSDF:
         grad = np.where(
             (dist > 1e-12)[:, None], away / safe * np.where(inside, -1.0, 1.0)[:, None], self.face_normals[face]
         )
-        R = self.T_world_object[:3, :3]
-        return MeshQuery(sdf, apply_T(self.T_world_object, closest), grad @ R.T)
+        return sdf, closest, grad
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         """Differentiable SDF ``(...)`` for torch points ``(..., 3)``; the gradient is the unit normal direction."""

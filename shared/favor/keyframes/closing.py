@@ -78,6 +78,9 @@ class HandSurface:
     """``(P, 3)`` rows of ``vertices`` of each sample's face."""
     weights: torch.Tensor
     """``(P, 3)`` barycentric weights."""
+    palm: torch.Tensor
+    """``(N + P,)`` bool: the rows of :meth:`points` on the palm (vertices of no finger, samples of faces
+    between them): what moves rigidly with the wrist, as the fingers do not (:func:`close_fingers`)."""
 
     @classmethod
     def of(cls, model: BodyModel, side: str) -> HandSurface:
@@ -103,7 +106,12 @@ class HandSurface:
             corners.append(np.repeat(faces[chosen], len(grid), axis=0))
             weights.append(np.tile(grid, (len(chosen), 1)))
         rows = np.searchsorted(hand, np.concatenate(corners))
-        return cls(hand, torch.as_tensor(rows), torch.as_tensor(np.concatenate(weights), dtype=torch.float32))
+        on_finger = np.isin(hand, np.concatenate([f.numpy() for f in FingerSets.of(model, side).vertices]))
+        palm = np.concatenate([~on_finger, ~on_finger[rows].any(axis=1)])
+        return cls(
+            hand, torch.as_tensor(rows), torch.as_tensor(np.concatenate(weights), dtype=torch.float32),
+            torch.as_tensor(palm),
+        )  # fmt: skip
 
     def points(self, posed: torch.Tensor) -> torch.Tensor:
         """``(N + P, 3)`` the posed hand vertices ``(N, 3)`` (rows of :attr:`vertices`) and the samples."""
@@ -114,25 +122,68 @@ class HandSurface:
 _SURFACES: dict[tuple[str, str], HandSurface] = {}
 
 
-def hand_offset(hand_sdf: torch.Tensor, gradient_at: SdfFn, hand_points: torch.Tensor, gap: float) -> np.ndarray:
+LIFT_DISTANCES_M = np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0]) * 1e-3
+"""Inside (:func:`hand_offset`): the translation lengths tried along each direction, metres."""
+LIFT_DIRECTIONS = 12
+"""Inside (:func:`hand_offset`): the deepest points whose SDF gradients are the directions tried."""
+
+
+def hand_offset(
+    hand_sdf: torch.Tensor,
+    gradient_at: SdfFn,
+    hand_points: torch.Tensor,
+    gap: float,
+    retreat: np.ndarray | None = None,
+) -> np.ndarray:
     """``(3,)`` world translation (metres) of the hand that brings it ``gap`` from the object.
 
     Outside (nearest point farther than ``gap``): along minus the SDF gradient at the nearest
-    point, by its clearance minus ``gap``.  Inside: along the gradient at the deepest point, by its
-    depth plus ``gap`` — out, not to ``gap`` inside as before (a palm left 1-2 mm inside a vase
-    over its whole area is 15 cm^3 of solid intersection).  Zero when the hand already touches from
-    outside (nearest point within ``gap``).
+    point, by its clearance minus ``gap``.  Inside: out, not to ``gap`` inside (a palm left 1-2 mm
+    inside a vase over its whole area is 15 cm^3 of solid intersection): along the SDF gradients at
+    the :data:`LIFT_DIRECTIONS` deepest points (their mean, and ``retreat`` ``(3,)`` when given: the
+    hand backing off along its palm normal), by each of :data:`LIFT_DISTANCES_M`
+    and by the deepest depth plus ``gap``, the translation whose deepest point ends shallowest (up to
+    ``gap`` outside), the shortest among equals.  Evaluated, not extrapolated: inside the thin wall of a
+    glass or a box the gradient flips at the wall's middle, and the deepest point's own gradient
+    can point through the wall, where the hand cannot go (a palm sunk onto a box's 6 mm wall: the
+    deepest points' gradients point sideways both ways; only backing off lifts it).  Zero when the
+    hand already touches from outside (nearest point within ``gap``).
     """
     k = int(torch.argmin(hand_sdf))
     d = float(hand_sdf[k])
     if 0.0 <= d <= gap:
         return np.zeros(3)
-    p = hand_points[k : k + 1].detach().clone().requires_grad_(True)
+    if d > gap:
+        return -(d - gap) * _unit_gradient(gradient_at, hand_points[k : k + 1])[0]
+    deepest = torch.argsort(hand_sdf)[:LIFT_DIRECTIONS]
+    normals = _unit_gradient(gradient_at, hand_points[deepest])
+    mean = normals.mean(axis=0)
+    if np.linalg.norm(mean) > 0.1:
+        normals = np.vstack([normals, mean / np.linalg.norm(mean)])
+    if retreat is not None:
+        normals = np.vstack([normals, np.asarray(retreat, dtype=np.float64) / np.linalg.norm(retreat)])
+    _, keep = np.unique(np.round(normals, 2), axis=0, return_index=True)
+    normals = normals[np.sort(keep)]
+    lengths = np.unique(np.r_[LIFT_DISTANCES_M, gap - d])
+    moves = (normals[:, None, :] * lengths[None, :, None]).reshape(-1, 3)
+    # a point farther out than gap + the move cannot limit it (the SDF is 1-Lipschitz)
+    near = hand_points.detach()[hand_sdf.detach() < gap + float(lengths.max())]
+    moved = near[None] + torch.as_tensor(moves, dtype=near.dtype)[:, None, :]
+    sdf = gradient_at(moved.reshape(-1, 3)).detach().double().numpy().reshape(len(moves), -1)
+    worst = np.minimum(sdf.min(axis=1), gap)
+    if not worst.max() > d:
+        return np.zeros(3)
+    best = np.flatnonzero(worst >= worst.max() - 1e-5)
+    return np.asarray(moves[best[np.argmin(np.linalg.norm(moves[best], axis=1))]], dtype=np.float64)
+
+
+def _unit_gradient(sdf: SdfFn, points: torch.Tensor) -> np.ndarray:
+    """``(N, 3)`` unit SDF gradients at ``points`` ``(N, 3)``."""
+    p = points.detach().clone().requires_grad_(True)
     with torch.enable_grad():
-        (grad,) = torch.autograd.grad(gradient_at(p).sum(), p)
-    g = grad[0].double().numpy()
-    g /= max(float(np.linalg.norm(g)), 1e-9)
-    return -(d - gap) * g
+        (grad,) = torch.autograd.grad(sdf(p).sum(), p)
+    g = grad.double().numpy()
+    return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
 
 
 def close_fingers(
@@ -181,15 +232,25 @@ def close_fingers(
         ok = (near_mm <= TOUCH_MM) & (deep_mm <= MAX_DEPTH_MM) & inside
         if bool(ok.any()):
             # closest to the as-optimized pose among the touching amounts: a curl, or an opening
-            candidates = torch.nonzero(ok).flatten().tolist()
-            k = min(candidates, key=lambda i: abs(i - zero))
-        elif bool((deep_mm[inside] > MAX_DEPTH_MM).all()):
-            k = int(torch.argmin(torch.where(inside, deep_mm, torch.full_like(deep_mm, float("inf")))))
+            k = _nearest(ok, zero)
+        elif float(deep_mm[zero]) > MAX_DEPTH_MM:
+            # no amount touches within the depth, and as optimized the finger is deeper: the nearest
+            # amount that is not (an opening), else the shallowest
+            shallow = (deep_mm <= MAX_DEPTH_MM) & inside
+            if bool(shallow.any()):
+                k = _nearest(shallow, zero)
+            else:
+                k = int(torch.argmin(torch.where(inside, deep_mm, torch.full_like(deep_mm, float("inf")))))
         else:
             continue
         chosen[fingers.rows[f]] = base[fingers.rows[f]] + float(steps[k]) * curl[fingers.rows[f]].to(base)
     out = replace(params.detach().clone(), **{field: chosen[None].clone()})
     return out, len(steps)
+
+
+def _nearest(mask: torch.Tensor, zero: int) -> int:
+    """The index of ``mask``'s true entries nearest to ``zero``."""
+    return min(torch.nonzero(mask).flatten().tolist(), key=lambda i: abs(i - zero))
 
 
 ARM_JOINTS = ("collar", "shoulder", "elbow")

@@ -553,6 +553,7 @@ def close_contact(
     mean = np.asarray(model.hand_mean, dtype=np.float64).reshape(30, 3)
     curl = torch.as_tensor(mean[15:] if side == "right" else mean[:15], dtype=params.dtype)
     surface = closing.HandSurface.of(model, side)
+    hand = HandFrame.of(model, side)
     gap = 1e-3 * options.closing_gap_mm
     params, evals = closing.close_fingers(model, params, fingers, curl, object_sdf, side)
     for _ in range(options.closing_rounds):
@@ -560,7 +561,17 @@ def close_contact(
             # the faces' insides too: a palm face can cut into a convex object with its vertices outside
             points = surface.points(model.forward_vertices(params, surface.vertices).vertices[0])
             hand_sdf = object_sdf(points)
-        shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
+        if float(hand_sdf.min()) >= 0.0:
+            shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
+        else:
+            # inside: the whole hand out if a translation does it, else the palm (the fingers are the
+            # closing's: a thumb on the far side of a glass would hold the palm in)
+            back = -(wrist_pose(model, params, side)[:3, :3] @ hand.normal_c.double().numpy())
+            shift = closing.hand_offset(hand_sdf, object_sdf, points, gap, back)
+            after = object_sdf(points + torch.as_tensor(shift, dtype=points.dtype))
+            palm = surface.palm
+            if float(after.min()) < 0.0 and float(hand_sdf[palm].min()) < 0.0:
+                shift = closing.hand_offset(hand_sdf[palm], object_sdf, points[palm], gap, back)
         if float(np.linalg.norm(shift)) < 0.5 * gap:
             break
         T = wrist_pose(model, params, side)

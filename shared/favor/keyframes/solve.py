@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from favor.body import BodyModel, BodyParams, get_body_model
-from favor.geometry.primitives import world_aabb, world_mesh
+from favor.geometry.assets import asset_spec
+from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
 from favor.keyframes.config import KeyframeOptions
@@ -63,11 +64,54 @@ class StepKeyframes:
     extra: dict[str, float] = field(default_factory=dict)
 
 
-def object_sdf(obj: SceneObject) -> SdfFn:
-    """Exact analytic SDF for box / cylinder / sphere objects, the mesh SDF for meshes and assets."""
-    if obj.shape.type in ("box", "cylinder", "sphere"):
+def object_sdf(obj: SceneObject, mesh: trimesh.Trimesh | None = None, grasp_type: str | None = None) -> SdfFn:
+    """The SDF a grasping hand keeps out of: exact analytic for box / cylinder / sphere objects, the
+    mesh SDF for meshes and assets (``mesh``, world frame, replaces the object's own), the convex
+    hull's for an open container grasped from the side (:func:`grasp_shell`); exact within
+    :data:`EXACT_WITHIN_M` of the object."""
+    if mesh is None and obj.shape.type in ("box", "cylinder", "sphere"):
         return PrimitiveSet(object_primitives(obj))
-    return MeshSDF(world_mesh(obj))
+    mesh = world_mesh(obj) if mesh is None else mesh
+    return MeshSDF(mesh.convex_hull if grasp_shell(obj, grasp_type) else mesh, exact_within=EXACT_WITHIN_M)
+
+
+EXACT_WITHIN_M = 0.05
+"""A grasp reads the object's mesh SDF exactly within this of the object's box (metres; the contact
+radius is 3 cm), a lower bound farther out (:class:`~favor.geometry.sdf.MeshSDF`)."""
+
+
+HULL_SPAN_M = 0.10
+"""An open container this narrow (metres, its smaller horizontal extent) is grasped by its hull from above too:
+the palm spans the opening and rests on the rim."""
+
+
+def grasp_shell(obj: SceneObject, grasp_type: str | None) -> bool:
+    """Whether the hand grasps ``obj`` by its convex hull rather than its surface: an open container
+    grasped from the side, or one narrower than :data:`HULL_SPAN_M` (a glass, a cup, a mug) from above.
+
+    Container walls are 2.5-6 mm thin, and inside a wall the SDF's gradient flips at the wall's
+    middle: a palm pressed in that far is pushed on through the wall by every gradient step, and
+    grasps ended stuck half a wall deep over the palm and the thumb (2.4-5 cm^3 of solid intersection:
+    glasses from the side, a cup and a mug from above).  The hull's inside points out of the outer face
+    everywhere.  Not for a wide container from above: the hull's cap over its opening is no surface,
+    and a palm laid on it over a pot or a bowl ended 2-4 cm from anything real (the real surface lets
+    the fingers reach the rim or the inside).
+    """
+    if obj.shape.type != "asset" or not asset_spec(obj.shape.name).is_container:
+        return False
+    lo, hi = shape_local_aabb(obj.shape)
+    return grasp_type == "side" or float(min(hi[:2] - lo[:2])) <= HULL_SPAN_M
+
+
+def _contact_targets(
+    obj: SceneObject, mesh: trimesh.Trimesh, sdf: SdfFn, grasp_type: str, options: KeyframeOptions
+) -> torch.Tensor:
+    """eq. 2's object points: samples of the surface; of its outside only when the hand grasps the hull
+    (the samples on a container's inner walls and floor lie inside it)."""
+    points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
+    if grasp_shell(obj, grasp_type):
+        points = points[sdf(points) > -SHELL_DEPTH_M]
+    return points
 
 
 def _posed(obj: SceneObject, T: np.ndarray) -> SceneObject:
@@ -97,9 +141,7 @@ def _solve_right(
     """
     T_obj = T_from_pose(obj.position, obj.rotation)
     T_carry = T_target @ invert_T(T_obj)
-    sdf: SdfFn = object_sdf(obj) if mesh is None else MeshSDF(mesh)
-    mesh = world_mesh(obj) if mesh is None else mesh
-    points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
+    surface = world_mesh(obj) if mesh is None else mesh
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     rest = start_params(model, spot, betas)
     carry = torch.as_tensor(T_carry, dtype=torch.float32)
@@ -110,6 +152,8 @@ def _solve_right(
             obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None
         )
         centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
+        sdf = object_sdf(obj, mesh, plans[0].type)
+        points = _contact_targets(obj, surface, sdf, plans[0].type, options)
         solution = solve_grasp(
             model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
             preshape(plans[0].type, model.hand_mean, "right"), options, "right",
@@ -138,6 +182,9 @@ def _solve_right(
     return plan, rest, grasp, place
 
 
+SHELL_DEPTH_M = 0.001
+"""A container's surface samples deeper than this inside its hull (metres) are its inside: no contact target."""
+
 TURNED_MISS_M = 0.003
 """A grasp whose approach was turned for the place (``options.split_turn``) and whose hand ends farther than
 this from the object (metres) is solved again with the plain approach; the nearer of the two is kept."""
@@ -152,6 +199,7 @@ def _settle_left(
     grasp: BodyParams,
     place: BodyParams,
     options: KeyframeOptions,
+    grasp_type: str,
 ) -> tuple[BodyParams, Solution]:
     """Mirrored-back left-hand keyframes, finished in the original scene: (grasp, place solution).
 
@@ -162,7 +210,8 @@ def _settle_left(
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     centre = torch.as_tensor(_centre(obj), dtype=torch.float32)
     if options.close_contact:
-        grasp, _ = close_contact(model, start, grasp, object_sdf(obj), Scenery(obstacles, centre), options, "left")
+        sdf = object_sdf(obj, grasp_type=grasp_type)
+        grasp, _ = close_contact(model, start, grasp, sdf, Scenery(obstacles, centre), options, "left")
     T_obj = T_from_pose(obj.position, obj.rotation)
     T_wrist = T_target @ invert_T(T_obj) @ wrist_pose(model, grasp, "left")
     target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
@@ -217,7 +266,7 @@ def _solve_at(
         )
         start, g, p = (mirror.params(x, model) for x in (rest, grasp.params, place.params))
         t0 = time.perf_counter()
-        g, settled = _settle_left(model, scene, obj, T_target, start, g, p, options)
+        g, settled = _settle_left(model, scene, obj, T_target, start, g, p, options, plan.type)
         p = settled.params
         # the settle is part of the keyframes' cost: its closing to the grasp, its follow to the place
         closing_s = time.perf_counter() - t0 - settled.seconds
