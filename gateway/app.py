@@ -20,6 +20,7 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import APIKeyHeader
 from redis.exceptions import RedisError
+from starlette.middleware import Middleware
 from starlette.routing import Match, Route
 from starlette.types import Scope
 
@@ -292,11 +293,12 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         """
         who = _who(request)
         await _well_formed(job_id, who)
-        st, blob, span = await store.result(job_id, limiter.args(who))
         wait = _prefer_wait(request.headers.get("prefer"), settings.max_wait_s)
-        if wait > 0 and st is not None and st.status not in TERMINAL:
-            # the same request: the result read after the wait is not counted again
-            st, blob, span = await store.wait_result(job_id, wait, settings.sse_keepalive_s)
+        if wait > 0:
+            # counted once, by the result read ahead of the wait (one round trip in all)
+            st, blob, span = await store.wait_result(job_id, wait, settings.sse_keepalive_s, limiter.args(who))
+        else:
+            st, blob, span = await store.result(job_id, limiter.args(who))
         applied = {"Preference-Applied": f"wait={wait:g}"} if wait > 0 else None
         if st is None:
             raise _job_not_found(job_id)
@@ -405,24 +407,58 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
-    # the job routes are dispatched by plain Starlette routes ahead of their FastAPI twins, which
-    # stay in the route list for the OpenAPI document (and are never reached)
+    # the job routes are dispatched by _HotRoutes, innermost of the middlewares, ahead of the
+    # exception middleware and the router; their FastAPI twins stay in the route list for the
+    # OpenAPI document (reached only by a request with another method: the same 405 as before)
     hot = [
         ("/rearrange", "POST", rearrange),
         ("/jobs/{job_id}", "GET", job_status),
         ("/jobs/{job_id}/events", "GET", job_events),
         ("/jobs/{job_id}/motion", "GET", job_motion),
     ]
-    app.router.routes[:0] = [_PlainRoute(path, method, fn) for path, method, fn in hot]
+    routes = [_PlainRoute(path, method, fn) for path, method, fn in hot]
+    app.user_middleware.append(Middleware(_HotRoutes, routes=routes, handlers=app.exception_handlers))
     return app
 
 
+class _HotRoutes:
+    """The job routes, served right under the user middlewares (metrics, CORS): the exception
+    middleware, FastAPI's exit stack, the router and Starlette's per-route wrappers are ~5 more
+    async layers per request (and per response message) that these routes need nothing of.  A
+    request for one of them (path and method, matched as the router matches them) is answered
+    here; its exceptions go to the app's exception handlers, looked up by class as the exception
+    middleware looks them up (an exception without one goes on, to the server error middleware);
+    anything else goes on to the rest of the stack."""
+
+    def __init__(self, app: Any, routes: list[_PlainRoute], handlers: dict[Any, Any]) -> None:
+        self.app, self.routes, self.handlers = app, routes, handlers
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            for route in self.routes:
+                match, child = route.matches(scope)
+                if match is Match.FULL:
+                    scope.update(child)
+                    request = Request(scope, receive, send)
+                    try:
+                        response = await route.fn(request, **scope["path_params"])
+                    except Exception as exc:
+                        handler = next((self.handlers[c] for c in type(exc).__mro__ if c in self.handlers), None)
+                        if handler is None:
+                            raise
+                        response = await handler(request, exc)
+                    await response(scope, receive, send)
+                    return
+        await self.app(scope, receive, send)
+
+
 class _PlainRoute(Route):
-    """A hot route served by Starlette's request/response wrapper instead of FastAPI's: the
-    routes read their headers themselves and build their responses, so FastAPI's per-request
-    machinery (dependency solving, two exit stacks, response handling) is pure cost, ~100 µs of
-    CPU per request here.  One method, as the FastAPI route (Starlette would add HEAD to GET);
-    ``scope["route"]`` is set as FastAPI does, so the request metrics keep the route's path."""
+    """A hot route, matched as Starlette matches a route and served by :class:`_HotRoutes`
+    instead of FastAPI's route: the routes read their headers themselves and build their
+    responses, so FastAPI's per-request machinery (dependency solving, two exit stacks, response
+    handling) is pure cost, ~100 µs of CPU per request here.  One method, as the FastAPI route
+    (Starlette would add HEAD to GET); ``scope["route"]`` is set as FastAPI does, so the request
+    metrics keep the route's path."""
 
     def __init__(self, path: str, method: str, fn: Any) -> None:
         async def endpoint(request: Request) -> Response:
@@ -431,6 +467,7 @@ class _PlainRoute(Route):
 
         super().__init__(path, endpoint, methods=[method], name=fn.__name__, include_in_schema=False)
         self.methods = {method}
+        self.fn = fn
 
     def matches(self, scope: Scope) -> tuple[Match, Scope]:
         match, child = super().matches(scope)

@@ -139,7 +139,7 @@ class AsyncJobStore:
         return [(i.decode(), f[b"data"].decode()) for i, f in await self._xread(job_id, after, block_ms)]
 
     async def wait_result(
-        self, job_id: str, timeout_s: float, block_s: float
+        self, job_id: str, timeout_s: float, block_s: float, rate: RateArgs | None = None
     ) -> tuple[JobStatus | None, bytes | None, str | None]:
         """:meth:`result` once the job has ended (or is gone), or after ``timeout_s`` as it is then.
 
@@ -150,15 +150,46 @@ class AsyncJobStore:
         trip after the wake, and no wake-up per event).  The wait is cut into reads of at most
         ``block_s``; the result after each says whether the job ended meanwhile without the entry
         (by workers older than it, during a rolling upgrade) or expired.
+
+        The request's own RESULT (``rate`` counts it) goes ahead of the first read in the same
+        write, so a request that waits costs one round trip in all.  Its reply comes back before
+        the read blocks: when it already settles the request (over the rate limit, no such job,
+        the job ended) the rest is not waited for (the connection is dropped, which ends the read).
         """
         deadline = time.monotonic() + timeout_s
         key = self.keys.ended(job_id)
         result = self._result.command(*self._result_args(job_id, NO_RATE))
+        ahead = self._result.command(*self._result_args(job_id, rate)) if rate is not None else None
         got: tuple[JobStatus | None, bytes | None, str | None] = (None, None, None)
+
+        def settled(reply: Any) -> bool:
+            nonlocal got
+            if isinstance(reply, ResponseError) or reply[0] == b"limited":
+                return True  # NOSCRIPT (a restarted Redis), an error or over the limit: judged below
+            got = self._parse_result(reply)
+            return got[0] is None or got[0].status in TERMINAL
+
         while (left := deadline - time.monotonic()) > 0:
             block_ms = max(1, int(min(left, block_s) * 1000))
             read = ("XREAD", "COUNT", 1, "BLOCK", block_ms, "STREAMS", key, "0-0")
-            _, reply = await self.blocking.pipeline(read, result, timeout=block_ms / 1000 + 5)
+            if ahead is None:
+                _, reply = await self.blocking.pipeline(read, result, timeout=block_ms / 1000 + 5)
+            else:
+                first, _, reply = await self.blocking.pipeline(
+                    ahead, read, result, timeout=block_ms / 1000 + 5, enough=settled
+                )
+                ahead = None
+                if not isinstance(first, ResponseError) and first[0] == b"limited":
+                    raise OverRateLimit(rate or NO_RATE)
+                if isinstance(first, NoScriptError):  # a restarted Redis: count and load it, and go on
+                    got = await self.result(job_id, rate)
+                    if got[0] is None or got[0].status in TERMINAL:
+                        return got
+                    continue
+                if isinstance(first, ResponseError):
+                    raise first
+                if reply is None:  # settled by the first reply
+                    return got
             if isinstance(reply, NoScriptError):  # a restarted Redis: load it, and ask again
                 got = await self.result(job_id)
             elif isinstance(reply, ResponseError):
@@ -167,6 +198,8 @@ class AsyncJobStore:
                 got = self._parse_result(reply)
             if got[0] is None or got[0].status in TERMINAL:
                 return got
+        if ahead is not None:  # no time to wait at all: the request is counted all the same
+            return await self.result(job_id, rate)
         return await self.result(job_id) if got[0] is None else got
 
     async def stream_stats(self, stage: str) -> tuple[int, int]:

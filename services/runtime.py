@@ -110,11 +110,17 @@ class _Metrics:
             buckets=(0.01, 0.05, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600),
         )
         self.stage = stage
+        # the labelled children, looked up once (a lookup takes a lock and a dict of label tuples)
+        self._entries: dict[str, Any] = {}
+        self._seconds = self.seconds.labels(stage)
 
     def __call__(self, o: Outcome) -> None:
-        self.entries.labels(self.stage, o.result).inc()
+        counter = self._entries.get(o.result)
+        if counter is None:
+            counter = self._entries[o.result] = self.entries.labels(self.stage, o.result)
+        counter.inc()
         if o.result == "committed":
-            self.seconds.labels(self.stage).observe(o.seconds)
+            self._seconds.observe(o.seconds)
 
 
 def main(stage: str, settings_cls: type[WorkerSettings]) -> None:

@@ -556,3 +556,23 @@ def test_motion_with_prefer_wait_answers_a_failed_job_with_its_problem(queue: Qu
             assert got.headers["preference-applied"] == "wait=20"
 
     run(go())
+
+
+def test_motion_with_prefer_wait_answers_an_unknown_job_and_a_limited_caller_at_once(queue: QueueConfig) -> None:
+    """The request's own result read goes ahead of the blocking read in one write; when it already
+    settles the request (no such job, the job ended, over the limit) nothing waits."""
+
+    async def go() -> None:
+        async with make_client(queue, rate_limit_per_minute=3) as c:
+            job = (await c.post("/rearrange", json=BODY)).json()
+            t0 = time.monotonic()
+            missing = await c.get(f"/jobs/{uuid.uuid4().hex}/motion", headers={"Prefer": "wait=20"})
+            assert missing.status_code == 404 and missing.json()["type"].endswith("/job-not-found")
+            run_workers(queue)
+            done = await c.get(job["motion_url"], headers={"Prefer": "wait=20"})  # the 3rd request
+            assert done.status_code == 200 and done.json()["stage"] == "inbetween"
+            limited = await c.get(job["motion_url"], headers={"Prefer": "wait=20"})
+            assert limited.status_code == 429 and int(limited.headers["retry-after"]) >= 1
+            assert time.monotonic() - t0 < 5
+
+    run(go())

@@ -274,7 +274,13 @@ class _Spy:
     def __init__(self, lean: Any) -> None:
         self.lean, self.sent = lean, []
 
-    def _name(self, cmd: tuple[Any, ...]) -> str:
+    def _name(self, cmd: tuple[Any, ...] | bytes) -> str:
+        if isinstance(cmd, bytes):  # packed once by the worker: read back off the wire format
+            import hiredis
+
+            reader = hiredis.Reader()
+            reader.feed(cmd)
+            cmd = tuple(part.decode() for part in reader.gets())
         return str(cmd[0]) if cmd[0] != "EVALSHA" else f"EVALSHA {cmd[1]}"
 
     def call(self, *args: Any) -> Any:
@@ -285,9 +291,12 @@ class _Spy:
         self.sent.append([self._name(script.command(keys, args))])
         return self.lean.script(script, keys, args)
 
-    def pipeline(self, *cmds: tuple[Any, ...]) -> Any:
+    def pipeline(self, *cmds: tuple[Any, ...] | bytes, leave: int = 0) -> Any:
         self.sent.append([self._name(c) for c in cmds])
-        return self.lean.pipeline(*cmds)
+        return self.lean.pipeline(*cmds, leave=leave)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.lean, name)
 
 
 def test_a_new_entry_is_begun_by_the_round_trip_that_delivers_it(r: redis.Redis, cfg: QueueConfig) -> None:
@@ -303,8 +312,13 @@ def test_a_new_entry_is_begun_by_the_round_trip_that_delivers_it(r: redis.Redis,
     job = store.create(REQUEST, STAGES).job_id
     assert g.step()
     delivered, commit = Script(scripts.BEGIN_DELIVERED).sha, Script(scripts.COMMIT).sha
-    # two round trips for the stage: the read with BEGIN_DELIVERED behind it, then COMMIT
-    assert spy.sent == [["XREADGROUP", f"EVALSHA {delivered}"], [f"EVALSHA {commit}"]]
+    # two round trips for the stage: the read with BEGIN_DELIVERED behind it, then COMMIT, with
+    # the next read (and its BEGIN_DELIVERED) sent behind it in the same write
+    assert spy.sent == [
+        ["XREADGROUP", f"EVALSHA {delivered}"],
+        [f"EVALSHA {commit}", "XREADGROUP", f"EVALSHA {delivered}"],
+    ]
+    assert g._lean.outstanding == 2  # the read sent ahead waits in Redis; the next step reads it
     st = store.status(job)
     assert st.stages["grounding"].status == "succeeded" and st.stages["grounding"].attempts == 1
     # started_at is Redis's clock in the record's format
@@ -357,6 +371,39 @@ def test_a_flushed_script_cache_or_a_malformed_entry_on_delivery(r: redis.Redis,
     r.xadd(g.stream, {"other": "x"})
     assert g.step()
     assert outcomes == ["committed", "malformed"]
+    assert r.xpending(g.stream, g.group)["pending"] == 0
+
+
+def test_the_read_sent_ahead_with_a_commit_is_finished_on_stop_and_dropped_on_a_failed_commit(
+    r: redis.Redis, cfg: QueueConfig
+) -> None:
+    cfg = cfg.model_copy(update={"reclaim_interval_s": 60.0})  # no scan due: every commit reads ahead
+    store = JobStore(r, cfg)
+    g = workers(r, cfg)["grounding"]
+    outcomes: list[str] = []
+    g.on_outcome = lambda o: outcomes.append(o.result)
+    first = store.create(REQUEST, ["grounding"]).job_id
+    assert g.step() and g._lean.outstanding == 2
+    # a job created now is delivered to the read waiting in Redis and begun there, at once
+    second = store.create(REQUEST, ["grounding"]).job_id
+    wait_until = time.monotonic() + 5
+    while store.status(second).stages["grounding"].status != "running" and time.monotonic() < wait_until:
+        time.sleep(0.01)
+    assert store.status(second).stages["grounding"].attempts == 1
+    # a restarted Redis: the commit sent with the next read fails NOSCRIPT; the read is dropped
+    # with the connection, the commit loaded and sent again
+    r.script_flush()
+    assert g.step() and g._lean.outstanding == 0
+    third = store.create(REQUEST, ["grounding"]).job_id
+    assert g.step() and g._lean.outstanding == 2  # read, begun, run; the next read sent ahead again
+    # stopping with a read sent ahead: what it delivers is run, then the loop ends, nothing pending
+    fourth = store.create(REQUEST, ["grounding"]).job_id
+    g.stop()
+    assert g.run() == 1
+    jobs = (first, second, third, fourth)
+    assert [store.status(j).status for j in jobs] == ["succeeded"] * 4
+    assert [store.status(j).stages["grounding"].attempts for j in jobs] == [1, 1, 1, 1]
+    assert outcomes == ["committed"] * 4 and g._lean.outstanding == 0
     assert r.xpending(g.stream, g.group)["pending"] == 0
 
 
@@ -503,6 +550,16 @@ def test_a_wrapped_motion_is_stored_once_with_its_span_and_a_non_json_output_is_
     assert st.error["stage"] == "keyframe" and st.stages["keyframe"].attempts == cfg.max_deliveries
 
 
+def test_the_stage_histogram_counts_its_buckets() -> None:
+    from favor.queue.store import histogram_from_hash
+
+    # COMMIT keeps buckets and a sum; the count is the buckets' total (a count field of older
+    # workers is not added on top)
+    buckets, count, total = histogram_from_hash({b"b:0.005": b"2", b"b:1.0": b"1", b"b:+Inf": b"1", b"sum": b"0.5"})
+    assert count == 4 and total == 0.5 and buckets[0] == ("0.005", 2.0) and buckets[-1] == ("+Inf", 4.0)
+    assert histogram_from_hash({"b:0.01": "3", "count": "3", "sum": "0.02"})[1] == 3
+
+
 def test_encode_output_spans_only_motion_documents() -> None:
     bare = {"schema": "favor.motion/v1", "fps": 30}
     blob, span = encode_output(bare)
@@ -614,6 +671,27 @@ def test_async_lean_pipeline_runs_commands_behind_a_blocking_one_when_it_returns
             with pytest.raises(redis.TimeoutError):
                 await pool.pipeline(("BLPOP", f"{key}:none", 2), ("PING",), timeout=0.3)
             assert await pool.pipeline(("PING",), timeout=1) == [b"PONG"]
+            # `enough` judges the first reply as it comes: when it settles the call, the blocking
+            # command behind it is not waited for, and it ends on the server (its connection is
+            # dropped), so it takes nothing that is pushed later
+            t0 = time.monotonic()
+            got = await pool.pipeline(
+                ("GET", f"{key}:seen"),
+                ("BLPOP", f"{key}:later", 5),
+                ("PING",),
+                timeout=10,
+                enough=lambda r: r == b"yes",
+            )
+            assert got == [b"yes", None, None] and time.monotonic() - t0 < 2
+            await asyncio.sleep(0.2)
+            await lean.call("RPUSH", f"{key}:later", "x")
+            await asyncio.sleep(0.2)
+            assert await lean.call("LLEN", f"{key}:later") == 1
+            # and when it does not, every reply is awaited as without it
+            waiting = asyncio.ensure_future(
+                pool.pipeline(("GET", f"{key}:seen"), ("BLPOP", f"{key}:later", 5), timeout=10, enough=lambda r: False)
+            )
+            assert await waiting == [b"yes", [f"{key}:later".encode(), b"x"]]
         finally:
             lean.close()
             pool.close()

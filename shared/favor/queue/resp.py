@@ -22,6 +22,7 @@ import asyncio
 import collections
 import hashlib
 import socket
+from collections.abc import Callable
 from typing import Any
 
 import hiredis
@@ -42,6 +43,12 @@ class Script:
 
     def command(self, keys: list[Any], args: list[Any]) -> tuple[Any, ...]:
         return ("EVALSHA", self.sha, len(keys), *keys, *args)
+
+
+def pack(command: tuple[Any, ...]) -> bytes:
+    """``command`` as sent on the wire (RESP), for :meth:`LeanConnection.pipeline`."""
+    packed: bytes = hiredis.pack_command(command)
+    return packed
 
 
 def _endpoint(client: redis.Redis | Any) -> dict[str, Any]:
@@ -99,12 +106,15 @@ class LeanConnection:
             self._ep["timeout"] = timeout
         self._sock: socket.socket | None = None
         self._reader = _reader()
+        self.outstanding = 0
+        """Replies of commands sent by ``pipeline(..., leave=n)`` not read yet (:meth:`finish`)."""
 
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
         self._reader = _reader()
+        self.outstanding = 0
 
     def _connect(self) -> socket.socket:
         ep = self._ep
@@ -138,16 +148,40 @@ class LeanConnection:
             self.call("SCRIPT", "LOAD", script.source)
             return self.call(*script.command(keys, args))
 
-    def pipeline(self, *commands: tuple[Any, ...]) -> list[Any]:
+    def pipeline(self, *commands: tuple[Any, ...] | bytes, leave: int = 0) -> list[Any]:
         """Send ``commands`` at once and read every reply, in order.  An error reply comes back as
         its exception object (``ResponseError``, ``NoScriptError``) in its place; a lost
         connection or a timeout raises.  Commands queued behind a blocking one run on the server
-        as soon as it returns, without another round trip."""
+        as soon as it returns, without another round trip.  A command given as ``bytes`` is one
+        packed already (:func:`pack`: a command sent again and again is packed once).
+
+        ``leave``: the replies of the last ``leave`` commands are not read here but by
+        :meth:`finish` (a blocking read sent ahead, behind a command whose reply is wanted now);
+        until then the connection takes no other command."""
+        if self.outstanding:
+            raise RuntimeError(f"{self.outstanding} replies of commands sent ahead are unread: finish() first")
         sock = self._sock or self._connect()
+        try:
+            sock.sendall(b"".join(cmd if isinstance(cmd, bytes) else hiredis.pack_command(cmd) for cmd in commands))
+        except OSError as e:
+            self.close()
+            raise ConnectionError(f"Redis connection lost: {e}") from e
+        replies = self._read(sock, len(commands) - leave)
+        self.outstanding = leave
+        return replies
+
+    def finish(self) -> list[Any]:
+        """The replies that ``pipeline(..., leave=n)`` left unread, in order (waiting for them)."""
+        n = self.outstanding
+        if not n or self._sock is None:
+            return []
+        self.outstanding = 0
+        return self._read(self._sock, n)
+
+    def _read(self, sock: socket.socket, n: int) -> list[Any]:
         replies: list[Any] = []
         try:
-            sock.sendall(b"".join(hiredis.pack_command(cmd) for cmd in commands))
-            while len(replies) < len(commands):
+            while len(replies) < n:
                 reply = self._reader.gets()
                 while reply is False:
                     data = sock.recv(_READ)
@@ -204,15 +238,24 @@ class _Protocol(asyncio.Protocol):
             self.transport.close()
 
     def send(self, args: tuple[Any, ...], timeout: float) -> asyncio.Future[Any]:
+        return self.send_all((args,), timeout)[0]
+
+    def send_all(self, commands: tuple[tuple[Any, ...], ...], timeout: float) -> list[asyncio.Future[Any]]:
+        """One future per command; the commands go out in one write (one send, one wake-up of
+        Redis, however many they are)."""
         loop = asyncio.get_running_loop()
-        fut = loop.create_future()
-        timer = loop.call_later(timeout, self._timed_out, timeout)
-        self.waiting.append((fut, timer))
+        futures = []
+        for _ in commands:
+            fut = loop.create_future()
+            self.waiting.append((fut, loop.call_later(timeout, self._timed_out, timeout)))
+            futures.append(fut)
         if self.transport is None or self.lost is not None:
             self.fail(self.lost or ConnectionError("Redis connection not open"))
+        elif len(commands) == 1:
+            self.transport.write(hiredis.pack_command(commands[0]))
         else:
-            self.transport.write(hiredis.pack_command(args))
-        return fut
+            self.transport.write(b"".join(hiredis.pack_command(cmd) for cmd in commands))
+        return futures
 
     def _timed_out(self, timeout: float) -> None:
         # a late reply would be taken for the next command's: the connection is dropped
@@ -287,18 +330,48 @@ class AsyncLeanConnection:
             await self.call("SCRIPT", "LOAD", script.source)
             return await self.call(*script.command(keys, args))
 
-    async def pipeline(self, *commands: tuple[Any, ...], timeout: float | None = None) -> list[Any]:
+    async def pipeline(
+        self, *commands: tuple[Any, ...], timeout: float | None = None, enough: Callable[[Any], bool] | None = None
+    ) -> list[Any]:
         """Send ``commands`` at once and await every reply, in order.  An error reply comes back
         as its exception object (``ResponseError``, ``NoScriptError``) in its place, for the caller
         to judge; a lost connection or a timeout raises.  Commands queued behind a blocking one run
-        as soon as it returns, on the server, without another round trip."""
+        as soon as it returns, on the server, without another round trip.
+
+        ``enough`` is shown the first reply as soon as it comes: when it returns true the other
+        replies are not awaited (their places hold ``None``) and the connection is closed, which
+        also ends a blocking command queued behind the first (a first command that says the wait
+        behind it is pointless costs no wait)."""
         proto = await self._connection()
-        futures = [proto.send(cmd, timeout or self._timeout) for cmd in commands]
+        futures = proto.send_all(commands, timeout or self._timeout)
+        if enough is not None and len(futures) > 1:
+            try:
+                head = await futures[0]
+            except BaseException:
+                self._drop(futures[1:])
+                raise
+            if enough(_as_error(head) if isinstance(head, ResponseError) else head):
+                self._drop(futures[1:])
+                return [_as_error(head) if isinstance(head, ResponseError) else head] + [None] * (len(futures) - 1)
         replies = await asyncio.gather(*futures, return_exceptions=True)
         for reply in replies:
             if isinstance(reply, BaseException) and not isinstance(reply, ResponseError):
                 raise reply
         return [_as_error(r) if isinstance(r, ResponseError) else r for r in replies]
+
+    def _drop(self, futures: list[asyncio.Future[Any]]) -> None:
+        """Give up on ``futures`` (their replies would be taken for later commands'): the
+        connection is closed; the next call opens a new one."""
+        for fut in futures:
+            if not fut.done():
+                fut.cancel()
+            elif not fut.cancelled():
+                fut.exception()  # retrieved: no "never retrieved" warning
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._proto is None or self._proto.lost is not None
 
     def close(self) -> None:
         if self._proto is not None and self._proto.transport is not None:
@@ -317,22 +390,30 @@ class AsyncLeanPool:
     async def call(self, *args: Any, timeout: float) -> Any:
         return await self._lend(args, timeout=timeout)
 
-    async def pipeline(self, *commands: tuple[Any, ...], timeout: float) -> list[Any]:
+    async def pipeline(
+        self, *commands: tuple[Any, ...], timeout: float, enough: Callable[[Any], bool] | None = None
+    ) -> list[Any]:
         """:meth:`AsyncLeanConnection.pipeline` on a lent connection."""
-        replies: list[Any] = await self._lend(*commands, timeout=timeout, many=True)
+        replies: list[Any] = await self._lend(*commands, timeout=timeout, many=True, enough=enough)
         return replies
 
-    async def _lend(self, *commands: tuple[Any, ...], timeout: float, many: bool = False) -> Any:
+    async def _lend(
+        self,
+        *commands: tuple[Any, ...],
+        timeout: float,
+        many: bool = False,
+        enough: Callable[[Any], bool] | None = None,
+    ) -> Any:
         conn = self._idle.pop() if self._idle else AsyncLeanConnection(self._client)
         try:
             if many:
-                reply = await conn.pipeline(*commands, timeout=timeout)
+                reply = await conn.pipeline(*commands, timeout=timeout, enough=enough)
             else:
                 reply = await conn.call(*commands[0], timeout=timeout)
         except BaseException:
             conn.close()  # cancelled or failed mid-command: its reply could still come
             raise
-        if len(self._idle) < self._keep:
+        if len(self._idle) < self._keep and not conn.closed:
             self._idle.append(conn)
         else:
             conn.close()

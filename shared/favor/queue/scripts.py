@@ -28,16 +28,31 @@ end
 _PRELUDE = (
     _RATE
     + r"""
-local function field(job, name)
-  local v = redis.call('HGET', job, name)
-  if v == false then return nil end
-  return v
-end
-
-local function snapshot(job)
+-- the job record as a table (nil when there is none): read once per script; the script's changes
+-- go to the hash and to this table together (put/drop), so the event it appends is the record as
+-- the script leaves it without reading it again
+local function load(job)
   local flat = redis.call('HGETALL', job)
+  if #flat == 0 then return nil end
   local m = {}
   for i = 1, #flat, 2 do m[flat[i]] = flat[i + 1] end
+  return m
+end
+
+local function put(job, m, ...)
+  local a = {...}
+  for i = 1, #a, 2 do m[a[i]] = a[i + 1] end
+  redis.call('HSET', job, unpack(a))
+end
+
+local function drop(job, m, name)
+  if m[name] ~= nil then
+    m[name] = nil
+    redis.call('HDEL', job, name)
+  end
+end
+
+local function snapshot(m)
   local stages = {}
   for s in string.gmatch(m['stages'] or '', '[^,]+') do
     stages[s] = {
@@ -55,9 +70,11 @@ local function snapshot(job)
                        error = err, created_at = m['created_at']})
 end
 
-local function emit(job, events, maxlen, ttl)
-  redis.call('XADD', events, 'MAXLEN', '~', maxlen, '*', 'data', snapshot(job))
-  redis.call('EXPIRE', events, ttl)
+-- append the record ``m`` (as the script leaves it) to the job's event log.  The log's lifetime
+-- is the record's: both are given the TTL by CREATE (XADD keeps it); no later script writes to a
+-- job whose record has expired (BEGIN finds it gone, COMMIT and FAIL are fenced)
+local function emit(m, events, maxlen)
+  redis.call('XADD', events, 'MAXLEN', '~', maxlen, '*', 'data', snapshot(m))
 end
 
 -- the job's one "ended" entry: what a wait for the end blocks on
@@ -90,9 +107,9 @@ local function server_now()
   return iso_utc(tonumber(t[1]), math.floor(tonumber(t[2]) / 1000))
 end
 
-local function next_stage(job, stage)
+local function next_stage(m, stage)
   local found = false
-  for s in string.gmatch(field(job, 'stages') or '', '[^,]+') do
+  for s in string.gmatch(m['stages'] or '', '[^,]+') do
     if found then return s end
     if s == stage then found = true end
   end
@@ -121,12 +138,14 @@ if KEYS[5] ~= '' then
   redis.call('SET', KEYS[5], ARGV[1] .. ' ' .. ARGV[5], 'EX', ttl)
 end
 local first = string.match(ARGV[3], '[^,]+')
-redis.call('HSET', KEYS[1], 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages', ARGV[3],
-           'created_at', ARGV[2], 'fingerprint', ARGV[5])
+local m = {}
+put(KEYS[1], m, 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages', ARGV[3],
+    'created_at', ARGV[2], 'fingerprint', ARGV[5])
 redis.call('EXPIRE', KEYS[1], ttl)
 redis.call('SET', KEYS[2], ARGV[4], 'EX', ttl)
 redis.call('XADD', KEYS[3], '*', 'job_id', ARGV[1])
-emit(KEYS[1], KEYS[4], ARGV[7], ttl)
+emit(m, KEYS[4], ARGV[7])
+redis.call('EXPIRE', KEYS[4], ttl)
 return {'created', ARGV[1]}
 """
 )
@@ -137,39 +156,39 @@ return {'created', ARGV[1]}
 _BEGIN_FN = r"""
 local function begin(k, a)
   local stage, group, entry = a.stage, a.group, a.entry
-  if redis.call('EXISTS', k.job) == 0 then
+  local m = load(k.job)
+  if m == nil then
     redis.call('XACK', k.stream, group, entry)
     return {'gone', 0}
   end
-  local status = field(k.job, 'status')
-  if status == 'failed' or status == 'succeeded' then
+  if m['status'] == 'failed' or m['status'] == 'succeeded' then
     redis.call('XACK', k.stream, group, entry)
     return {'finished', 0}
   end
-  if field(k.job, stage .. '.status') == 'succeeded' then
+  if m[stage .. '.status'] == 'succeeded' then
     redis.call('XACK', k.stream, group, entry)
     return {'duplicate', 0}
   end
-  local n = redis.call('HINCRBY', k.job, stage .. '.attempts', 1)
+  local n = tonumber(m[stage .. '.attempts'] or '0') + 1
   if n > tonumber(a.max_deliveries) then
-    n = redis.call('HINCRBY', k.job, stage .. '.attempts', -1)
+    n = n - 1
     local problem = cjson.decode(a.problem)
-    local last = field(k.job, stage .. '.last_error')
+    local last = m[stage .. '.last_error']
     if last then problem['last_error'] = last end
-    redis.call('HSET', k.job, 'status', 'failed', 'error', cjson.encode(problem),
-               stage .. '.status', 'failed', stage .. '.finished_at', a.now)
-    redis.call('XADD', k.dead, 'MAXLEN', '~', a.dl_maxlen, '*', 'job_id', field(k.job, 'job_id'),
+    put(k.job, m, 'status', 'failed', 'error', cjson.encode(problem),
+        stage .. '.status', 'failed', stage .. '.finished_at', a.now)
+    redis.call('XADD', k.dead, 'MAXLEN', '~', a.dl_maxlen, '*', 'job_id', m['job_id'],
                'stage', stage, 'entry', entry, 'attempts', n, 'consumer', a.consumer, 'reason', last or '')
     redis.call('XACK', k.stream, group, entry)
-    emit(k.job, k.events, a.maxlen, tonumber(a.ttl))
+    emit(m, k.events, a.maxlen)
     mark_ended(k.ended, 'failed', tonumber(a.ttl))
     return {'dead', n}
   end
-  redis.call('HSET', k.job, 'status', 'running', 'stage', stage, stage .. '.status', 'running',
-             stage .. '.started_at', a.now)
-  redis.call('HDEL', k.job, stage .. '.finished_at')
-  emit(k.job, k.events, a.maxlen, tonumber(a.ttl))
-  local stages = field(k.job, 'stages')
+  put(k.job, m, 'status', 'running', 'stage', stage, stage .. '.status', 'running',
+      stage .. '.started_at', a.now, stage .. '.attempts', tostring(n))
+  drop(k.job, m, stage .. '.finished_at')
+  emit(m, k.events, a.maxlen)
+  local stages = m['stages']
   local reply = {'run', n, stages, redis.call('GET', k.request)}
   for s in string.gmatch(stages or '', '[^,]+') do
     if s == stage then break end
@@ -249,31 +268,37 @@ COMMIT = (
     + r"""
 local stage, group, entry = ARGV[1], ARGV[2], ARGV[3]
 local ttl = tonumber(ARGV[7])
-if field(KEYS[1], stage .. '.attempts') ~= ARGV[4] then return {'fenced', ''} end
-if field(KEYS[1], stage .. '.status') == 'succeeded' then
+local m = load(KEYS[1])
+if m == nil or m[stage .. '.attempts'] ~= ARGV[4] then return {'fenced', ''} end
+if m[stage .. '.status'] == 'succeeded' then
   redis.call('XACK', KEYS[3], group, entry)
   return {'duplicate', ''}
 end
-if field(KEYS[1], 'status') == 'failed' then
+if m['status'] == 'failed' then
   redis.call('XACK', KEYS[3], group, entry)
   return {'finished', ''}
 end
 redis.call('SET', KEYS[2], ARGV[5], 'EX', ttl)
-redis.call('HSET', KEYS[1], stage .. '.status', 'succeeded', stage .. '.finished_at', ARGV[6])
-redis.call('HDEL', KEYS[1], stage .. '.last_error')
-if ARGV[12] ~= '' then redis.call('HSET', KEYS[1], stage .. '.motion_span', ARGV[12]) end
-local nxt = next_stage(KEYS[1], stage)
-if nxt then
-  redis.call('HSET', KEYS[1], 'stage', nxt)
-  redis.call('XADD', ARGV[9] .. nxt, '*', 'job_id', field(KEYS[1], 'job_id'))
-else
-  redis.call('HSET', KEYS[1], 'status', 'succeeded')
+local nxt = next_stage(m, stage)
+local change = {stage .. '.status', 'succeeded', stage .. '.finished_at', ARGV[6]}
+if ARGV[12] ~= '' then
+  change[#change + 1] = stage .. '.motion_span'
+  change[#change + 1] = ARGV[12]
 end
+if nxt then
+  change[#change + 1] = 'stage'
+  change[#change + 1] = nxt
+else
+  change[#change + 1] = 'status'
+  change[#change + 1] = 'succeeded'
+end
+put(KEYS[1], m, unpack(change))
+drop(KEYS[1], m, stage .. '.last_error')
+if nxt then redis.call('XADD', ARGV[9] .. nxt, '*', 'job_id', m['job_id']) end
 redis.call('XACK', KEYS[3], group, entry)
 redis.call('HINCRBY', KEYS[5], 'b:' .. ARGV[11], 1)
-redis.call('HINCRBY', KEYS[5], 'count', 1)
 redis.call('HINCRBYFLOAT', KEYS[5], 'sum', ARGV[10])
-emit(KEYS[1], KEYS[4], ARGV[8], ttl)
+emit(m, KEYS[4], ARGV[8])
 if not nxt then mark_ended(KEYS[6], 'succeeded', ttl) end
 return {'ok', nxt or ''}
 """
@@ -285,11 +310,12 @@ FAIL = (
     _PRELUDE
     + r"""
 local stage = ARGV[1]
-if field(KEYS[1], stage .. '.attempts') ~= ARGV[4] then return 'fenced' end
-redis.call('HSET', KEYS[1], 'status', 'failed', 'error', ARGV[5], stage .. '.status', 'failed',
-           stage .. '.finished_at', ARGV[6])
+local m = load(KEYS[1])
+if m == nil or m[stage .. '.attempts'] ~= ARGV[4] then return 'fenced' end
+put(KEYS[1], m, 'status', 'failed', 'error', ARGV[5], stage .. '.status', 'failed',
+    stage .. '.finished_at', ARGV[6])
 redis.call('XACK', KEYS[2], ARGV[2], ARGV[3])
-emit(KEYS[1], KEYS[3], ARGV[8], tonumber(ARGV[7]))
+emit(m, KEYS[3], ARGV[8])
 mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]))
 return 'failed'
 """

@@ -165,14 +165,16 @@ def status_from_hash(raw: Mapping[Any, Any]) -> JobStatus | None:
 
 
 def histogram_from_hash(raw: Mapping[Any, Any]) -> tuple[list[tuple[str, float]], float, float]:
-    """Cumulative ``(le, count)`` buckets, count and sum from a stage-metrics hash."""
+    """Cumulative ``(le, count)`` buckets, count and sum from a stage-metrics hash.  The count is
+    the buckets' total (the ``+Inf`` bucket): COMMIT no longer keeps a ``count`` field of its own,
+    and one left by older workers counts the same commits as their buckets."""
     m = {_s(k): _s(v) for k, v in raw.items()}
     running = 0.0
     buckets = []
     for le in [*map(repr, STAGE_BUCKETS_S), "+Inf"]:
         running += float(m.get(f"b:{le}", 0))
         buckets.append((le, running))
-    return buckets, float(m.get("count", 0)), float(m.get("sum", 0.0))
+    return buckets, running, float(m.get("sum", 0.0))
 
 
 def create_args(

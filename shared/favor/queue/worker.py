@@ -43,7 +43,7 @@ from favor.errors import FavorError
 from favor.queue import scripts
 from favor.queue.config import QueueConfig
 from favor.queue.keys import Keys
-from favor.queue.resp import LeanConnection, Script, stream_entries
+from favor.queue.resp import LeanConnection, Script, pack, stream_entries
 from favor.queue.store import bucket_label, dead_letter_problem, encode_output, now_iso
 
 log = logging.getLogger("favor.queue.worker")
@@ -113,6 +113,27 @@ class StageWorker:
         self._dead_problem = json.dumps(dead_letter_problem(stage, self.cfg.max_deliveries))
         self._beat = _Heartbeat(self)
         self.busy = False
+        # the same two commands every time: packed once
+        read = (
+            "XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "BLOCK", self.cfg.block_ms,
+            "STREAMS", self.stream, ">",
+        )  # fmt: skip
+        begin = self._begin_delivered.command(
+            [self.stream, self.keys.dead_letter],
+            [
+                self.stage,
+                self.group,
+                self.consumer,
+                self.cfg.max_deliveries,
+                self._dead_problem,
+                self.cfg.job_ttl_s,
+                self.cfg.events_maxlen,
+                self.cfg.dead_letter_maxlen,
+                self.keys.job_prefix,
+            ],
+        )
+        self._read_and_begin = (pack(read), pack(begin))
+        self._ahead_ok = True  # cleared by run() for its last entry (it reads no further)
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -140,7 +161,10 @@ class StageWorker:
         handled = 0
         idle_since = time.monotonic()
         try:
-            while not self._stop.is_set():
+            # a read sent ahead with the last commit is finished even when stopping: an entry it
+            # delivered has been begun, and is run, as one delivered to a read in progress is
+            while not self._stop.is_set() or self._lean.outstanding:
+                self._ahead_ok = max_entries is None or handled + 1 < max_entries
                 if self.step():
                     handled += 1
                     idle_since = time.monotonic()
@@ -149,6 +173,9 @@ class StageWorker:
                 elif idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
                     break
         finally:
+            self._ahead_ok = True
+            if self._lean.outstanding:  # left by an error: end the read on the server first
+                self._lean.close()
             self.hand_back()
             if self._stop.is_set():
                 self._beat.close()
@@ -157,14 +184,16 @@ class StageWorker:
 
     def step(self) -> bool:
         """Handle at most one entry; ``True`` when one was handled."""
-        self._maybe_trim()
-        entry = self._own_pending() if self._check_own else None
-        if entry is None:
-            self._check_own = False
-        if entry is None and time.monotonic() - self._last_reclaim >= self.cfg.reclaim_interval_s:
-            self._last_reclaim = time.monotonic()
-            if self._reclaim_one():
-                entry = self._own_pending()
+        entry = None
+        if not self._lean.outstanding:  # else the last commit sent the next read ahead
+            self._maybe_trim()
+            entry = self._own_pending() if self._check_own else None
+            if entry is None:
+                self._check_own = False
+            if entry is None and self._reclaim_due():
+                self._last_reclaim = time.monotonic()
+                if self._reclaim_one():
+                    entry = self._own_pending()
         if entry is None:
             taken = self._read_new()
             if taken is None:
@@ -220,27 +249,12 @@ class StageWorker:
         one is taken from the pending list next; if the script was not loaded, it is loaded and
         the delivered entry goes through BEGIN.
         """
-        if self._stop.is_set():
+        if self._lean.outstanding:
+            got, begun = self._lean.finish()  # sent ahead with the last commit
+        elif self._stop.is_set():
             return None
-        read = (
-            "XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "BLOCK", self.cfg.block_ms,
-            "STREAMS", self.stream, ">",
-        )  # fmt: skip
-        begin = self._begin_delivered.command(
-            [self.stream, self.keys.dead_letter],
-            [
-                self.stage,
-                self.group,
-                self.consumer,
-                self.cfg.max_deliveries,
-                self._dead_problem,
-                self.cfg.job_ttl_s,
-                self.cfg.events_maxlen,
-                self.cfg.dead_letter_maxlen,
-                self.keys.job_prefix,
-            ],
-        )
-        got, begun = self._lean.pipeline(read, begin)
+        else:
+            got, begun = self._lean.pipeline(*self._read_and_begin)
         if isinstance(got, redis.ResponseError):
             raise got  # NOGROUP after a flush, LOADING: the run loop's caller handles them
         delivered = [(_s(i), f) for i, f in stream_entries(got)]
@@ -272,8 +286,25 @@ class StageWorker:
             log.info("reclaimed idle entry %s", _s(claimed[0]), extra={"stage": self.stage})
         return bool(claimed)
 
+    def _reclaim_due(self) -> bool:
+        return time.monotonic() - self._last_reclaim >= self.cfg.reclaim_interval_s
+
+    def _trim_due(self) -> bool:
+        return time.monotonic() - self._last_trim >= self.cfg.trim_interval_s
+
+    def _read_ahead(self) -> bool:
+        """Whether the commit can take the next read with it: what :meth:`step` would do next is
+        that read (not stopping, nothing of this consumer's to look at, no reclaim or trim due)."""
+        return (
+            self._ahead_ok
+            and not self._stop.is_set()
+            and not self._check_own
+            and not self._reclaim_due()
+            and not self._trim_due()
+        )
+
     def _maybe_trim(self) -> None:
-        if time.monotonic() - self._last_trim < self.cfg.trim_interval_s:
+        if not self._trim_due():
             return
         self._last_trim = time.monotonic()
         with contextlib.suppress(redis.ResponseError):
@@ -372,8 +403,7 @@ class StageWorker:
             self._beat.release()
             self.busy = False
         seconds = time.monotonic() - started
-        kind, nxt = self._lean.script(
-            self._commit,
+        kind, nxt = self._commit_and_read(
             [
                 self.keys.job(job_id),
                 self.keys.output(job_id, self.stage),
@@ -382,7 +412,7 @@ class StageWorker:
                 self.keys.stage_metrics(self.stage),
                 self.keys.ended(job_id),
             ],
-            args=[
+            [
                 self.stage,
                 self.group,
                 entry_id,
@@ -400,6 +430,25 @@ class StageWorker:
         kind = _s(kind)
         log.info("stage %s in %.3f s%s", kind, seconds, f", next {_s(nxt)}" if _s(nxt) else "", extra=extra)
         return self._report(Outcome(entry_id, job_id, "committed" if kind == "ok" else kind, attempt, seconds))
+
+    def _commit_and_read(self, keys: list[Any], args: list[Any]) -> Any:
+        """COMMIT, with the next read (and BEGIN_DELIVERED) sent behind it in the same write when
+        that read is what comes next (:meth:`_read_ahead`): the commit's reply is read now, the
+        read's by the next :meth:`step`.  The entry is acknowledged by then (or, fenced, no longer
+        this consumer's), so the read finds nothing of this consumer's pending, as without it;
+        what it saves is a send and a wake-up of Redis per stage.  A COMMIT that fails (NOSCRIPT
+        after a restart of Redis, any error) drops the connection, which ends the read sent
+        behind it; an entry it delivered meanwhile waits in the pending list, looked at next."""
+        if not self._read_ahead():
+            return self._lean.script(self._commit, keys, args)
+        (reply,) = self._lean.pipeline(self._commit.command(keys, args), *self._read_and_begin, leave=2)
+        if isinstance(reply, redis.ResponseError):
+            self._lean.close()
+            self._check_own = True
+            if not isinstance(reply, NoScriptError):
+                raise reply
+            return self._lean.script(self._commit, keys, args)
+        return reply
 
     def _inputs(self, job_id: str, stages: list[str], raw: list[bytes | None]) -> tuple[Any, dict[str, Any]]:
         """The stored request and the outputs of the stages before this one, as BEGIN read them
