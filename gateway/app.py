@@ -19,6 +19,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import APIKeyHeader
+from pydantic_core import to_json
 from redis.exceptions import RedisError
 from starlette.middleware import Middleware
 from starlette.routing import Match, Route
@@ -225,7 +226,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             "status_url": f"/jobs/{result.job_id}",
             "motion_url": f"/jobs/{result.job_id}/motion",
         }
-        return JSONResponse(accepted, status_code=202, headers=headers)
+        return Response(to_json(accepted), status_code=202, headers=headers, media_type="application/json")
 
     async def _status(job_id: str) -> JobStatus:
         st = await store.status(job_id) if JOB_ID.match(job_id) else None

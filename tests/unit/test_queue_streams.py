@@ -231,6 +231,34 @@ def test_a_user_error_fails_the_job_at_once_with_its_problem(r: redis.Redis, cfg
     assert st.stages["keyframe"].status == "pending"
 
 
+def test_every_event_is_the_record_as_the_api_reads_it(r: redis.Redis, cfg: QueueConfig) -> None:
+    """The scripts write each event from the record as they leave it, without reading it again:
+    every event is a valid JobStatus, one per change, and the last is the record's status."""
+    from favor.errors import FavorError
+    from favor.schemas.api import JobStatus
+
+    def poison(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise RuntimeError('a "quoted" \\ crash')
+
+    def not_found(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        raise FavorError("object-not-found", 'no "unicorn" / here', 422)
+
+    store = JobStore(r, cfg)
+    ok = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg))
+    dead = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg, keyframe=poison))
+    failed = store.create(REQUEST, STAGES).job_id
+    drain(workers(r, cfg, grounding=not_found))
+    for job, changes in ((ok, 7), (dead, 2 + 2 + cfg.max_deliveries), (failed, 3)):
+        events = [e for _, e in store.events(job)]
+        assert len(events) == changes
+        for e in events:
+            assert JobStatus.model_validate(e).job_id == job
+        assert events[-1] == json.loads(store.status(job).model_dump_json())
+    assert [s["status"] for s in store.events(ok)[2][1]["stages"].values()] == ["succeeded", "pending", "pending"]
+
+
 def _ended(r: redis.Redis, store: JobStore, job: str) -> list[str]:
     return [f[b"status"].decode() for _, f in r.xrange(store.keys.ended(job))]
 

@@ -52,22 +52,37 @@ local function drop(job, m, name)
   end
 end
 
+-- the record as the API's JobStatus (JSON), written out piece by piece (a third cheaper than nested
+-- tables through cjson.encode).  Stage names, statuses, times and attempt counts go in as they
+-- are: the scripts write them from the stage list, their own words, now_iso()/Redis's clock and
+-- integers, none with a character JSON would escape; the error is stored as JSON and goes in as
+-- it is (not decoded and encoded again); the ids from outside are encoded
 local function snapshot(m)
-  local stages = {}
+  local p = {'{"job_id":', cjson.encode(m['job_id']), ',"status":', cjson.encode(m['status']), ',"stages":{'}
+  local first = true
   for s in string.gmatch(m['stages'] or '', '[^,]+') do
-    stages[s] = {
-      status = m[s .. '.status'] or 'pending',
-      started_at = m[s .. '.started_at'] or cjson.null,
-      finished_at = m[s .. '.finished_at'] or cjson.null,
-      attempts = tonumber(m[s .. '.attempts'] or '0'),
-    }
+    if not first then p[#p + 1] = ',' end
+    first = false
+    p[#p + 1] = '"'
+    p[#p + 1] = s
+    p[#p + 1] = '":{"status":"'
+    p[#p + 1] = m[s .. '.status'] or 'pending'
+    local started, finished = m[s .. '.started_at'], m[s .. '.finished_at']
+    p[#p + 1] = started and ('","started_at":"' .. started .. '"') or '","started_at":null'
+    p[#p + 1] = finished and (',"finished_at":"' .. finished .. '"') or ',"finished_at":null'
+    p[#p + 1] = ',"attempts":'
+    p[#p + 1] = m[s .. '.attempts'] or '0'
+    p[#p + 1] = '}'
   end
-  local err = cjson.null
-  if m['error'] then err = cjson.decode(m['error']) end
-  local stage = cjson.null
-  if m['stage'] and m['stage'] ~= '' then stage = m['stage'] end
-  return cjson.encode({job_id = m['job_id'], status = m['status'], stage = stage, stages = stages,
-                       error = err, created_at = m['created_at']})
+  p[#p + 1] = '},"stage":'
+  local stage = m['stage']
+  p[#p + 1] = (stage and stage ~= '') and cjson.encode(stage) or 'null'
+  p[#p + 1] = ',"error":'
+  p[#p + 1] = m['error'] or 'null'
+  p[#p + 1] = ',"created_at":'
+  p[#p + 1] = cjson.encode(m['created_at'])
+  p[#p + 1] = '}'
+  return table.concat(p)
 end
 
 -- append the record ``m`` (as the script leaves it) to the job's event log.  The log's lifetime
