@@ -373,3 +373,28 @@ def test_coarse_then_fine_clearance_search_gives_the_exhaustive_answer() -> None
         assert fast.gap == pytest.approx(every.gap)
         missed += every.gap < 0.05
     assert 4 <= missed <= 20  # both branches were exercised
+
+
+def test_the_motion_places_an_object_as_the_keyframes_turned_it_only_by_a_symmetry() -> None:
+    from favor.geometry.transforms import T_from_pose
+    from favor.motion.examples import make_case
+    from favor.motion.steps import read_steps
+    from favor.schemas.motion import Grounding
+
+    scene, grounding, doc = make_case()
+    target = grounding["steps"][0]["target_pose"]
+    quarter = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # a quarter turn about z
+
+    def target_of(position: list[float], rotation: list[float]) -> np.ndarray:
+        kf = doc.model_copy(deep=True)
+        kf.objects["can"].position[2], kf.objects["can"].rotation[2] = position, rotation
+        return read_steps(scene, Grounding.model_validate(grounding), kf)[0].T_target
+
+    # the can (a cylinder) turned about its axis: where the grounding puts it, as the keyframes hold it
+    np.testing.assert_allclose(target_of(target["position"], quarter), T_from_pose(target["position"], quarter))
+    # elsewhere, or tipped over: the grounding's pose
+    grounded = T_from_pose(target["position"], target["rotation"])
+    off = [target["position"][0] + 0.05, *target["position"][1:]]
+    np.testing.assert_allclose(target_of(off, quarter), grounded)
+    tipped = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
+    np.testing.assert_allclose(target_of(target["position"], tipped), grounded)

@@ -20,6 +20,7 @@ from favor.body import BodyModel, BodyParams, get_body_model
 from favor.geometry.assets import asset_spec
 from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
+from favor.geometry.symmetry import least_turn
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
@@ -250,9 +251,9 @@ def _solve_at(
     hand: str,
     betas: torch.Tensor | None,
     options: KeyframeOptions,
+    T_target: np.ndarray,
 ) -> StepKeyframes:
     T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
-    T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
     if hand == "right":
         plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options)
         start, g, p = rest, grasp.params, place.params
@@ -297,15 +298,20 @@ def solve_step(
     there (the wrist ends more than :data:`PLACE_MISS_MM` from its held pose inside the joint limits and
     out of the static objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
     ``options.spot_attempts`` spots; the best result is kept.
+
+    The object is placed at the target pose turned about its own vertical axis by the symmetry of its
+    shape that turns it least from its start (:func:`favor.geometry.symmetry.least_turn`): a glass
+    whose target is 150 degrees turned rests the same unturned, and the hand carrying it rigidly
+    need not twist the wrist past its range.  ``StepKeyframes.T_world_object_target`` is that pose.
     """
     obj = scene.object(step.object)
     T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
-    T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
+    T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
     obj = _posed(obj, T_start)
     scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
     best: StepKeyframes | None = None
     for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)[: max(options.spot_attempts, 1)]:
-        result = _solve_at(model, scene, step, obj, spot, hand, betas, options)
+        result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target)
         if best is None or _place_key(result) < _place_key(best):
             best = result
         if not any(_place_key(result)[:3]):

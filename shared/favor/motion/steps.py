@@ -19,6 +19,7 @@ from favor.body import SMPLX_JOINT_NAMES, BodyParams
 from favor.errors import FavorError
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
+from favor.geometry.symmetry import same_rest
 from favor.geometry.transforms import T_from_pose, invert_T, rotmat_to_quat_wxyz
 from favor.motion.config import MotionOptions
 from favor.motion.kinematics import PoseKinematics
@@ -91,18 +92,32 @@ def read_steps(scene: Scene, grounding: Grounding, kf: Motion) -> list[StepInfo]
         if step.object not in state:
             raise FavorError("invalid-request", f"step {i} moves {step.object!r}, which is not in the scene")
         T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
-        T_target = T_from_pose(step.target_pose.position, step.target_pose.rotation)
+        target = (list(step.target_pose.position), list(step.target_pose.rotation))
+        placed = _placed_pose(kf, step.object, 3 * i + 2)
+        if placed is not None and same_rest(state[step.object].shape, T_from_pose(*target), T_from_pose(*placed)):
+            # the keyframes placed it turned about its axis by a symmetry of its shape (the hand carries it
+            # rigidly and need not twist): where the grounding puts it, as the hand leaves it
+            target = placed
+        T_target = T_from_pose(*target)
         others = [o for oid, o in state.items() if oid != step.object]
         out.append(
             StepInfo(
                 i, step.object, event.hand, 3 * i, 3 * i + 1, 3 * i + 2, 3 * (i + 1), T_start, T_target,
                 PrimitiveSet.from_objects(others),
                 (list(step.start_pose.position), list(step.start_pose.rotation)),
-                (list(step.target_pose.position), list(step.target_pose.rotation)),
+                target,
             )
         )  # fmt: skip
         state[step.object] = posed_object(state[step.object], T_target)
     return out
+
+
+def _placed_pose(kf: Motion, object_id: str, frame: int) -> tuple[list[float], list[float]] | None:
+    """The object's pose at the keyframe document's place frame, None when it has no track there."""
+    track = kf.objects.get(object_id)
+    if track is None or frame >= min(len(track.position), len(track.rotation)):
+        return None
+    return list(track.position[frame]), list(track.rotation[frame])
 
 
 def steps_of(steps: list[StepInfo]) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
