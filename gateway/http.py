@@ -19,6 +19,9 @@ from typing import Any
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
+_JOIN_LIMIT = 64 * 1024
+"""Writes larger than this are not joined (bytes)."""
+
 
 class _CoalescingTransport:
     """A transport whose writes are joined until the event loop's current step ends."""
@@ -30,6 +33,13 @@ class _CoalescingTransport:
 
     def write(self, data: bytes | bytearray | memoryview) -> None:
         if not data:
+            return
+        if len(data) > _JOIN_LIMIT:
+            # a large body goes out as it is, after what is pending: joining would copy it into a
+            # fresh buffer (for a 0.8 MB motion ~2 ms more of gateway CPU per request, the new
+            # pages faulted in), and one send more is nothing beside sending it
+            self.flush()
+            self._transport.write(data)
             return
         if not self._pending:
             self._loop.call_soon(self.flush)

@@ -55,6 +55,13 @@ def test_writes_of_one_loop_step_are_one_send_and_later_ones_follow_in_order() -
         t.write(b"c")
         await asyncio.sleep(0)
         assert raw.sent[1:] == [b"ab", b"c"]
+        # a large body is not joined (copied): it goes out at once, after what was pending
+        big = b"x" * (64 * 1024 + 1)
+        t.write(b"head")
+        t.write(big)
+        assert raw.sent[3:] == [b"head", big] and t.get_write_buffer_size() == 0
+        await asyncio.sleep(0)
+        assert len(raw.sent) == 5
         # anything else is the transport's own
         assert t.get_extra_info("peername") == ("127.0.0.1", 5) and not t.is_closing()
 
