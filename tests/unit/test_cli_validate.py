@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -67,3 +68,21 @@ def test_installed_entry_point(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert json.loads(proc.stdout)["type"].endswith("/invalid-scene")
+
+
+def test_torch_threads_default_to_one_and_follow_the_setting(monkeypatch, capsys):
+    from favor.cli import torch_threads
+
+    monkeypatch.delenv("FAVOR_TORCH_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    torch_threads()
+    assert os.environ["OMP_NUM_THREADS"] == "1"
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the user's own setting stands
+    torch_threads()
+    assert os.environ["OMP_NUM_THREADS"] == "3"
+    monkeypatch.setenv("FAVOR_TORCH_THREADS", "2")
+    torch_threads()
+    assert os.environ["OMP_NUM_THREADS"] == "2"
+    monkeypatch.setenv("FAVOR_TORCH_THREADS", "two")
+    code, doc = run(["validate", str(ROOT / "examples" / "kitchen_counter.json")], capsys)
+    assert code == 2 and doc["type"].endswith("invalid-request") and "FAVOR_TORCH_THREADS" in doc["detail"]

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from favor import __version__
-from favor.errors import FavorError
+from favor.errors import FavorError, invalid_request
 
 Command = Callable[[argparse.Namespace], int]
 EXIT_OK = 0
@@ -44,11 +45,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+THREADS_ENV = "FAVOR_TORCH_THREADS"
+"""torch's intra-op thread count for the command (default 1; ``OMP_NUM_THREADS`` when that is set instead)."""
+
+
+def torch_threads() -> None:
+    """Set the thread count torch starts with (its first import reads ``OMP_NUM_THREADS``).
+
+    One thread by default: the work is many small tensor operations, and on 2 idle cores the
+    kitchen's ``favor rearrange`` took 3.47 s with one thread and 4.38 s with two (CPU 4.2 vs
+    8.2 s; ``bench/bench_rearrange.py --threads 1,2``); beside other work two threads are several
+    times slower.  The services set ``OMP_NUM_THREADS=1`` in their containers for the same reason.
+    """
+    value = os.environ.get(THREADS_ENV)
+    if value is None:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        return
+    if not value.strip().isdigit() or not 1 <= int(value) <= 256:
+        raise invalid_request(f"{THREADS_ENV} must be a whole number of threads from 1 to 256, got {value!r}")
+    os.environ["OMP_NUM_THREADS"] = str(int(value))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Command = args.handler
     try:
+        torch_threads()
         return handler(args)
     except FavorError as e:
         emit(e.problem())
