@@ -75,7 +75,7 @@ def least_turn(shape: Shape, T_start: np.ndarray, T_target: np.ndarray) -> np.nd
         candidates: tuple[float, ...] = (0.0, math.atan2(M[0, 1] - M[1, 0], M[0, 0] + M[1, 1]))
     else:
         candidates = turns
-    best = max(candidates, key=lambda a: float(np.trace(M @ _rz(a))) - (1e-9 if a else 0.0))
+    best = max(candidates, key=lambda a: float(np.trace(M @ _rz(a))))
     if float(np.trace(M @ _rz(best))) <= float(np.trace(M)) + 1e-9:
         return np.asarray(T_target, dtype=np.float64)
     out = np.array(T_target, dtype=np.float64)

@@ -138,15 +138,7 @@ def hand_offset(
     """``(3,)`` world translation (metres) of the hand that brings it ``gap`` from the object.
 
     Outside (nearest point farther than ``gap``): along minus the SDF gradient at the nearest
-    point, by its clearance minus ``gap``.  Inside: out, not to ``gap`` inside (a palm left 1-2 mm
-    inside a vase over its whole area is 15 cm^3 of solid intersection): along the SDF gradients at
-    the :data:`LIFT_DIRECTIONS` deepest points (their mean, and ``retreat`` ``(3,)`` when given: the
-    hand backing off along its palm normal), by each of :data:`LIFT_DISTANCES_M`
-    and by the deepest depth plus ``gap``, the translation whose deepest point ends shallowest (up to
-    ``gap`` outside), the shortest among equals.  Evaluated, not extrapolated: inside the thin wall of a
-    glass or a box the gradient flips at the wall's middle, and the deepest point's own gradient
-    can point through the wall, where the hand cannot go (a palm sunk onto a box's 6 mm wall: the
-    deepest points' gradients point sideways both ways; only backing off lifts it).  Zero when the
+    point, by its clearance minus ``gap``.  Inside: :func:`lift`'s translation.  Zero when the
     hand already touches from outside (nearest point within ``gap``).
     """
     k = int(torch.argmin(hand_sdf))
@@ -154,9 +146,33 @@ def hand_offset(
     if 0.0 <= d <= gap:
         return np.zeros(3)
     if d > gap:
-        return -(d - gap) * _unit_gradient(gradient_at, hand_points[k : k + 1])[0]
+        return -(d - gap) * unit_gradient(gradient_at, hand_points[k : k + 1])[0]
+    return lift(hand_sdf, gradient_at, hand_points, gap, retreat)[0]
+
+
+def lift(
+    hand_sdf: torch.Tensor,
+    gradient_at: SdfFn,
+    hand_points: torch.Tensor,
+    gap: float,
+    retreat: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    """For a hand inside the object: the ``(3,)`` translation (metres) that lifts its deepest point
+    farthest, and that point's SDF after it (capped at ``gap``).
+
+    Out, not to ``gap`` inside (a palm left 1-2 mm inside a vase over its whole area is 15 cm^3 of
+    solid intersection): along the SDF gradients at the :data:`LIFT_DIRECTIONS` deepest points
+    (their mean, and ``retreat`` ``(3,)`` when given: the hand backing off along its palm normal),
+    by each of :data:`LIFT_DISTANCES_M` and by the deepest depth plus ``gap``, the translation whose
+    deepest point ends shallowest (up to ``gap`` outside), the shortest among equals; zero (and the
+    depth as it is) when none lifts it.  Evaluated, not extrapolated: inside the thin wall of a
+    glass or a box the gradient flips at the wall's middle, and the deepest point's own gradient
+    can point through the wall, where the hand cannot go (a palm sunk onto a box's 6 mm wall: the
+    deepest points' gradients point sideways both ways; only backing off lifts it).
+    """
+    d = float(hand_sdf.min())
     deepest = torch.argsort(hand_sdf)[:LIFT_DIRECTIONS]
-    normals = _unit_gradient(gradient_at, hand_points[deepest])
+    normals = unit_gradient(gradient_at, hand_points[deepest])
     mean = normals.mean(axis=0)
     if np.linalg.norm(mean) > 0.1:
         normals = np.vstack([normals, mean / np.linalg.norm(mean)])
@@ -172,12 +188,13 @@ def hand_offset(
     sdf = gradient_at(moved.reshape(-1, 3)).detach().double().numpy().reshape(len(moves), -1)
     worst = np.minimum(sdf.min(axis=1), gap)
     if not worst.max() > d:
-        return np.zeros(3)
+        return np.zeros(3), d
     best = np.flatnonzero(worst >= worst.max() - 1e-5)
-    return np.asarray(moves[best[np.argmin(np.linalg.norm(moves[best], axis=1))]], dtype=np.float64)
+    k = best[np.argmin(np.linalg.norm(moves[best], axis=1))]
+    return np.asarray(moves[k], dtype=np.float64), float(worst[k])
 
 
-def _unit_gradient(sdf: SdfFn, points: torch.Tensor) -> np.ndarray:
+def unit_gradient(sdf: SdfFn, points: torch.Tensor) -> np.ndarray:
     """``(N, 3)`` unit SDF gradients at ``points`` ``(N, 3)``."""
     p = points.detach().clone().requires_grad_(True)
     with torch.enable_grad():

@@ -447,11 +447,7 @@ def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, si
         depth = -float(hand_sdf[k])
         if depth <= 0.0:
             break
-        p = points[k : k + 1].detach().clone().requires_grad_(True)
-        with torch.enable_grad():
-            (grad,) = torch.autograd.grad(object_sdf(p).sum(), p)
-        g = grad[0].double().numpy()
-        g /= max(float(np.linalg.norm(g)), 1e-9)
+        g = closing.unit_gradient(object_sdf, points[k : k + 1])[0]
         T = wrist_pose(model, params, side)
         moved, k_evals = closing.move_wrist(model, params, T[:3, 3] + (depth + LIFT_CLEARANCE_M) * g, side)
         params = set_wrist_rotation(model, moved, T[:3, :3], side)
@@ -561,20 +557,21 @@ def close_contact(
             # the faces' insides too: a palm face can cut into a convex object with its vertices outside
             points = surface.points(model.forward_vertices(params, surface.vertices).vertices[0])
             hand_sdf = object_sdf(points)
+        T = None
         if float(hand_sdf.min()) >= 0.0:
             shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
         else:
             # inside: the whole hand out if a translation does it, else the palm (the fingers are the
             # closing's: a thumb on the far side of a glass would hold the palm in)
-            back = -(wrist_pose(model, params, side)[:3, :3] @ hand.normal_c.double().numpy())
-            shift = closing.hand_offset(hand_sdf, object_sdf, points, gap, back)
-            after = object_sdf(points + torch.as_tensor(shift, dtype=points.dtype))
+            T = wrist_pose(model, params, side)
+            back = -(T[:3, :3] @ hand.normal_c.double().numpy())
+            shift, deepest = closing.lift(hand_sdf, object_sdf, points, gap, back)
             palm = surface.palm
-            if float(after.min()) < 0.0 and float(hand_sdf[palm].min()) < 0.0:
-                shift = closing.hand_offset(hand_sdf[palm], object_sdf, points[palm], gap, back)
+            if deepest < 0.0 and float(hand_sdf[palm].min()) < 0.0:
+                shift, _ = closing.lift(hand_sdf[palm], object_sdf, points[palm], gap, back)
         if float(np.linalg.norm(shift)) < 0.5 * gap:
             break
-        T = wrist_pose(model, params, side)
+        T = wrist_pose(model, params, side) if T is None else T
         moved, k = closing.move_wrist(model, params, T[:3, 3] + shift, side)
         moved = set_wrist_rotation(model, moved, T[:3, :3], side)
         params, n = closing.close_fingers(model, moved, fingers, curl, object_sdf, side)

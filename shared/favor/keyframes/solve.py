@@ -148,13 +148,19 @@ def _solve_right(
     carry = torch.as_tensor(T_carry, dtype=torch.float32)
     hand_ids = torch.as_tensor(model.regions.right_hand.vertices)
 
+    # the object's SDF and eq. 2's samples per grasp type: a turned and a plain grasp share them
+    prepared: dict[str, tuple[SdfFn, torch.Tensor]] = {}
+
     def grasp_with(turned: bool) -> tuple[list[GraspPlan], Solution, float]:
         plans = grasp_candidates(
             obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None
         )
         centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
-        sdf = object_sdf(obj, mesh, plans[0].type)
-        points = _contact_targets(obj, surface, sdf, plans[0].type, options)
+        kind = plans[0].type
+        if kind not in prepared:
+            shell = object_sdf(obj, mesh, kind)
+            prepared[kind] = shell, _contact_targets(obj, surface, shell, kind, options)
+        sdf, points = prepared[kind]
         solution = solve_grasp(
             model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
             preshape(plans[0].type, model.hand_mean, "right"), options, "right",
