@@ -41,8 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"favor {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    commands.register(sub)
+    evaluations = commands.register(sub)
+    import importlib
+
+    # Each further command family lives in its own module with ``register(sub, evaluations)``;
+    # ``evaluations`` is the ``favor eval`` sub-parsers action, so a family can add ``favor eval X``.
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"favor.cli.{name}").register(sub, evaluations)
     return parser
+
+
+COMMAND_MODULES: tuple[str, ...] = ()
+"""The command families beside :mod:`favor.cli.commands`, by module name under ``favor.cli``."""
 
 
 THREADS_ENV = "FAVOR_TORCH_THREADS"

@@ -8,7 +8,8 @@ from pathlib import Path
 from favor.cli import EXIT_OK, EXIT_PROBLEM, emit, progress
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """Add the core commands; returns the ``favor eval`` sub-parsers for other command families."""
     p = sub.add_parser(
         "validate",
         help="check a favor.scene/v1 file",
@@ -95,6 +96,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("docs/schemas"), help="folder (default docs/schemas)")
     p.add_argument("--check", action="store_true", help="exit 2 when the files are not current")
     p.set_defaults(handler=cmd_schemas)
+    return ev
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
