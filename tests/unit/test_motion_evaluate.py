@@ -10,8 +10,10 @@ import pytest
 
 from favor.errors import FavorError
 from favor.motion import MotionOptions, synthesize_motion
-from favor.motion.evaluate import CHECKS, check_motion, run_motion_eval
+from favor.motion.bounds import CHECKS, MotionBounds, check_motion, enforce_bounds
+from favor.motion.evaluate import run_motion_eval
 from favor.motion.examples import make_case
+from favor.pipeline import StageInput, get_stage
 from favor.schemas.api import Options
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
@@ -102,3 +104,40 @@ def test_two_real_cases_end_to_end() -> None:
     assert report["total"] == 2
     assert all(r["num_frames"] and r["num_frames"] > 30 for r in report["results"])
     assert report["checks"]["relation"]["passed"] == 2
+
+
+def test_the_gate_passes_a_good_motion_and_lists_every_broken_bound(case) -> None:  # type: ignore[no-untyped-def]
+    scene, motion = case
+    assert set(enforce_bounds(scene, motion)) == set(CHECKS)
+    bad = motion.model_copy(deep=True)
+    bad.frames.transl[motion.num_frames // 2][0] += 0.3
+    bad.metrics = {}
+    with pytest.raises(FavorError) as e:
+        enforce_bounds(scene, bad)
+    problem = e.value.problem()
+    assert e.value.type == "motion-infeasible" and problem["status"] == 422
+    broken = {v["check"]: v for v in problem["violations"]}
+    assert {"vertex_speed", "foot_skating"} <= set(broken)
+    assert broken["vertex_speed"]["value"] > broken["vertex_speed"]["limit"] == MotionBounds().vertex_speed_m_s
+    assert problem["bounds"]["static_penetration_mm"] == 10.0
+    # the bounds are a parameter: the same good motion fails a 1 cm/s vertex speed bound
+    with pytest.raises(FavorError, match="vertex speed"):
+        enforce_bounds(scene, motion, MotionBounds(vertex_speed_m_s=0.01))
+
+
+def test_the_stage_fails_a_motion_that_breaks_a_bound_instead_of_returning_it(case, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The gate sits in the stage: whatever the synthesizer makes, a broken bound is a problem, never a result."""
+    import favor.motion.stage as stage
+
+    scene, motion = case
+    bad = motion.model_copy(deep=True)
+    bad.frames.transl[motion.num_frames // 2][0] += 0.3
+    bad.metrics = {}
+    monkeypatch.setattr(stage, "_synthesize", lambda inp: bad)
+    inp = StageInput(scene, "move the can", Options(fps=10), job_id="job-gate")
+    with pytest.raises(FavorError) as e:
+        get_stage("inbetween")(inp)
+    assert e.value.type == "motion-infeasible"
+    assert "vertex_speed" in {v["check"] for v in e.value.extra["violations"]}
+    monkeypatch.setattr(stage, "_synthesize", lambda inp: motion)
+    assert get_stage("inbetween")(inp)["motion"]["num_frames"] == motion.num_frames

@@ -30,7 +30,8 @@ import torch
 
 from favor.body.anny_body import RootAlign
 from favor.errors import FavorError
-from favor.motion.evaluate import CHECKS, MotionThresholds, Pipeline, _progress, run_motion_eval
+from favor.motion.bounds import CHECKS, MotionBounds
+from favor.motion.evaluate import Pipeline, _progress, run_motion_eval, ungated_rearrange
 from favor.schemas.api import Options
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
@@ -101,7 +102,7 @@ def anny_metrics(retarget: Any, scene: Scene, motion: Motion) -> dict[str, float
 
 
 def check_on_anny(
-    retarget: Any, scene: Scene, motion: Motion, ours: dict[str, dict[str, Any]], thresholds: MotionThresholds
+    retarget: Any, scene: Scene, motion: Motion, ours: dict[str, dict[str, Any]], thresholds: MotionBounds
 ) -> dict[str, dict[str, Any]]:
     """``{check: {"passed", "value", "limit", "reason"}}`` on Anny; body-independent checks copied from ``ours``."""
     m = anny_metrics(retarget, scene, motion)
@@ -172,7 +173,7 @@ def run_heldout_eval(
     limit: int | None = None,
     scenes_dir: Path = Path("examples"),
     options: Options | None = None,
-    thresholds: MotionThresholds | None = None,
+    thresholds: MotionBounds | None = None,
     pipeline: Pipeline | None = None,
     progress: bool = True,
     anny_root: RootAlign = "shoulders",
@@ -197,13 +198,12 @@ def run_heldout_eval(
     """
     from favor.body import get_body_model
     from favor.body.anny_body import ANNY_VERSION, AnnyRetarget, anny_unavailable_reason
-    from favor.motion.stage import rearrange
 
     reason = anny_unavailable_reason()
     if reason is not None:
         raise FavorError("body-model-unavailable", reason, 503, "Body model unavailable")
-    th = thresholds or MotionThresholds()
-    run = pipeline or rearrange
+    th = thresholds or MotionBounds()
+    run = pipeline or ungated_rearrange()
     calls: list[tuple[str, Scene, Motion]] = []  # in call order: run_motion_eval runs each case once, in order
 
     def keep(scene: Scene, instruction: str, opts: Options) -> Motion:

@@ -53,6 +53,20 @@ class Gait:
 
 
 @dataclass(frozen=True)
+class RouteConfig:
+    """How walking routes are planned (metres)."""
+
+    inflate_m: float = 0.30
+    """A route's pelvis line keeps this far from every footprint: body radius 0.25 + 5 cm clearance."""
+    near_m: float = 0.12
+    """No pelvis line, straight or routed, comes closer to a footprint than this."""
+    floor_contact_m: float = 0.05
+    """An object whose lowest point is at most this high stands on the floor and blocks walks."""
+    simplify_m: float = 0.05
+    """Footprints are simplified to this tolerance (a round table keeps ~8 corners: a small graph, few turns)."""
+
+
+@dataclass(frozen=True)
 class MotionOptions:
     """How the in-between motion is synthesized."""
 
@@ -61,6 +75,8 @@ class MotionOptions:
     start_pose: StartPose = "rest"
     """Pose the avatar starts (and ends) in: arms relaxed, or the paper's T-pose."""
     timing: Timing = Timing()
+    route: RouteConfig = RouteConfig()
+    """How walks between standing spots go round the furniture (:mod:`favor.motion.route`)."""
     gait: Gait = Gait()
     """How the avatar walks between standing spots (from ``scene.human`` to the first, between steps)."""
     approach_m: float = 0.08

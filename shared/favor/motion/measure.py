@@ -109,6 +109,8 @@ def measure_motion(
         "foot_skating_cm_per_s": skating.cm_per_s,
         "foot_skating_cm_per_frame": skating.cm_per_frame,
         "floor_offset_mm": 1000.0 * floor_offset(soles),
+        "floor_lowest_min_mm": 1000.0 * float(soles[..., 2].min(axis=1).min()),
+        "floor_lowest_max_mm": 1000.0 * float(soles[..., 2].min(axis=1).max()),
         "max_vertex_speed_m_s": max_vertex_speed(probe, fps),
         "duration_s": motion.num_frames / fps,
     }

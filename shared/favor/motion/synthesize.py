@@ -19,6 +19,7 @@ frames per step: start, grasp, place, and the grasp / release events).  Output: 
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -38,9 +39,10 @@ from favor.motion.fingers import FingerReport, limit_opening
 from favor.motion.free_arm import FreeArmReport, plan_free_arms
 from favor.motion.ik import arm_chain, ease_branch_flips, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
-from favor.motion.kinematics import PoseKinematics, transform_of_joint
+from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
 from favor.motion.objects import object_poses
 from favor.motion.phases import Timeline
+from favor.motion.route import Floor, plan_route, route_yaws
 from favor.motion.steps import (
     StepInfo,
     hand_side,
@@ -99,6 +101,50 @@ def _with_human(model: BodyModel, scene: Scene, keys: BodyParams) -> tuple[BodyP
     return BodyParams.cat([keys, start]), keys.batch_size
 
 
+def _with_routes(
+    model: BodyModel, scene: Scene, keys: BodyParams, pairs: list[tuple[int, int]], options: MotionOptions
+) -> tuple[BodyParams, dict[tuple[int, int], list[int]]]:
+    """``keys`` plus a standing key at each waypoint of the floor route of each walk ``(key_a, key_b)``.
+
+    Returns the keys and, per walk, the indices of its waypoint keys in order (empty: the straight walk
+    is clear).  A waypoint key stands like ``key_a`` at the waypoint, facing along the route.
+    """
+    if not pairs:
+        return keys, {}
+    floor = Floor.of(scene, options.route)
+    with torch.no_grad():
+        pelvis = model(keys).joints[:, 0].double().numpy()
+    extra: list[BodyParams] = []
+    routes: dict[tuple[int, int], list[int]] = {}
+    for a, b in pairs:
+        via = plan_route(pelvis[a, :2], pelvis[b, :2], floor)
+        yaws = route_yaws(pelvis[a, :2], via, pelvis[b, :2])
+        routes[(a, b)] = []
+        for p, yaw in zip(via, yaws, strict=True):
+            extra.append(standing_at(model, keys.betas[a], float(p[0]), float(p[1]), yaw, pose=keys.index(a)))
+            routes[(a, b)].append(keys.batch_size + len(extra) - 1)
+    return (BodyParams.cat([keys, *extra]) if extra else keys), routes
+
+
+def _route_walks(
+    tl: Timeline,
+    step: int,
+    key_a: int,
+    key_b: int,
+    via: list[int],
+    key_posed: Posed,
+    side: str,
+    fingers: np.ndarray,
+    obstacles: PrimitiveSet,
+    options: MotionOptions,
+) -> list[Walk]:
+    """The walk from ``key_a`` to ``key_b`` by way of the waypoint keys ``via``: one straight walk a leg."""
+    chain = [key_a, *via, key_b]
+    return [
+        add_walk(tl, step, k0, k1, key_posed, side, fingers, obstacles, options) for k0, k1 in itertools.pairwise(chain)
+    ]
+
+
 def synthesize_detailed(
     scene: Scene,
     grounding: Grounding | dict[str, Any] | None,
@@ -131,6 +177,10 @@ def synthesize_detailed(
         steps = read_steps(scene, g, kf)
         keys = _keys(model, kf, len(steps), options)
         keys, human_key = _with_human(model, scene, keys)
+        pairs = [(s.key_start, s.key_end) for s in steps[:-1]]
+        if human_key is not None:
+            pairs.insert(0, (human_key, steps[0].key_start))
+        keys, routes = _with_routes(model, scene, keys, pairs, options)
         kin = PoseKinematics(model, keys.betas[0])
         key_local = kin.local_rotmats(keys)
         key_posed = kin.pose(keys)
@@ -147,9 +197,10 @@ def synthesize_detailed(
         if human_key is not None and needs_walk(pelvis_T[human_key], pelvis_T[first.key_start], options.gait):
             # the avatar starts where the scene puts it and walks to the first standing spot
             hold_phase(tl, "hold", 0, human_key, options.timing.hold_s, options.fps, first.side, f0, pinned=False)
-            walks.append(
-                add_walk(tl, 0, human_key, first.key_start, key_posed, first.side, f0, first.obstacles, options)
-            )
+            walks += _route_walks(
+                tl, 0, human_key, first.key_start, routes[(human_key, first.key_start)], key_posed, first.side, f0,
+                first.obstacles, options,
+            )  # fmt: skip
         else:
             hold_phase(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
         for info in steps:
@@ -174,11 +225,9 @@ def synthesize_detailed(
             if walk_after:  # back to rest where it stands, then over to the next step's spot
                 f_rest = _fingers(keys, info.side, info.key_start)
                 nxt = steps[info.index + 1]
-                walks.append(
-                    add_walk(
-                        tl, info.index, info.key_start, info.key_end, key_posed, info.side, f_rest, nxt.obstacles,
-                        options,
-                    )
+                walks += _route_walks(
+                    tl, info.index, info.key_start, info.key_end, routes[(info.key_start, info.key_end)], key_posed,
+                    info.side, f_rest, nxt.obstacles, options,
                 )  # fmt: skip
         last = steps[-1]
         hold_phase(
