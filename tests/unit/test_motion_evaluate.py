@@ -126,18 +126,34 @@ def test_the_gate_passes_a_good_motion_and_lists_every_broken_bound(case) -> Non
 
 
 def test_the_stage_fails_a_motion_that_breaks_a_bound_instead_of_returning_it(case, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """The gate sits in the stage: whatever the synthesizer makes, a broken bound is a problem, never a result."""
+    """The gate sits in the stage: a broken bound makes the next plan; when every plan breaks one, a problem."""
     import favor.motion.stage as stage
 
     scene, motion = case
     bad = motion.model_copy(deep=True)
     bad.frames.transl[motion.num_frames // 2][0] += 0.3
     bad.metrics = {}
-    monkeypatch.setattr(stage, "_synthesize", lambda inp: bad)
+    plans: list[MotionOptions] = []
+
+    def synth(results):  # type: ignore[no-untyped-def]
+        def fake(inp, options):  # type: ignore[no-untyped-def]
+            plans.append(options)
+            return results[len(plans) - 1]
+
+        return fake
+
     inp = StageInput(scene, "move the can", Options(fps=10), job_id="job-gate")
+    monkeypatch.setattr(stage, "_synthesize", synth([bad, bad]))
     with pytest.raises(FavorError) as e:
         get_stage("inbetween")(inp)
-    assert e.value.type == "motion-infeasible"
+    assert e.value.type == "motion-infeasible" and e.value.extra["plans"] == ["default", "cautious"]
     assert "vertex_speed" in {v["check"] for v in e.value.extra["violations"]}
-    monkeypatch.setattr(stage, "_synthesize", lambda inp: motion)
-    assert get_stage("inbetween")(inp)["motion"]["num_frames"] == motion.num_frames
+    slow, fast = plans[1].timing.hand_speed_m_s, plans[0].timing.hand_speed_m_s
+    assert slow < fast and plans[1].route.inflate_m > plans[0].route.inflate_m  # the second plan is the cautious one
+
+    plans.clear()
+    monkeypatch.setattr(stage, "_synthesize", synth([bad, motion]))
+    out = Motion.model_validate(get_stage("inbetween")(inp)["motion"])
+    assert out.num_frames == motion.num_frames and len(plans) == 2
+    assert out.generator is not None and out.generator.inbetween is not None
+    assert (out.generator.inbetween.plan, out.generator.inbetween.fallback) == ("cautious", True)

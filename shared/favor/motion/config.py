@@ -126,6 +126,17 @@ class MotionOptions:
         """:attr:`avoid_ease_s` in frames at ``fps``."""
         return round(self.avoid_ease_s * fps)
 
+    def cautious(self) -> MotionOptions:
+        """The fallback plan when a motion breaks a bound: slower hands and steps, wider walks, more eq. 5."""
+        t, g, r = self.timing, self.gait, self.route
+        return replace(
+            self,
+            timing=replace(t, hand_speed_m_s=0.7 * t.hand_speed_m_s, carry_speed_m_s=0.7 * t.carry_speed_m_s),
+            gait=replace(g, swing_s=1.3 * g.swing_s, step_m=0.8 * g.step_m),
+            route=replace(r, inflate_m=r.inflate_m + 0.1, near_m=r.near_m + 0.08),
+            avoid_iters=2 * self.avoid_iters,
+        )
+
     def fast(self) -> MotionOptions:
         """A smaller optimizer budget for tests."""
         return replace(self, ik_iters=6, avoid_iters=15, carry_iters=10)

@@ -4,13 +4,17 @@ Input: ``previous["keyframe"]["motion"]`` (the keyframe document) and, when pres
 ``previous["grounding"]["grounding"]``.  Output: ``{"motion": <favor.motion/v1>}``.
 Deterministic for a given request, so idempotent on (job id, stage).
 
-Every motion the stage returns has passed the gate of :mod:`favor.motion.bounds`; one that breaks a
-bound fails the job with a ``motion-infeasible`` problem listing the broken bounds, never a silent
-success.
+Every motion the stage returns has passed the gate of :mod:`favor.motion.bounds`.  A motion that
+breaks a bound is made again with the next plan (:data:`PLANS`: the default, then
+:meth:`MotionOptions.cautious` — slower hands and steps, wider walks round the furniture, more eq. 5);
+when no plan passes, the job fails with a ``motion-infeasible`` problem listing the broken bounds of
+the last plan, never a silent success.  ``generator.inbetween`` says which plan made the motion.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
 from favor.errors import FavorError
@@ -19,7 +23,7 @@ from favor.motion.config import MotionOptions
 from favor.motion.synthesize import synthesize_motion
 from favor.pipeline import StageInput, register, run_all
 from favor.schemas.api import Options
-from favor.schemas.motion import Motion
+from favor.schemas.motion import Generator, InbetweenProvenance, Motion
 from favor.schemas.scene import Scene
 
 
@@ -28,7 +32,14 @@ def options_from_request(options: Options) -> MotionOptions:
     return MotionOptions(fps=options.fps, start_pose=options.start_pose)
 
 
-def _synthesize(inp: StageInput) -> Motion:
+PLANS: tuple[tuple[str, Callable[[MotionOptions], MotionOptions]], ...] = (
+    ("default", lambda o: o),
+    ("cautious", MotionOptions.cautious),
+)
+"""The synthesizer's plans, tried in order until one's motion passes the bounds gate."""
+
+
+def _synthesize(inp: StageInput, options: MotionOptions | None = None) -> Motion:
     try:
         keyframes = inp.previous["keyframe"]["motion"]
     except KeyError as e:
@@ -36,14 +47,37 @@ def _synthesize(inp: StageInput) -> Motion:
             "invalid-request", "the inbetween stage needs the keyframe stage's output (previous.keyframe.motion)"
         ) from e
     grounding = inp.previous.get("grounding", {}).get("grounding")
-    return synthesize_motion(inp.scene, grounding, keyframes, options_from_request(inp.options), job_id=inp.job_id)
+    opts = options or options_from_request(inp.options)
+    return synthesize_motion(inp.scene, grounding, keyframes, opts, job_id=inp.job_id)
+
+
+def _gated(inp: StageInput, enforce: bool = True) -> Motion:
+    """The first plan's motion that passes the gate (or the first plan's, ungated)."""
+    base = options_from_request(inp.options)
+    t0 = time.perf_counter()
+    last: FavorError | None = None
+    for k, (name, plan) in enumerate(PLANS if enforce else PLANS[:1]):
+        motion = _synthesize(inp, plan(base))
+        try:
+            if enforce:
+                gate(inp.scene, motion)
+        except FavorError as e:
+            if e.type != "motion-infeasible":
+                raise
+            last = e
+            continue
+        ms = 1000.0 * (time.perf_counter() - t0)
+        inbetween = InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=round(ms, 1))
+        return motion.model_copy(update={"generator": Generator(inbetween=inbetween)})
+    if last is None:  # pragma: no cover - PLANS is never empty
+        raise RuntimeError("no synthesis plan")
+    last.extra["plans"] = [name for name, _ in PLANS]
+    raise last
 
 
 @register("inbetween")
 def inbetween_stage(inp: StageInput) -> dict[str, Any]:
-    motion = _synthesize(inp)
-    gate(inp.scene, motion)
-    return {"motion": motion.dump()}
+    return {"motion": _gated(inp).dump()}
 
 
 def rearrange(
@@ -66,7 +100,4 @@ def rearrange(
         raise FavorError(
             "stage-unavailable", "this build cannot run the whole pipeline (grounding, keyframe, inbetween)", 503
         )
-    motion = _synthesize(inp)
-    if enforce_bounds:
-        gate(scene, motion)
-    return motion
+    return _gated(inp, enforce_bounds)

@@ -77,6 +77,34 @@ class Grounding(StrictModel):
     steps: list[GroundingStep] = Field(min_length=1)
 
 
+class KeyframeProvenance(StrictModel):
+    """What produced one keyframe."""
+
+    step: int = Field(ge=0)
+    kind: Literal["grasp", "place"]
+    engine: str = Field(description="the keyframe engine, e.g. 'optimize' or 'knet'")
+    fallback: bool = Field(False, description="the engine's result failed its gates and another engine made it")
+    iterations: int | None = Field(None, ge=0)
+    ms: float | None = Field(None, ge=0)
+
+
+class InbetweenProvenance(StrictModel):
+    """What produced the in-between motion."""
+
+    engine: str = Field(description="the in-betweening engine, e.g. 'synth' or 'inet'")
+    fallback: bool = Field(False, description="the first plan broke a bound and a later one made the motion")
+    plan: str | None = Field(None, description="which of the engine's plans passed the bounds gate")
+    chunks: int | None = Field(None, ge=0)
+    ms: float | None = Field(None, ge=0)
+
+
+class Generator(StrictModel):
+    """Provenance (optional, second version): what produced each part of the motion."""
+
+    keyframes: list[KeyframeProvenance] = Field(default_factory=list)
+    inbetween: InbetweenProvenance | None = None
+
+
 class Motion(StrictModel):
     schema_: Literal["favor.motion/v1"] = Field("favor.motion/v1", alias="schema")
     job_id: str | None = None
@@ -88,6 +116,7 @@ class Motion(StrictModel):
     events: list[Event] = Field(default_factory=list)
     grounding: Grounding | None = None
     metrics: dict[str, float | int | None] = Field(default_factory=dict)
+    generator: Generator | None = None
 
     model_config = StrictModel.model_config | {"populate_by_name": True}
 
