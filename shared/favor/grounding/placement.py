@@ -134,10 +134,18 @@ class PlacementSolver:
         self.reach = reach_m
         self.hand = hand
         self.physics = physics
-        self._spots = self._standing_spots()
+        self._spots, self._rights = self._standing_spots()
 
     # --- the avatar ------------------------------------------------------------------------
-    def _standing_spots(self) -> np.ndarray:
+    def _standing_spots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(S, 2)`` floor spots the avatar may reach from, and ``(S, 2)`` each spot's right (unit).
+
+        The spots a few steps ahead of the start, facing as it does, and the keyframes' spots along every
+        side of the floor-standing supports, facing the side (:func:`favor.keyframes.standing.candidate_spots`):
+        an object at the far side of a table is reached by walking round it (:mod:`favor.motion.route`).
+        """
+        from favor.keyframes.standing import candidate_spots
+
         av = self.world.avatar
         blockers = [s.footprint for s in self.world if s.obj.static and s.z_min < 0.5]
         spots = [
@@ -145,12 +153,20 @@ class PlacementSolver:
             for a in np.arange(0.0, 0.61, 0.05)
             for b in np.arange(-0.6, 0.61, 0.1)
         ]
-        pts = np.asarray(spots)
+        rights = [av.right] * len(spots)
+        seen: set[tuple[float, float]] = set()
+        for spot in candidate_spots(self.world.scene, []):  # square-on first at each position
+            key = (round(spot.x, 3), round(spot.y, 3))
+            if key not in seen:
+                seen.add(key)
+                spots.append(np.array([spot.x, spot.y]))
+                rights.append(spot.right[:2])
+        pts, dirs = np.asarray(spots), np.asarray(rights)
         ok = np.ones(len(pts), dtype=bool)
         for poly in blockers:
             ok &= shapely.distance(shapely.points(pts), poly) >= SHOULDER_BODY_CLEARANCE
         ok[0] = True  # the start spot is always allowed
-        return pts[ok]
+        return pts[ok], dirs[ok]
 
     def reach_cost(self, xy: np.ndarray, radius: float, top_z: float) -> np.ndarray:
         """Metres the avatar must walk to reach each point (``inf`` where no standing spot reaches)."""
@@ -163,7 +179,7 @@ class PlacementSolver:
         if len(xy) == 0:
             return best
         for side in sides:
-            shoulders = self._spots + side * SHOULDER_OFFSET * av.right
+            shoulders = self._spots + side * SHOULDER_OFFSET * self._rights
             diff = xy[:, None, :] - shoulders[None, :, :]
             d = np.sqrt(np.einsum("nsk,nsk->ns", diff, diff)) - radius
             w = np.where(d <= self.reach, walk[None, :], np.inf)

@@ -45,11 +45,13 @@ class Floor:
 
     @classmethod
     def of(cls, scene: Scene, config: RouteConfig | None = None) -> Floor:
-        from favor.geometry.primitives import world_mesh
+        from favor.geometry.primitives import world_aabb, world_mesh
 
         cfg = config or RouteConfig()
         prints: list[Polygon] = []
         for obj in scene.objects:
+            if float(world_aabb(obj)[0, 2]) > cfg.floor_contact_m:  # on a table, not on the floor: no mesh needed
+                continue
             verts = np.asarray(world_mesh(obj).vertices)
             if len(verts) == 0 or float(verts[:, 2].min()) > cfg.floor_contact_m:
                 continue
