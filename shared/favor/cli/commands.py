@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from favor.cli import EXIT_OK, EXIT_PROBLEM, emit, progress
+from favor.errors import invalid_request
 
 
 def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -29,9 +30,21 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
         ("rearrange", "the whole pipeline in-process: grounding → keyframes → in-between motion", cmd_rearrange),
     ):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("scene", type=Path, help="scene JSON file")
-        p.add_argument("instruction", help='e.g. "please put the wine bottle on top of the rack"')
-        p.add_argument("-o", "--out", type=Path, default=None, help="output motion JSON (default: stdout)")
+        batch = name == "rearrange"
+        p.add_argument("scene", type=Path, nargs="?" if batch else None, help="scene JSON file")
+        p.add_argument(
+            "instruction", nargs="?" if batch else None, help='e.g. "please put the wine bottle on top of the rack"'
+        )
+        p.add_argument(
+            "-o", "--out", type=Path, default=None,
+            help="output motion JSON (default: stdout); with --batch, the output folder",
+        )  # fmt: skip
+        if batch:
+            p.add_argument(
+                "--batch", type=Path, default=None, metavar="JOBS.jsonl",
+                help="many jobs in one process: one JSON object a line (scene, instruction, options, id); "
+                "motions and results.jsonl go to -o DIR (docs/cli.md)",
+            )  # fmt: skip
         p.add_argument("--fps", type=int, default=30, help="frames per second (1–240; FAVOR captured at 120)")
         p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
         p.add_argument("--seed", type=int, default=0)
@@ -230,6 +243,16 @@ def cmd_keyframes(args: argparse.Namespace) -> int:
 
 
 def cmd_rearrange(args: argparse.Namespace) -> int:
+    if args.batch is not None:
+        from favor.cli.batch import run_batch
+
+        if args.scene is not None or args.instruction is not None or args.out is None:
+            raise invalid_request("--batch JOBS.jsonl takes no scene or instruction and needs -o DIR")
+        report = run_batch(args.batch, args.out)
+        emit(report)
+        return EXIT_OK if report["failed"] == 0 else EXIT_PROBLEM
+    if args.scene is None or args.instruction is None:
+        raise invalid_request("favor rearrange needs SCENE and INSTRUCTION (or --batch JOBS.jsonl -o DIR)")
     return _run_until(args, "inbetween")
 
 
