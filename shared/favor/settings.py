@@ -32,8 +32,6 @@ class Settings(BaseSettings):
 
     body_model: Literal["mannequin", "smplx"] = Field("mannequin", description="body model backend")
     smplx_model_path: Path | None = Field(None, description="SMPLX_*.npz for the smplx backend")
-    device: Literal["cpu"] = "cpu"
-    num_threads: int = Field(2, ge=1, le=256, description="torch intra-op threads")
 
 
 @lru_cache(maxsize=1)

@@ -211,8 +211,3 @@ def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, t
         "left_hand_pose": hands[:, :15],
         "right_hand_pose": hands[:, 15:],
     }
-
-
-def chain_joint_ids(chains: Sequence[Chain]) -> list[int]:
-    """Every joint any of ``chains`` moves."""
-    return sorted({j for c in chains for j in c.joints})

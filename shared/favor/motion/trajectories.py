@@ -256,8 +256,3 @@ def _gap(sdf: SdfFn, Rs: np.ndarray, pos: np.ndarray, local: torch.Tensor) -> np
     world = torch.einsum("nij,kj->nki", R, local) + p[:, None]
     with torch.no_grad():
         return sdf(world.float()).reshape(len(R), -1).min(dim=1).values.double().numpy()
-
-
-def peak_speed(distance_m: float, seconds: float) -> float:
-    """Peak speed of a minimum-jerk move, m/s (``1.875 d / T``)."""
-    return 1.875 * distance_m / seconds if seconds > 0 else math.inf

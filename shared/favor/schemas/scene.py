@@ -25,7 +25,6 @@ from favor.schemas.common import (
 
 SCENE_SCHEMA = "favor.scene/v1"
 MAX_OBJECTS = 64
-MESH_FORMATS = ("glb", "gltf", "obj", "ply", "stl")
 
 
 class BoxShape(StrictModel):
