@@ -98,3 +98,14 @@ def test_unknown_landmark_lists_close_names(body: MannequinBody) -> None:
         landmark_vertices(body, ["left_asis", "left_asys"])
     assert err.value.type == "unknown-landmark" and err.value.status == 422
     assert "left_asis" in err.value.extra["closest"] and "left_asys" in err.value.detail
+
+
+def test_the_docs_list_every_landmark() -> None:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "ingest.md").read_text(encoding="utf-8")
+    for name in LANDMARKS:
+        if name.startswith("left_"):
+            assert f"`left_/right_{name[5:]}`" in text, name
+        elif not name.startswith("right_"):
+            assert f"`{name}`" in text, name
