@@ -189,6 +189,23 @@ def test_amass_npz_smplx_and_smplh() -> None:
     assert "mocap_framerate" in err.value.detail
 
 
+def test_npz_bombs_and_pickles_are_refused() -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, poses=np.zeros((200_000, 165)), trans=np.zeros((200_000, 3)), mocap_framerate=30.0)
+    assert len(buf.getvalue()) < 1_000_000  # small on the wire, 264 MB unpacked
+    with pytest.raises(FavorError) as err:
+        read_capture(buf.getvalue(), "bomb.npz", limits=CaptureLimits(max_frames=100_000))
+    assert err.value.type == "capture-too-large"
+    buf = io.BytesIO()
+    np.savez(buf, poses=np.array([{"a": 1}], dtype=object), trans=np.zeros((1, 3)), mocap_framerate=30.0)
+    with pytest.raises(FavorError) as err:
+        read_capture(buf.getvalue(), "pickle.npz")
+    assert err.value.type == "invalid-capture"
+    gendered = _npz(np.zeros((2, 165)), gender=np.array(b"male"))
+    cap = read_capture(gendered, "g.npz")
+    assert isinstance(cap, BodyCapture) and cap.gender == "male"
+
+
 def test_y_up_npz_is_turned_exactly() -> None:
     body = get_body_model("mannequin")
     poses = np.random.default_rng(3).normal(scale=0.3, size=(3, 165))

@@ -209,7 +209,28 @@ def _array(npz: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
         raise invalid_capture(f"the .npz entry {key!r} cannot be read ({e})") from e
 
 
+def _check_npz_sizes(data: bytes, limits: CaptureLimits) -> None:
+    """Reject members whose ``.npy`` headers announce more than the frame limit allows (a zip bomb)."""
+    budget = limits.max_frames * 165 * 8  # the largest poses array accepted, bytes
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            for info in archive.infolist():
+                if info.file_size > budget + 4096:
+                    raise _too_large(f"the .npz member {info.filename} unpacks to {info.file_size} bytes")
+                with archive.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(member)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(member)
+                if int(np.prod(shape, dtype=np.float64)) * dtype.itemsize > budget:
+                    raise _too_large(f"the .npz member {info.filename} holds an array of shape {shape}")
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, NotImplementedError) as e:
+        raise invalid_capture(f"not a readable .npz file ({e})") from e
+
+
 def _read_npz(data: bytes, up: Up, limits: CaptureLimits, body: BodyModel | None) -> BodyCapture:
+    _check_npz_sizes(data, limits)
     try:
         npz = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
@@ -225,7 +246,9 @@ def _read_npz(data: bytes, up: Up, limits: CaptureLimits, body: BodyModel | None
         poses, trans = _array(npz, "poses"), _array(npz, "trans")
         rate_arr = _array(npz, rate_key)
         betas_raw = _array(npz, "betas") if "betas" in npz.files else np.zeros(NUM_BETAS)
-        gender = str(_array(npz, "gender")) if "gender" in npz.files else "neutral"
+        raw_gender = _array(npz, "gender").ravel() if "gender" in npz.files else np.array(["neutral"])
+    first = raw_gender[0] if raw_gender.size else "neutral"
+    gender = (first.decode(errors="replace") if isinstance(first, bytes) else str(first)).strip().lower()
     if poses.ndim != 2 or poses.shape[1] not in (156, 165) or trans.shape != (poses.shape[0], 3):
         raise invalid_capture(f"poses must be (T, 156|165) and trans (T, 3); got {poses.shape} and {trans.shape}")
     if poses.shape[0] == 0:
