@@ -215,6 +215,8 @@ _LEFT: tuple[Landmark, ...] = (
         (0.045, 0.04, 0)),
     _lm("left_iliac_crest", "top of the left iliac crest, side of the waist", "pelvis", (1, 0.3, 0), _PELVIS,
         (0.08, 0.09, 0)),
+    _lm("left_iliac_crest_posterior", "back of the left iliac crest, between the PSIS and the side", "pelvis",
+        (0.6, 0, -0.8), _PELVIS, (0.06, 0.04, 0)),
     _lm("left_greater_trochanter", "left greater trochanter, side of the hip", "left_hip", (1, 0, 0),
         _PELVIS + _THIGH, (0, -0.03, 0)),
     # thigh and knee
