@@ -125,6 +125,33 @@ def test_hostile_bytes_are_errors_never_crashes(small_c3d: tuple[Path, np.ndarra
             }
 
 
+def _read_in_pool_worker(path: str) -> tuple[int, str]:
+    try:
+        cap = read_capture(path)
+        return cap.num_frames, "ok"
+    except FavorError as e:
+        return 0, e.type
+
+
+def test_a_pool_worker_reads_through_a_subprocess(small_c3d: tuple[Path, np.ndarray], tmp_path: Path) -> None:
+    import multiprocessing
+
+    cut = tmp_path / "cut.c3d"
+    cut.write_bytes(small_c3d[0].read_bytes()[:3000])
+    with multiprocessing.get_context("fork").Pool(1) as pool:  # pool workers are daemonic: no forked children
+        assert pool.map(_read_in_pool_worker, [str(small_c3d[0]), str(cut)]) == [(60, "ok"), (0, "truncated-capture")]
+    from favor.capture.c3d import _parse, _parse_in_subprocess
+
+    direct, isolated = _parse(str(small_c3d[0])), _parse_in_subprocess(str(small_c3d[0]), 5.0)
+    assert direct["labels"] == isolated["labels"] and np.array_equal(
+        direct["points"], isolated["points"], equal_nan=True
+    )
+    (tmp_path / "junk.c3d").write_bytes(b"\x02\x50" + b"\xff" * 2000)
+    with pytest.raises(FavorError) as err:
+        _parse_in_subprocess(str(tmp_path / "junk.c3d"), 5.0)
+    assert err.value.type == "invalid-capture"
+
+
 @pytest.mark.parametrize(
     ("data", "name", "kind"),
     [
@@ -191,10 +218,10 @@ def test_amass_npz_smplx_and_smplh() -> None:
 
 def test_npz_bombs_and_pickles_are_refused() -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, poses=np.zeros((200_000, 165)), trans=np.zeros((200_000, 3)), mocap_framerate=30.0)
-    assert len(buf.getvalue()) < 1_000_000  # small on the wire, 264 MB unpacked
+    np.savez_compressed(buf, poses=np.zeros((40_000, 165)), trans=np.zeros((40_000, 3)), mocap_framerate=30.0)
+    assert len(buf.getvalue()) < 200_000  # small on the wire, 53 MB unpacked
     with pytest.raises(FavorError) as err:
-        read_capture(buf.getvalue(), "bomb.npz", limits=CaptureLimits(max_frames=100_000))
+        read_capture(buf.getvalue(), "bomb.npz", limits=CaptureLimits(max_frames=10_000))
     assert err.value.type == "capture-too-large"
     buf = io.BytesIO()
     np.savez(buf, poses=np.array([{"a": 1}], dtype=object), trans=np.zeros((1, 3)), mocap_framerate=30.0)

@@ -164,7 +164,39 @@ def _child(path: str, conn: Any) -> None:
         conn.close()
 
 
+_CHILD_SCRIPT = (
+    "import pickle, sys\n"
+    "from favor.capture.c3d import _parse\n"
+    "with open(sys.argv[2], 'wb') as f:\n"
+    "    pickle.dump(_parse(sys.argv[1]), f, protocol=pickle.HIGHEST_PROTOCOL)\n"
+)
+
+
+def _parse_in_subprocess(path: str, timeout_s: float) -> dict[str, Any]:
+    """The same isolation for a daemonic process (a multiprocessing pool worker may not fork children)."""
+    import pickle
+    import subprocess
+    import sys
+
+    out = path + ".parsed"
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _CHILD_SCRIPT, path, out], capture_output=True, timeout=timeout_s + 10, check=False
+        )
+        if done.returncode != 0:
+            tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or ["crashed"]
+            raise invalid_capture(f"not a readable C3D file: {tail[0][:300]}")
+        with open(out, "rb") as f:
+            return dict(pickle.load(f))  # our own child's output
+    except subprocess.TimeoutExpired as e:
+        raise invalid_capture(f"the C3D parser did not finish within {timeout_s:g} s: the file is corrupt") from e
+    finally:
+        Path(out).unlink(missing_ok=True)
+
+
 def _parse_isolated(path: str, timeout_s: float) -> dict[str, Any]:
+    if multiprocessing.current_process().daemon:
+        return _parse_in_subprocess(path, timeout_s)
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     ctx: Any = multiprocessing.get_context(method)
     receive, send = ctx.Pipe(duplex=False)
