@@ -78,8 +78,9 @@ def test_presets_load_and_use_known_landmarks() -> None:
         "qualisys-full-body",
         "vicon-upper-body-right-arm",
         "lower-body-clusters",
+        "cmu-41",
     }
-    assert [len(maps[n].markers) for n in sorted(maps)] == [26, 47, 40, 43]
+    assert [len(maps[n].markers) for n in sorted(maps)] == [41, 26, 47, 40, 43]
     for marker_map in maps.values():
         assert all(m.landmark in LANDMARKS and 0 <= m.offset_m <= 0.05 for m in marker_map.markers)
     pig = maps["vicon-plug-in-gait"].by_label()
@@ -95,6 +96,15 @@ def test_auto_picks_plug_in_gait_and_ignores_unknown_labels(tmp_path: Path) -> N
     assert [cap.labels[i].lower() for i in used] == [m.label.lower() for m in marker_map.markers]
     assert any("vicon-plug-in-gait" in w and "39" in w for w in warnings)
     assert any("EXTRA1" in w and "wand:W1" in w for w in warnings)
+
+
+def test_auto_tells_plug_in_gait_from_the_cmu_set(tmp_path: Path) -> None:
+    cmu = [m.label for m in presets()["cmu-41"].markers]
+    assert len(set(cmu) & set(PIG)) >= 30  # the two sets share most labels
+    marker_map, used, _ = resolve_marker_map(_capture(tmp_path, cmu), "auto")
+    assert marker_map.name == "cmu-41" and len(used) == 41
+    marker_map, used, _ = resolve_marker_map(_capture(tmp_path, PIG), "auto")
+    assert marker_map.name == "vicon-plug-in-gait" and len(used) == 39
 
 
 def test_a_named_preset_a_file_and_an_inline_map(tmp_path: Path) -> None:
