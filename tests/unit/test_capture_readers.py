@@ -71,6 +71,23 @@ def test_y_up_files_are_turned_to_z_up_unless_told(tmp_path: Path) -> None:
     np.testing.assert_allclose(raw.positions[..., 1], pos[..., 2], atol=1e-6)
 
 
+def test_a_silent_file_gets_its_up_axis_from_the_markers_spread(tmp_path: Path) -> None:
+    import ezc3d
+
+    rng = np.random.default_rng(5)
+    body = rng.uniform([-0.2, -0.15, 0.0], [0.2, 0.15, 1.7], (30, 12, 3))  # 1.7 m tall, z up
+    body[3:9, 4] = np.nan
+    body[10] = np.nan  # a frame with nothing seen
+    for up in ("y", "z"):
+        write_c3d(tmp_path / f"{up}.c3d", [f"M{i}" for i in range(12)], body, 100.0, up=up)
+        c3d = ezc3d.c3d(str(tmp_path / f"{up}.c3d"))
+        del c3d["parameters"]["POINT"]["Y_SCREEN"]
+        c3d.write(str(tmp_path / f"{up}.c3d"))
+        cap = read_capture(tmp_path / f"{up}.c3d")
+        assert isinstance(cap, MarkerCapture) and cap.up_axis == up and "Y_SCREEN" in cap.warnings[0]
+        np.testing.assert_allclose(cap.positions, body, atol=1e-6)
+
+
 def test_zero_points_and_negative_residuals_are_missing(tmp_path: Path) -> None:
     import ezc3d
 

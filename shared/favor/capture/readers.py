@@ -11,8 +11,9 @@
 
 Up axis: ``up="y"`` or ``"z"`` says what the file uses; ``"auto"`` reads a C3D's ``POINT:Y_SCREEN``
 (its axis letter: ``+Y``/``-Y`` -> y up, ``+Z``/``-Z`` -> z up; the sign describes the viewer, not
-gravity, in the files seen) and otherwise assumes z up (C3D labs, AMASS and the motion contract all
-use z).  A y-up file is turned with ``(x, y, z) -> (x, -z, y)``.
+gravity, in the files seen); when a C3D does not say, y is taken as up if the markers of a frame spread
+1.3 times more along y than along z (a body is taller than deep), else z (C3D labs, AMASS and the
+motion contract all use z).  A y-up file is turned with ``(x, y, z) -> (x, -z, y)``.
 
 Every failure is a :class:`~favor.errors.FavorError` (422, CLI exit 2) with a stable type:
 ``invalid-capture``, ``truncated-capture``, ``empty-capture``, ``unlabelled-capture``,
@@ -154,13 +155,22 @@ def read_capture(
     return _read_motion(data, limits)
 
 
-def _up_axis(y_screen: str, up: Up, warnings: list[str]) -> Literal["y", "z"]:
+def _up_axis(y_screen: str, up: Up, positions: np.ndarray, warnings: list[str]) -> Literal["y", "z"]:
     if up != "auto":
         return up
     axis = y_screen.strip().lstrip("+-").upper()
     if axis in ("Y", "Z"):
         return "y" if axis == "Y" else "z"
-    warnings.append("the file does not say which axis is up (POINT:Y_SCREEN); assumed z (use up='y' otherwise)")
+    # the file is silent: a standing body spans more height than depth, so the taller of y and z is up
+    seen = np.isfinite(positions).all(axis=-1)
+    frames = seen.sum(axis=1) >= 3
+    hi = np.where(seen[..., None], positions, -np.inf).max(axis=1)[frames]
+    lo = np.where(seen[..., None], positions, np.inf).min(axis=1)[frames]
+    spread = np.median(hi - lo, axis=0) if frames.any() else np.zeros(3)
+    if spread[1] > 1.3 * spread[2]:
+        warnings.append("the file does not say which axis is up (POINT:Y_SCREEN); y guessed from the markers' spread")
+        return "y"
+    warnings.append("the file does not say which axis is up (POINT:Y_SCREEN); z assumed (use up='y' otherwise)")
     return "z"
 
 
@@ -191,7 +201,7 @@ def _read_c3d(data: bytes, up: Up, limits: CaptureLimits) -> MarkerCapture:
         | (np.abs(positions) > 1e4).any(axis=-1)  # farther than 10 km: garbage, not a marker
     )
     positions[missing] = np.nan
-    axis = _up_axis(raw.y_screen, up, warnings)
+    axis = _up_axis(raw.y_screen, up, positions, warnings)
     if axis == "y":
         positions = positions @ Y_TO_Z.T
     split = [_split_label(label, i) for i, label in enumerate(raw.labels)]
