@@ -256,9 +256,8 @@ def test_y_up_npz_is_turned_exactly() -> None:
     cap_y = read_capture(_npz(poses), "y.npz", up="y", body=body)
     cap_z = read_capture(_npz(poses), "z.npz", up="z")
     assert isinstance(cap_y, BodyCapture) and isinstance(cap_z, BodyCapture)
-    zero_betas = lambda p: BodyParams(**{**p.tensors(), "betas": torch.zeros_like(p.betas)})  # noqa: E731
-    joints_y = body(zero_betas(cap_y.params)).joints.numpy()
-    joints_z = body(zero_betas(cap_z.params)).joints.numpy()  # the file's own (y-up) frame, untouched
+    joints_y = body(cap_y.params).joints.numpy()  # with the file's betas (0.0 .. 0.9)
+    joints_z = body(cap_z.params).joints.numpy()  # the file's own (y-up) frame, untouched
     turned = np.stack([joints_z[..., 0], -joints_z[..., 2], joints_z[..., 1]], axis=-1)
     np.testing.assert_allclose(joints_y, turned, atol=1e-5)
 

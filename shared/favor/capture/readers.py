@@ -298,8 +298,12 @@ def _turn_y_up(params: BodyParams, body: BodyModel | None) -> BodyParams:
 
     from favor.body.registry import get_body_model
 
-    model = body or get_body_model(betas=params.betas[0].double())
-    pelvis = torch.as_tensor(model.template_joints[0], dtype=params.dtype)
+    model = body or get_body_model()
+    # the pelvis joint of this shape at zero pose and translation (what global_orient turns about)
+    rest = BodyParams.zeros(1, dtype=params.dtype)
+    rest.betas = params.betas[:1].clone()
+    with torch.no_grad():
+        pelvis = model(rest).joints[0, 0]
     turn = torch.as_tensor(Y_TO_Z, dtype=params.dtype)
     out = params.clone()
     out.global_orient = roma.rotmat_to_rotvec(turn @ roma.rotvec_to_rotmat(params.global_orient))
