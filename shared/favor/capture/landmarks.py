@@ -127,8 +127,8 @@ _FOOT = ("left_ankle", "left_foot")
 # Left-side landmarks; each is mirrored to the right.
 _LEFT: tuple[Landmark, ...] = (
     # head
-    _lm("left_head_front", "front of the head, left temple (PiG LFHD)", "head", (0.45, 0.15, 1), _HEAD, (0, 0.03, 0)),
-    _lm("left_head_back", "back of the head, left (PiG LBHD)", "head", (0.45, 0.15, -1), _HEAD, (0, 0.03, 0)),
+    _lm("left_head_front", "front of the head, left temple (PiG LFHD)", "head", (0.8, 0.15, 1), _HEAD, (0, 0.03, 0)),
+    _lm("left_head_back", "back of the head, left (PiG LBHD)", "head", (0.8, 0.15, -1), _HEAD, (0, 0.03, 0)),
     # trunk and shoulder girdle
     _lm("left_chest", "left side of the sternum, at the 3rd rib", "neck", (0.2, 0, 1), _CHEST, (0.05, -0.12, 0)),
     _lm("left_sternoclavicular", "left sternoclavicular joint", "neck", (0.2, 0, 1), _TRUNK, (0.03, -0.05, 0)),
