@@ -120,6 +120,9 @@ def test_a_named_preset_a_file_and_an_inline_map(tmp_path: Path) -> None:
     (tmp_path / "lab.json").write_text(json.dumps(inline))
     from_file, used_file, _ = resolve_marker_map(cap, str(tmp_path / "lab.json"))
     assert from_file == marker_map and used_file == used
+    with pytest.raises(FavorError) as err:  # a service never reads a path a client names
+        resolve_marker_map(cap, str(tmp_path / "lab.json"), allow_paths=False)
+    assert err.value.type == "unknown-marker-set" and "inline" in err.value.detail
     with pytest.raises(FavorError) as err:
         resolve_marker_map(cap, "Vicon-Plug-In-Gait")  # a preset by name, case-insensitive: only LASI matches
     assert err.value.type == "too-few-markers" and err.value.extra["matched"] == ["LASI"]

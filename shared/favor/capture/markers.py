@@ -124,7 +124,9 @@ def match_presets(capture: MarkerCapture) -> list[PresetMatch]:
     return sorted(scores, key=lambda s: (-s.matched, -s.matched / s.size, s.name))
 
 
-def _load_spec(spec: str | dict[str, Any] | MarkerMap, capture: MarkerCapture) -> tuple[MarkerMap, list[str]]:
+def _load_spec(
+    spec: str | dict[str, Any] | MarkerMap, capture: MarkerCapture, allow_paths: bool
+) -> tuple[MarkerMap, list[str]]:
     if isinstance(spec, MarkerMap):
         return spec, []
     if isinstance(spec, dict):
@@ -149,7 +151,7 @@ def _load_spec(spec: str | dict[str, Any] | MarkerMap, capture: MarkerCapture) -
     if spec.lower() in by_name:
         return by_name[spec.lower()], []
     path = Path(spec)
-    if path.suffix.lower() == ".json" or path.is_file():
+    if allow_paths and (path.suffix.lower() == ".json" or path.is_file()):
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -157,7 +159,8 @@ def _load_spec(spec: str | dict[str, Any] | MarkerMap, capture: MarkerCapture) -
         return parse_marker_map(doc, path.name), []
     raise FavorError(
         "unknown-marker-set",
-        f"{spec!r} is neither 'auto', a preset ({', '.join(sorted(presets()))}) nor a .json marker map",
+        f"{spec!r} is neither 'auto', a preset ({', '.join(sorted(presets()))})"
+        + (" nor a .json marker map" if allow_paths else " nor an inline marker map"),
         422,
         "Unknown marker set",
         extra={"closest": [r.as_dict() for r in match_presets(capture)[:3]], "presets": sorted(presets())},
@@ -165,7 +168,11 @@ def _load_spec(spec: str | dict[str, Any] | MarkerMap, capture: MarkerCapture) -
 
 
 def resolve_marker_map(
-    capture: MarkerCapture, spec: str | dict[str, Any] | MarkerMap = "auto", min_markers: int = MIN_FIT_MARKERS
+    capture: MarkerCapture,
+    spec: str | dict[str, Any] | MarkerMap = "auto",
+    min_markers: int = MIN_FIT_MARKERS,
+    *,
+    allow_paths: bool = True,
 ) -> tuple[MarkerMap, list[int], list[str]]:
     """The marker map of ``capture`` and which of its markers it covers.
 
@@ -173,6 +180,8 @@ def resolve_marker_map(
         spec: ``"auto"``, a preset name (case-insensitive), a path to a ``favor.marker-map/v1`` file,
             an inline document (dict) or a :class:`MarkerMap`.
         min_markers: fewest covered markers accepted.
+        allow_paths: whether a string may name a file; a service passes False so that a client's
+            ``markers`` option can never make it read its own files.
 
     Returns:
         ``(marker_map, used_indices, warnings)``: the map restricted to the covered labels, in the order
@@ -185,7 +194,7 @@ def resolve_marker_map(
         FavorError: ``unknown-marker-set`` (no preset fits; ``extra.closest`` lists the best three with
             their match counts), ``invalid-marker-map``, ``too-few-markers``.
     """
-    marker_map, warnings = _load_spec(spec, capture)
+    marker_map, warnings = _load_spec(spec, capture, allow_paths)
     by_label = marker_map.by_label()
     used: list[int] = []
     specs: list[MarkerSpec] = []
