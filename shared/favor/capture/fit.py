@@ -42,6 +42,8 @@ from favor.errors import FavorError
 MIN_MARKERS = 4
 """Fewer markers than this in the whole set cannot fix a root pose (6 DoF) with a body hanging off it."""
 _CM = 100.0
+DTYPE = torch.float32
+"""The optimisation's dtype: a mannequin forward + backward at batch 60 takes 19 ms in float32, 28 in float64."""
 _SOLES_KEPT = 48
 
 
@@ -68,9 +70,9 @@ def _problem(body: BodyModel, rig: MarkerRig, visible: np.ndarray, config: FitCo
         body=body,
         rig=rig,
         rows=np.concatenate([rig.vertex_ids, soles]),
-        lower=torch.as_tensor(limits.lower[1:22], dtype=torch.float64),
-        upper=torch.as_tensor(limits.upper[1:22], dtype=torch.float64),
-        standing=standing_pose(1).body_pose[0],
+        lower=torch.as_tensor(limits.lower[1:22], dtype=DTYPE),
+        upper=torch.as_tensor(limits.upper[1:22], dtype=DTYPE),
+        standing=standing_pose(1).body_pose[0].to(DTYPE),
         legs_seen=np.asarray(
             visible[:, leg_markers].any(axis=1) if leg_markers.any() else np.zeros(len(visible), bool)
         ),
@@ -79,7 +81,7 @@ def _problem(body: BodyModel, rig: MarkerRig, visible: np.ndarray, config: FitCo
 
 
 def _params(orient: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor, betas: torch.Tensor) -> BodyParams:
-    base = BodyParams.zeros(orient.shape[0], torch.float64)
+    base = BodyParams.zeros(orient.shape[0], DTYPE)
     return replace(base, global_orient=orient, body_pose=pose, transl=transl, betas=betas.expand(orient.shape[0], -1))
 
 
@@ -100,17 +102,17 @@ def _solve(
     Returns the fitted params (detached), the offsets and the final mean squared marker error (cm^2).
     """
     cfg, rig = prob.config, prob.rig
-    vis = torch.as_tensor(np.isfinite(obs).all(axis=-1), dtype=torch.float64)  # (B, M)
-    target = torch.as_tensor(np.nan_to_num(obs), dtype=torch.float64)
+    vis = torch.as_tensor(np.isfinite(obs).all(axis=-1), dtype=DTYPE)  # (B, M)
+    target = torch.as_tensor(np.nan_to_num(obs), dtype=DTYPE)
     observed = torch.as_tensor(np.isfinite(obs).all(axis=-1) @ rig.subtree_observers[1:22].T > 0)  # (B, 21)
     missing = 1.0 - vis.mean(dim=1, keepdim=True)
     w_prior = torch.where(observed, cfg.prior_observed * (1.0 + 4.0 * missing), torch.tensor(cfg.prior_unobserved))
-    floor_on = torch.as_tensor(prob.legs_seen[frames], dtype=torch.float64)
+    floor_on = torch.as_tensor(prob.legs_seen[frames], dtype=DTYPE)
     betas = init.betas[:1]
     orient = init.global_orient.clone().requires_grad_(True)
     pose = init.body_pose.clone().requires_grad_(True)
     transl = init.transl.clone().requires_grad_(True)
-    base = torch.as_tensor(rig.base_offsets, dtype=torch.float64)
+    base = torch.as_tensor(rig.base_offsets, dtype=DTYPE)
     delta = (offsets - base).clone().requires_grad_(fit_offsets)
     variables = [orient, pose, transl, *([delta] if fit_offsets else [])]
     opt = torch.optim.LBFGS(
@@ -169,7 +171,8 @@ def _solve(
 def _init(
     frames: np.ndarray, orient: torch.Tensor, transl: torch.Tensor, pose: torch.Tensor, betas: torch.Tensor
 ) -> BodyParams:
-    return _params(orient[frames].clone(), pose.expand(len(frames), -1, -1).clone(), transl[frames].clone(), betas)
+    picked = (orient[frames].to(DTYPE), pose.expand(len(frames), -1, -1).to(DTYPE), transl[frames].to(DTYPE))
+    return _params(picked[0].clone(), picked[1].clone(), picked[2].clone(), betas)
 
 
 def _calibrate(
@@ -182,7 +185,7 @@ def _calibrate(
     with the window's poses.
     """
     cfg = prob.config
-    base = torch.as_tensor(prob.rig.base_offsets, dtype=torch.float64)
+    base = torch.as_tensor(prob.rig.base_offsets, dtype=DTYPE)
     obs = positions[window]
     scores: dict[float, float] = {}
     poses: dict[float, BodyParams] = {}
@@ -191,7 +194,7 @@ def _calibrate(
         b0 = float(np.clip(round(b0, 3), *cfg.beta_range))
         if b0 in scores:
             return
-        betas = torch.zeros(len(window), NUM_BETAS, dtype=torch.float64)
+        betas = torch.zeros(len(window), NUM_BETAS, dtype=DTYPE)
         betas[:, 0] = b0
         near = min(poses, key=lambda k: abs(k - b0)) if poses else None
         init = replace(start if near is None else poses[near], betas=betas)
@@ -230,7 +233,7 @@ def _chunks(prob: _Problem, positions: np.ndarray, frames: np.ndarray, init: Bod
     size = prob.config.chunk_frames
     fitted: list[BodyParams] = []
     anchor: BodyParams | None = None
-    offsets = torch.as_tensor(prob.rig.base_offsets, dtype=torch.float64)
+    offsets = torch.as_tensor(prob.rig.base_offsets, dtype=DTYPE)
     for s in range(0, len(frames), size):
         chunk = frames[s : s + size]
         start = init.index(slice(s, s + size))
@@ -293,7 +296,7 @@ def fit_body(
         warnings.append(f"{len(empty)} frame(s) see no marker (first {int(empty[0])}); their pose is interpolated")
     rig = build_rig(body, vertex_ids, skin_offsets_m)
     prob = _problem(body, rig, visible, cfg)
-    betas = torch.zeros(1, NUM_BETAS, dtype=torch.float64)
+    betas = torch.zeros(1, NUM_BETAS, dtype=DTYPE)
     orient, transl, solved = kabsch_root(positions, body, rig, betas[0])
     if not solved.any():
         warnings.append("no frame sees 3 trunk markers: the root starts at the origin")
@@ -329,7 +332,7 @@ def marker_residuals_mm(
     """``(T, M)`` distance in mm between each observed marker and the fitted one (NaN where unseen)."""
     out = np.full(positions.shape[:2], np.nan)
     for s in range(0, positions.shape[0], chunk):
-        p = params.index(slice(s, s + chunk)).to(torch.float64)
-        points = marker_points(body.forward_vertices(p, rig.vertex_ids), rig, offsets).numpy()
+        p = params.index(slice(s, s + chunk)).to(DTYPE)
+        points = marker_points(body.forward_vertices(p, rig.vertex_ids), rig, offsets).double().numpy()
         out[s : s + chunk] = np.linalg.norm(points - positions[s : s + chunk], axis=-1) * 1000.0
     return out
