@@ -141,7 +141,7 @@ def _solve(
             cfg.limit_weight * (torch.relu(prob.lower - absolute) + torch.relu(absolute - prob.upper)).square().sum()
         )
         lowest = out.vertices[:, m:, 2].amin(dim=1) * _CM
-        floor = cfg.floor_weight * (floor_on * torch.relu(-lowest).square()).sum()
+        floor = cfg.floor_weight * (floor_on * torch.relu(-lowest - cfg.floor_tolerance_m * _CM).square()).sum()
         loss = data + prior + limits + floor
         if smooth:
             R = roma.rotvec_to_rotmat(orient)

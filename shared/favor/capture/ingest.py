@@ -87,9 +87,11 @@ def ingest_capture(
     if capture.num_frames == 0:
         raise FavorError("empty-capture", "the capture has no frames")
     _check_frames(capture.num_frames, capture.rate_hz, options.fps)
-    marker_map, used, map_warnings = resolve_marker_map(capture, options.markers)
+    body_markers = np.flatnonzero(~_in_object_groups(capture, options))
+    subject_capture = capture.select(body_markers)
+    marker_map, used, map_warnings = resolve_marker_map(subject_capture, options.markers)
     objects = _track(capture, options)
-    subject = capture.select(np.asarray(used, dtype=np.int64))
+    subject = subject_capture.select(np.asarray(used, dtype=np.int64))
     specs = marker_map.by_label()
     missing_spec = [label for label in subject.labels if label.lower() not in specs]
     if missing_spec:
@@ -127,6 +129,16 @@ def _check_frames(num_frames: int, rate_hz: float, fps: float) -> None:
             422,
             "Capture too large",
         )
+
+
+def _in_object_groups(capture: MarkerCapture, options: IngestOptions) -> np.ndarray:
+    """``(M,)`` bool: the marker belongs to an ``--object`` group (its prefix or label starts with the name)."""
+    names = [n.lower() for n in options.objects]
+    return np.array(
+        [any(p.lower().startswith(n) or lab.lower().startswith(n) for n in names)
+         for p, lab in zip(capture.prefixes, capture.labels, strict=True)],
+        dtype=bool,
+    ).reshape(capture.num_markers)  # fmt: skip
 
 
 def _track(capture: MarkerCapture, options: IngestOptions) -> list[TrackedObject]:
