@@ -133,12 +133,12 @@ def _check_frames(num_frames: int, rate_hz: float, fps: float) -> None:
 
 def _in_object_groups(capture: MarkerCapture, options: IngestOptions) -> np.ndarray:
     """``(M,)`` bool: the marker belongs to an ``--object`` group (its prefix or label starts with the name)."""
-    names = [n.lower() for n in options.objects]
-    return np.array(
-        [any(p.lower().startswith(n) or lab.lower().startswith(n) for n in names)
-         for p, lab in zip(capture.prefixes, capture.labels, strict=True)],
-        dtype=bool,
-    ).reshape(capture.num_markers)  # fmt: skip
+    from favor.capture.objects import group_indices
+
+    out = np.zeros(capture.num_markers, dtype=bool)
+    for name in options.objects:
+        out[group_indices(capture, name)] = True
+    return out
 
 
 def _track(capture: MarkerCapture, options: IngestOptions) -> list[TrackedObject]:
