@@ -9,7 +9,8 @@ hand's pose (its wrist and fingers) is refined by
 with the keyframe package's own loss functions and weights (:mod:`favor.keyframes.losses`,
 :class:`favor.keyframes.config.LossWeights`); the object pose stays the tracked one (it is measured).
 Between grasp and release the object is then bound to the wrist with the grasp frame's transform
-(as :mod:`favor.motion.carry`, eq. 6's binding), and the hand keeps the refined finger pose.
+(as :mod:`favor.motion.carry`, eq. 6's binding); the hand keeps the refined finger pose and the wrist
+its correction (a constant local turn) until the release.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import roma
 import torch
 import trimesh
 
@@ -173,8 +175,11 @@ def refine_and_bind(
         hold = getattr(params, field).clone()
         hold[g : r + 1] = getattr(refined, field)[0]
         setattr(params, field, hold)
+        # the wrist correction of the grasp frame holds until the release (a constant local turn)
         body_pose = params.body_pose.clone()
-        body_pose[g, wrist] = refined.body_pose[0, wrist]
+        R = roma.rotvec_to_rotmat(body_pose[g : r + 1, wrist])
+        fix = R[0].T @ roma.rotvec_to_rotmat(refined.body_pose[0, wrist].to(R.dtype))
+        body_pose[g : r + 1, wrist] = roma.rotmat_to_rotvec(R @ fix)
         params.body_pose = body_pose
         T_wrist = wrist_transforms(body, params.index(slice(g, r + 1)), grasp.hand)
         binding = invert_T(T_wrist[0]) @ poses[grasp.object][g]
