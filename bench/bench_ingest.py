@@ -7,8 +7,9 @@ forward (``favor.capture.evaluate.swing_motion``), 40 markers on Plug-in-Gait-li
 noise, 10 % of the samples dropped in runs.  Without ``--c3d`` the body fit alone is timed
 (``favor.capture.fit.fit_body``); with it the capture is written as a C3D and the whole
 ``favor.capture.ingest.ingest_bytes`` is timed (read, map, fit, resample to 30 fps, report).  Prints one
-JSON line per case: the median wall time of ``--runs`` runs after one warm-up, and its ratio to the
-capture's duration (below 1 is faster than real time), plus the fit's joint error against the truth.
+JSON line per case: the median wall time of ``--runs`` runs after one warm-up and its ratio to the
+capture's duration (below 1 is faster than real time), the same for the process CPU time (what one core
+spends, the number to trust on a shared, loaded machine), and the fit's joint error against the truth.
 """
 
 from __future__ import annotations
@@ -40,13 +41,14 @@ def main() -> None:
     truth = swing_motion(body, frames, args.rate)
     positions, ids, offsets = landmark_markers(body, truth, BENCH_LANDMARKS, noise_m=0.003, drop=0.1, seed=0)
     run = _fit_runner(body, positions, ids, offsets, args.rate) if not args.c3d else _ingest_runner(positions, args)
-    times, error = [], float("nan")
+    times, cpu, error = [], [], float("nan")
     for i in range(args.runs + 1):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         params = run()
-        elapsed = time.perf_counter() - start
+        elapsed, used = time.perf_counter() - start, time.process_time() - start_cpu
         if i >= 1:
             times.append(elapsed)
+            cpu.append(used)
         if params is not None:
             error = joint_error_mm(body, params, truth)
     median = statistics.median(times)
@@ -60,6 +62,8 @@ def main() -> None:
         "median_s": round(median, 3),
         "min_s": round(min(times), 3),
         "real_time_ratio": round(median / args.seconds, 3),
+        "median_cpu_s": round(statistics.median(cpu), 3),
+        "cpu_real_time_ratio": round(statistics.median(cpu) / args.seconds, 3),
         "joint_error_mm": round(error, 2),
     }
     print(json.dumps(record), flush=True)

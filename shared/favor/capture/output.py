@@ -92,15 +92,36 @@ def record_motion(record: SequenceRecord) -> Motion:
 
 
 def scene_of(objects: dict[str, dict[str, Any]], object_poses: dict[str, np.ndarray]) -> Scene | None:
-    """A ``favor.scene/v1`` of the tracked objects at their first pose (None when there are none)."""
-    items = []
+    """A ``favor.scene/v1`` of the tracked objects at their first pose, on what they stand on.
+
+    The capture does not say what holds an object up, and a scene needs static furniture: each object
+    standing more than 5 cm above the floor gets a static ``<id>-support`` box under it (its footprint
+    plus 10 cm each way, up to its base), one on the floor a thin floor slab.  None when there are no
+    objects or the result is not a valid scene (overlapping objects, say).
+    """
+    items: list[dict[str, Any]] = []
+    on_floor = False
     for oid, shape in objects.items():
         position, rotation = pose_from_T(object_poses[oid][0])
         items.append({"id": oid, "category": oid, "shape": shape,
                       "position": position.tolist(), "rotation": rotation.tolist()})  # fmt: skip
+        base = float(position[2])
+        if base > 0.05:
+            extent = 2 * float(shape.get("radius", 0.0)) or max(float(v) for v in shape.get("size", [0.3])[:2])
+            items.append({"id": f"{oid}-support"[:64], "category": "table", "static": True,
+                          "shape": {"type": "box", "size": [extent + 0.2, extent + 0.2, base]},
+                          "position": [float(position[0]), float(position[1]), 0.0]})  # fmt: skip
+        else:
+            on_floor = True
     if not items:
         return None
-    return Scene.model_validate({"schema": "favor.scene/v1", "name": "capture", "objects": items})
+    if on_floor:
+        items.append({"id": "floor", "category": "floor", "static": True,
+                      "shape": {"type": "box", "size": [6.0, 6.0, 0.02]}, "position": [0.0, 0.0, -0.02]})  # fmt: skip
+    try:
+        return Scene.model_validate({"schema": "favor.scene/v1", "name": "capture", "objects": items})
+    except ValueError:
+        return None
 
 
 def record_scene(record: SequenceRecord) -> Scene | None:
