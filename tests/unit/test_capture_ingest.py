@@ -130,3 +130,28 @@ def test_unknown_marker_set_and_bad_options(tmp_path, capsys):
     assert e.value.type == "unknown-marker-set"
     assert main(["ingest", str(path), "-o", str(tmp_path / "o"), "--object", "noequals"]) == 2
     assert "NAME=SHAPE" in json.loads(capsys.readouterr().out)["detail"]
+
+
+def test_render_motion_shows_an_ingested_sequence_with_its_markers(result, tmp_path, capsys):
+    npz = write_sequence(tmp_path / "walk.npz", result.sequence)
+    out = tmp_path / "walk.gif"
+    code = main(["render-motion", str(npz), "--out", str(out), "--size", "64", "--every", "30"])
+    assert code == 0, capsys.readouterr().out
+    assert out.stat().st_size > 0 and (tmp_path / "walk_sheet.png").is_file()
+    from favor.motion.render_motion import render_motion
+
+    motion = record_motion(result.sequence)
+    from favor.capture.output import floor_scene
+
+    floor = floor_scene(tuple(result.sequence.trans[0, :2]), 1.5)
+    markers = result.sequence.marker_positions
+    render_motion(motion, floor, tmp_path / "m.gif", size=160, every=200, markers=markers)
+    render_motion(motion, floor, tmp_path / "n.gif", size=160, every=200)
+    from PIL import Image
+
+    def reds(path):  # the markers are the only red in the picture (the body is light blue, the floor grey)
+        img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+        return int(((img[..., 0] > 150) & (img[..., 1] < 110) & (img[..., 2] < 110)).sum())
+
+    assert reds(tmp_path / "n_sheet.png") == 0
+    assert reds(tmp_path / "m_sheet.png") > 30

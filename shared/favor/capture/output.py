@@ -124,6 +124,14 @@ def scene_of(objects: dict[str, dict[str, Any]], object_poses: dict[str, np.ndar
         return None
 
 
+def floor_scene(centre_xy: tuple[float, float] = (0.0, 0.0), size_m: float = 2.0) -> Scene:
+    """A scene of nothing but a floor slab ``size_m`` wide around ``centre_xy`` (a sequence without objects)."""
+    x, y = float(centre_xy[0]), float(centre_xy[1])
+    return Scene.model_validate({"schema": "favor.scene/v1", "name": "floor", "objects": [
+        {"id": "floor", "category": "floor", "static": True,
+         "shape": {"type": "box", "size": [size_m, size_m, 0.02]}, "position": [x, y, -0.02]}]})  # fmt: skip
+
+
 def record_scene(record: SequenceRecord) -> Scene | None:
     """The scene stored with the record, or None when it has none."""
     if not record.scene:

@@ -72,9 +72,13 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     k.add_argument("--seed", type=int, default=0, help="generator seed")
     k.set_defaults(handler=cmd_eval_keyframes)
 
-    p = sub.add_parser("render-motion", help="MP4 or GIF plus a contact-sheet PNG of a favor.motion/v1 file")
-    p.add_argument("motion", type=Path, help="motion JSON (from favor rearrange)")
-    p.add_argument("--scene", type=Path, required=True, help="the scene the motion was made for")
+    p = sub.add_parser(
+        "render-motion", help="MP4 or GIF plus a contact-sheet PNG of a favor.motion/v1 file or an ingested .npz"
+    )
+    p.add_argument("motion", type=Path, help="motion JSON (from favor rearrange) or a sequence .npz (favor ingest)")
+    p.add_argument(
+        "--scene", type=Path, default=None, help="the scene the motion was made for (a .npz: default its own)"
+    )
     p.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")
     p.add_argument("--fps", type=float, default=None, help="playback rate (default: the motion's fps)")
     p.add_argument("--size", type=int, default=480, help="image height in pixels (width is 4:3)")

@@ -48,6 +48,9 @@ ELEVATION_DEG = 28.0
 AZIMUTH_DEG = 75.0
 """Camera direction from the scene centre: this far from the avatar's facing towards its grasping side."""
 SUFFIXES = (".mp4", ".gif")
+MARKER_RADIUS_M = 0.018
+MARKER_RGB = (0.95, 0.1, 0.05)
+"""Capture markers (an ingested sequence's ``marker_positions``) are drawn as red spheres of this radius."""
 
 
 @dataclass(frozen=True)
@@ -224,6 +227,12 @@ class MotionRenderer(SceneRenderer):
         self._faces = np.ascontiguousarray(faces, dtype=np.uint32)
         self._prs = prs
         self._body: Any = None
+        self._markers: np.ndarray | None = None
+        self._marker_node: Any = None
+
+    def set_markers(self, markers: np.ndarray | None) -> None:
+        """Draw ``(T, M, 3)`` capture markers (world, metres, NaN unseen) as small spheres, frame by frame."""
+        self._markers = None if markers is None else np.asarray(markers, dtype=np.float64)
 
     def frame(self, index: int, vertices: np.ndarray) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB of motion frame ``index`` with the avatar at ``vertices (V, 3)``."""
@@ -238,6 +247,19 @@ class MotionRenderer(SceneRenderer):
             material=self._body_material,
         )  # fmt: skip
         self._body = prs.add(pr.Mesh([prim]))
+        if self._marker_node is not None:
+            prs.remove_node(self._marker_node)
+            self._marker_node = None
+        if self._markers is not None and index < len(self._markers):
+            seen = self._markers[index][np.isfinite(self._markers[index]).all(axis=1)]
+            if len(seen):
+                import trimesh
+
+                at = np.tile(np.eye(4), (len(seen), 1, 1))
+                at[:, :3, 3] = seen
+                ball = trimesh.creation.icosphere(subdivisions=1, radius=MARKER_RADIUS_M)
+                mat = pr.MetallicRoughnessMaterial(baseColorFactor=[*MARKER_RGB, 1.0], metallicFactor=0.0)
+                self._marker_node = prs.add(pr.Mesh.from_trimesh(ball, material=mat, poses=at))
         color, _ = self._renderer.render(prs)
         return np.ascontiguousarray(color[..., :3])
 
@@ -315,6 +337,7 @@ def render_motion(
     size: int = 480,
     every: int = 1,
     base_dir: Path | None = None,
+    markers: np.ndarray | None = None,
 ) -> list[Path]:
     """Write ``out`` (``.mp4`` or ``.gif``) and ``<stem>_sheet.png`` beside it; the two paths.
 
@@ -326,6 +349,7 @@ def render_motion(
         size: image height in pixels (width 4:3, even).
         every: render every ``every``-th frame (the last frame always).
         base_dir: folder that mesh URIs of the scene are relative to.
+        markers: ``(T, M, 3)`` capture markers per motion frame (NaN unseen), drawn as red spheres.
 
     Raises:
         FavorError: ``invalid-request`` (suffix, ``every``, a moving object missing from the scene),
@@ -356,6 +380,7 @@ def render_motion(
         renderer = MotionRenderer(width, height, RenderSettings().platform)
         try:
             renderer.setup(scene, motion, camera, np.asarray(model.faces), base_dir)
+            renderer.set_markers(markers)
             for index, verts in skinned_vertices(motion, wanted):
                 image = renderer.frame(index, verts)
                 if index in video:
@@ -373,12 +398,17 @@ def render_motion(
 
 
 def render_motion_command(
-    motion_path: str | Path, scene_path: str | Path, out: str | Path, *, fps: float | None = None,
+    motion_path: str | Path, scene_path: str | Path | None, out: str | Path, *, fps: float | None = None,
     size: int = 480, every: int = 1,
 ) -> list[Path]:  # fmt: skip
-    """``favor render-motion OUT.json --scene SCENE.json --out FILE``: read both files, render; the paths written.
+    """``favor render-motion MOTION --scene SCENE.json --out FILE``: read both files, render; the paths written.
 
-    Raises :class:`FavorError` (``invalid-scene``, ``invalid-motion``, ``render-unavailable``) for the CLI.
+    ``MOTION`` is a ``favor.motion/v1`` JSON or a dataset sequence ``.npz`` (``favor ingest``'s output):
+    a sequence is drawn with its capture markers, in its stored scene unless ``--scene`` is given (a
+    floor alone when it has none).  A JSON motion needs ``--scene``.
+
+    Raises :class:`FavorError` (``invalid-scene``, ``invalid-motion``, ``invalid-sequence``,
+    ``render-unavailable``) for the CLI.
     """
     import json
 
@@ -386,12 +416,25 @@ def render_motion_command(
 
     from favor.schemas.validate import load_scene
 
-    scene_file = Path(scene_path)
-    scene = load_scene(scene_file)
-    try:
-        motion = Motion.model_validate(json.loads(Path(motion_path).read_text()))
-    except (OSError, ValueError, ValidationError) as e:
-        raise FavorError("invalid-motion", f"{motion_path}: not a readable favor.motion/v1 document: {e}") from e
-    return render_motion(
-        motion, scene, Path(out), fps=fps, size=size, every=every, base_dir=scene_file.resolve().parent
-    )
+    markers = None
+    base_dir = Path(scene_path).resolve().parent if scene_path is not None else None
+    scene = load_scene(Path(scene_path)) if scene_path is not None else None
+    if Path(motion_path).suffix.lower() == ".npz":
+        from favor.capture.output import floor_scene, record_motion, record_scene
+        from favor.dataset.sequence import read_sequence
+
+        record = read_sequence(motion_path)
+        motion = record_motion(record)
+        markers = record.marker_positions
+        if scene is None:
+            span = np.ptp(record.trans[:, :2], axis=0).max() if record.num_frames else 0.0
+            centre = record.trans[:, :2].mean(axis=0) if record.num_frames else np.zeros(2)
+            scene = record_scene(record) or floor_scene((centre[0], centre[1]), float(span) + 2.0)
+    else:
+        if scene is None:
+            raise FavorError("invalid-request", "--scene is required for a favor.motion/v1 JSON motion")
+        try:
+            motion = Motion.model_validate(json.loads(Path(motion_path).read_text()))
+        except (OSError, ValueError, ValidationError) as e:
+            raise FavorError("invalid-motion", f"{motion_path}: not a readable favor.motion/v1 document: {e}") from e
+    return render_motion(motion, scene, Path(out), fps=fps, size=size, every=every, base_dir=base_dir, markers=markers)
