@@ -1,8 +1,8 @@
 """Ingest quality: synthetic captures with ground truth and the real recordings (``favor eval ingest``).
 
 Synthetic: the product's own motions (:func:`favor.motion.examples.make_case` keyframes through
-:func:`favor.motion.synthesize_motion`, the right hand carrying a can) -> markers on the Vicon Plug-in
-Gait landmarks plus 4 on the can, 3 mm noise, 10 % of the samples dropped in runs -> a C3D file ->
+:func:`favor.motion.synthesize_motion`, the right hand carrying a can) -> Vicon Plug-in Gait markers and
+8 on the can (:mod:`favor.capture.synthetic`), 3 mm noise, 10 % of the samples dropped in runs -> C3D ->
 :func:`favor.capture.ingest.ingest_file` -> mean joint error over the 21 body joints and the events
 against the truth.  Real: the three recordings of ``../shared/data/c3d/`` -> marker RMS over the observed
 markers, frames kept, and on the Vicon box lift the box's rise and one grasp/release pair.
@@ -114,19 +114,6 @@ def landmark_capture_c3d(path: Path, positions: np.ndarray, rate_hz: float) -> d
             "markers": [{"label": n, "landmark": n, "offset_m": SKIN_OFFSET_M} for n in BENCH_LANDMARKS]}  # fmt: skip
 
 
-def _object_markers(shape: dict[str, Any], poses: np.ndarray, offset_m: float = SKIN_OFFSET_M) -> np.ndarray:
-    """``(T, 6, 3)`` markers on a cylinder or box: 4 on the top rim / corners, 2 on the sides at mid-height."""
-    if shape["type"] == "cylinder":
-        r, h = float(shape["radius"]) + offset_m, float(shape["height"])
-        ring = [(r * math.cos(a), r * math.sin(a), h) for a in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)]
-        local = np.array([*ring, (r, 0.0, h / 2), (0.0, -r, h / 3)])
-    else:
-        sx, sy, h = (float(v) / 2 for v in shape["size"])
-        h *= 2
-        local = np.array([(sx, sy, h), (-sx, sy, h), (-sx, -sy, h), (sx, -sy, h), (sx, 0.0, h / 2), (0.0, -sy, h / 3)])
-    return np.einsum("tij,kj->tki", poses[:, :3, :3], local) + poses[:, None, :3, 3]
-
-
 def _motion_poses(motion: Any, oid: str) -> np.ndarray:
     from favor.geometry.transforms import T_from_pose
 
@@ -145,12 +132,17 @@ def _events_match(found: list[dict[str, Any]], truth: list[dict[str, Any]]) -> b
 
 
 def synthetic_case(body: BodyModel, k: int, seed: int, folder: Path) -> dict[str, Any]:
-    """One product motion as a 120 Hz Plug-in Gait C3D with a marked can, ingested at 30 fps, scored."""
-    from favor.capture.c3d import write_c3d
+    """One product motion as a 120 Hz Plug-in Gait C3D with a marked can, ingested at 30 fps, scored.
+
+    The markers come from :mod:`favor.capture.synthetic` (posed skin normals, gaps of 0.1-0.5 s), not
+    from the fit's own marker model, so the fit is checked against a capture it did not make.
+    """
     from favor.capture.ingest import ingest_file
     from favor.capture.markers import presets
     from favor.capture.output import params_of_record
     from favor.capture.resample import resample_params, resample_poses
+    from favor.capture.synthetic import combine, markers_from_body, markers_from_object, write_c3d
+    from favor.capture.types import TrackedObject
     from favor.motion import MotionOptions, synthesize_motion
     from favor.motion.examples import make_case
     from favor.schemas.ingest import IngestOptions
@@ -163,16 +155,12 @@ def synthetic_case(body: BodyModel, k: int, seed: int, folder: Path) -> dict[str
     up = 4
     times = np.arange((truth.batch_size - 1) * up + 1) / up
     dense = resample_params(truth, times)
-    pig = presets()["vicon-plug-in-gait"]
-    landmarks = [m.landmark for m in pig.markers]
-    body_points, _, _ = landmark_markers(body, dense, landmarks, noise_m=0.003, drop=0.1, seed=seed + k,
-                                         offset_m=pig.markers[0].offset_m)  # fmt: skip
+    rate = 30.0 * up
+    subject = markers_from_body(body, dense, presets()["vicon-plug-in-gait"], 3.0, 0.1, seed + k, rate_hz=rate)
     can = next(o for o in scene.objects if o.id == "can")
-    can_points = _object_markers(can.shape.model_dump(), resample_poses(_motion_poses(motion, "can"), times))
-    can_points = can_points + rng.normal(0.0, 0.001, can_points.shape)
-    labels = [m.label for m in pig.markers] + [f"can:c{i}" for i in range(can_points.shape[1])]
+    track = TrackedObject("can", can.shape.model_dump(), resample_poses(_motion_poses(motion, "can"), times), (), 1.0)
     path = folder / f"synthetic-{k}.c3d"
-    write_c3d(path, labels, np.concatenate([body_points, can_points], axis=1), 30.0 * up)
+    write_c3d(path, combine(subject, markers_from_object(track, rate, 1.0, 0.05, seed + k)))
     result = ingest_file(path, IngestOptions(objects={"can": "cylinder"}, fps=30))
     fitted = params_of_record(result.sequence)
     truth_events = [e.model_dump() for e in motion.events]
