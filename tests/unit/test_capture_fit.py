@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -110,7 +111,12 @@ def test_frames_without_markers_are_interpolated_and_warned(body, full_fit):
 def test_upper_body_markers_give_standing_legs(body):
     truth = _motion(body, 60)
     pts, ids = _markers(body, truth, UPPER, drop=0.0)
+    pts[..., 2] -= 0.5  # a lab whose z = 0 is half a metre above its floor (or a seated subject)
     fit = fit_body(pts, RATE, ids, np.full(len(ids), OFFSET), body, UPPER, replace(FitConfig(), shape_search=1))
+    (note,) = [w for w in fit.warnings if "no leg marker is seen" in w]
+    depth = re.search(r"reach ([0-9.]+) m below", note)
+    assert depth is not None and 0.45 <= float(depth.group(1)) <= 0.55
+    truth.transl[:, 2] -= 0.5
     legs = [SMPLX_JOINT_NAMES.index(f"{s}_{j}") - 1 for s in ("left", "right") for j in ("hip", "knee", "ankle")]
     # the left knee bends in the truth, but no marker sees it: the prior keeps the legs standing (rest pose)
     assert float(fit.params.body_pose[:, legs].abs().max()) < 0.15

@@ -45,6 +45,8 @@ _CM = 100.0
 DTYPE = torch.float32
 """The optimisation's dtype: a mannequin forward + backward at batch 60 takes 19 ms in float32, 28 in float64."""
 _SOLES_KEPT = 48
+FLOOR_WARNING_M = 0.05
+"""Standing legs (no leg marker seen) whose soles end deeper than this below z = 0 are warned about."""
 
 
 @dataclass
@@ -315,6 +317,8 @@ def fit_body(
     internal = _chunks(prob, positions, frames, start, cfg.chunk_iters)
     params = _spread(internal, frames, np.arange(T))
     residual = marker_residuals_mm(body, rig, offsets, params, positions)
+    if not prob.legs_seen.any():
+        warnings.extend(_floor_warning(body, internal, prob.rows[rig.num_markers :]))
     return FittedSequence(
         params=params.to(torch.float32),
         rate_hz=float(rate_hz),
@@ -323,6 +327,19 @@ def fit_body(
         marker_offsets_m=offsets.numpy(),
         warnings=warnings,
     )
+
+
+@torch.no_grad()
+def _floor_warning(body: BodyModel, params: BodyParams, soles: np.ndarray) -> list[str]:
+    """A warning when no leg marker is seen and the standing legs the prior gives end below the floor."""
+    lowest = body.forward_vertices(params, soles).vertices[..., 2].amin(dim=1)
+    depth = -float(lowest.median())
+    if depth <= FLOOR_WARNING_M:
+        return []
+    return [
+        f"no leg marker is seen: the legs are the standing pose, and they reach {depth:.2f} m below z = 0 "
+        "(the subject sits, or the capture's floor is not at z = 0)"
+    ]
 
 
 @torch.no_grad()
