@@ -155,3 +155,27 @@ def test_render_motion_shows_an_ingested_sequence_with_its_markers(result, tmp_p
 
     assert reds(tmp_path / "n_sheet.png") == 0
     assert reds(tmp_path / "m_sheet.png") > 30
+
+
+def test_amass_npz_input_is_resampled(result, tmp_path):
+    npz = write_sequence(tmp_path / "amass.npz", result.sequence)
+    out = ingest_file(npz, IngestOptions(fps=10))
+    assert out.report.preset is None and out.report.frames == 1 + (FRAMES - 1) * 10 // 50
+    assert out.sequence.marker_positions is None
+    assert np.allclose(out.sequence.poses[1], result.sequence.poses[5], atol=1e-4)  # frame 1 at 10 fps = 5 at 50
+
+
+def test_object_group_without_markers_is_a_problem(capture, tmp_path, capsys):
+    out_dir = tmp_path / "out"
+    assert main(["ingest", str(capture[0]), "-o", str(out_dir), "--object", "nothere=box"]) == 2
+    assert json.loads(capsys.readouterr().out)["type"].endswith("object-markers")
+    assert not out_dir.exists()
+
+
+def test_eval_ingest_exits_2_below_a_threshold(monkeypatch, capsys):
+    import favor.capture.evaluate as evaluate
+
+    for passed, code in ((True, 0), (False, 2)):
+        monkeypatch.setattr(evaluate, "evaluate_ingest", lambda *a, passed=passed, **k: {"passed": passed})
+        assert main(["eval", "ingest", "--synthetic", "0", "--no-real"]) == code
+        assert json.loads(capsys.readouterr().out) == {"passed": passed}
