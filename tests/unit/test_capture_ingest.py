@@ -72,12 +72,12 @@ def test_sequence_keeps_markers_and_round_trips(result, tmp_path):
     assert motion.num_frames == FRAMES
 
 
-def test_resample_to_30_and_120_fps(capture):
-    data = capture[0].read_bytes()
-    for fps, frames in ((30, 55), (120, 217)):
-        out = ingest_bytes(data, "walk.c3d", IngestOptions(fps=fps, name="w"))
-        assert out.report.frames == frames == out.sequence.num_frames
-        assert out.report.fps == fps
+def test_ingest_bytes_resamples_to_120_fps(capture, result):
+    out = ingest_bytes(capture[0].read_bytes(), "walk.c3d", IngestOptions(fps=120, name="w"))
+    assert out.report.sequence == "w"
+    assert out.report.frames == 217 == out.sequence.num_frames  # 1.8 s at 120 fps (25 fps: the CLI test)
+    assert out.report.fps == 120
+    assert np.allclose(out.sequence.trans[::12], result.sequence.trans[::5], atol=0.02)  # frames 0.1 s apart
 
 
 def test_motion_document_validates(result):
