@@ -148,3 +148,22 @@ def test_kabsch_batch_recovers_a_rigid_motion_with_gaps():
     assert solved.tolist() == [True, True, True, True, False]
     assert np.abs(R_fit[:4] - R[:4]).max() < 1e-9
     assert np.abs(t_fit[:4] - t[:4]).max() < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shape", [(1.5, 0.0), (-1.5, 0.8)])
+def test_other_body_shapes_within_25_mm(body, shape):
+    """Markers of a taller / shorter subject (standing on the floor) from favor.capture.synthetic."""
+    from favor.capture.evaluate import joint_error_mm, swing_motion
+    from favor.capture.markers import presets
+    from favor.capture.synthetic import markers_from_body
+
+    betas = torch.zeros(10)
+    betas[:2] = torch.tensor(shape)
+    truth = swing_motion(body, 150, 100.0, betas)
+    pig = presets()["vicon-plug-in-gait"]
+    cap = markers_from_body(body, truth, pig, 3.0, 0.1, 0, rate_hz=100.0)
+    ids = landmark_vertices(body, [m.landmark for m in pig.markers])
+    fit = fit_body(cap.positions, 100.0, ids, np.array([m.offset_m for m in pig.markers]), body, cap.labels)
+    assert float(fit.params.betas[0, 0]) * shape[0] > 0.8  # the search moves the right way, most of it
+    assert joint_error_mm(body, fit.params, truth) <= 25.0

@@ -25,8 +25,9 @@ class FitConfig:
         chunk_iters: L-BFGS iterations of each internal-frame chunk.
         calib_frames: stage 1's calibration window: the key frames that see the most markers.
         calib_iters: L-BFGS iterations of stage 1's pose fit per shape candidate and of the offset fit.
-        shape_search: golden-section steps on each searched shape coefficient (``betas[0]`` then
-            ``betas[1]``; the mannequin's shape is not differentiable, so the search is gradient-free).
+        shape_search: candidates tried per searched shape coefficient (three probes, then parabolic
+            steps; the mannequin's shape is not differentiable, so the search is gradient-free).
+        shape_coefficients: how many of the first shape coefficients are searched, one after the other.
         beta_range: the searched interval of each shape coefficient.
         offset_reg: weight of the per-marker offsets' pull to their preset skin offset (per m^2 of change,
             against the data term in cm^2): offsets absorb landmark placement error, not pose.
@@ -50,6 +51,7 @@ class FitConfig:
     calib_frames: int = 8
     calib_iters: int = 25
     shape_search: int = 5
+    shape_coefficients: int = 1
     beta_range: tuple[float, float] = (-2.5, 2.5)
     offset_reg: float = 5.0
     max_offset_change_m: float = 0.08

@@ -59,11 +59,12 @@ def joint_error_mm(body: BodyModel, fitted: BodyParams, truth: BodyParams) -> fl
     return float((a - b).norm(dim=-1).mean()) * 1000.0
 
 
-def swing_motion(body: BodyModel, frames: int, rate_hz: float) -> BodyParams:
-    """A standing body swinging and reaching with its right arm, bending its left knee, drifting forward."""
+def swing_motion(body: BodyModel, frames: int, rate_hz: float, betas: torch.Tensor | None = None) -> BodyParams:
+    """A body of shape ``betas`` (10,) standing on the floor, swinging and reaching with its right arm,
+    bending its left knee, drifting forward."""
     from favor.body.poses import standing_at
 
-    base = standing_at(body, None, 0.3, -0.2, 0.4)
+    base = standing_at(body, betas, 0.3, -0.2, 0.4)
     t = torch.arange(frames, dtype=torch.float32) / rate_hz
     p = base.index([0] * frames).clone()
     row = {n: SMPLX_JOINT_NAMES.index(n) - 1 for n in ("right_shoulder", "right_elbow", "left_hip", "left_knee")}

@@ -182,31 +182,52 @@ def _calibrate(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Stage 1 on the ``window`` frames (posed ``start``): ``(1, 10)`` betas and ``(M, 3)`` offsets.
 
-    ``betas[0]`` is searched (three probes, then parabolic steps through the best three), each candidate
-    scored by the window's marker error after a warm-started pose fit; the offsets are then fitted jointly
+    The first ``FitConfig.shape_coefficients`` shape coefficients are searched one after the other (three
+    probes, then parabolic steps through the best three), each candidate scored by the window's marker
+    error after a pose fit warm-started from the nearest candidate's; the offsets are then fitted jointly
     with the window's poses.
     """
     cfg = prob.config
     base = torch.as_tensor(prob.rig.base_offsets, dtype=DTYPE)
     obs = positions[window]
+    shape = torch.zeros(NUM_BETAS, dtype=DTYPE)
+    best_pose = start
+    for coefficient in range(cfg.shape_coefficients):
+        shape, best_pose = _search(prob, window, obs, base, best_pose, shape, coefficient)
+    fitted, offsets, _ = _solve(prob, window, obs, best_pose, base, cfg.calib_iters, fit_offsets=True, smooth=False)
+    return fitted.betas[:1], offsets
+
+
+def _search(
+    prob: _Problem,
+    window: np.ndarray,
+    obs: np.ndarray,
+    base: torch.Tensor,
+    start: BodyParams,
+    shape: torch.Tensor,
+    coefficient: int,
+) -> tuple[torch.Tensor, BodyParams]:
+    """The best value of ``shape[coefficient]`` (the others fixed) and the window's poses with it."""
+    cfg = prob.config
     scores: dict[float, float] = {}
     poses: dict[float, BodyParams] = {}
 
-    def evaluate(b0: float) -> None:
-        b0 = float(np.clip(round(b0, 3), *cfg.beta_range))
-        if b0 in scores:
+    def evaluate(value: float) -> None:
+        value = float(np.clip(round(value, 3), *cfg.beta_range))
+        if value in scores:
             return
-        betas = torch.zeros(len(window), NUM_BETAS, dtype=DTYPE)
-        betas[:, 0] = b0
-        near = min(poses, key=lambda k: abs(k - b0)) if poses else None
-        init = replace(start if near is None else poses[near], betas=betas)
+        betas = shape.clone()
+        betas[coefficient] = value
+        near = min(poses, key=lambda k: abs(k - value)) if poses else None
+        init = replace(start if near is None else poses[near], betas=betas.expand(len(window), -1).clone())
         fitted, _, err = _solve(prob, window, obs, init, base, cfg.calib_iters, smooth=False)
-        scores[b0], poses[b0] = err, fitted
+        scores[value], poses[value] = err, fitted
 
     lo, hi = cfg.beta_range
-    probes = [0.0, lo / 2, hi / 2] if cfg.shape_search >= 3 else [0.0]
-    for b in probes:
-        evaluate(b)
+    current = float(shape[coefficient])
+    probes = [current, lo / 2, hi / 2] if cfg.shape_search >= 3 else [current]
+    for value in probes:
+        evaluate(value)
     for _ in range(max(0, cfg.shape_search - len(probes))):
         keys = sorted(scores)
         best = min(keys, key=scores.__getitem__)
@@ -219,8 +240,9 @@ def _calibrate(
             step = best + (keys[1] - keys[0]) * (-1 if i == 0 else 1)
         evaluate(step)
     best = min(scores, key=scores.__getitem__)
-    fitted, offsets, _ = _solve(prob, window, obs, poses[best], base, cfg.calib_iters, fit_offsets=True, smooth=False)
-    return fitted.betas[:1], offsets
+    out = shape.clone()
+    out[coefficient] = best
+    return out, poses[best]
 
 
 def internal_frames(num_frames: int, rate_hz: float, internal_hz: float) -> np.ndarray:
