@@ -179,3 +179,12 @@ def test_eval_ingest_exits_2_below_a_threshold(monkeypatch, capsys):
         monkeypatch.setattr(evaluate, "evaluate_ingest", lambda *a, passed=passed, **k: {"passed": passed})
         assert main(["eval", "ingest", "--synthetic", "0", "--no-real"]) == code
         assert json.loads(capsys.readouterr().out) == {"passed": passed}
+
+
+def test_ingest_bytes_refuses_a_marker_map_path(capture, tmp_path):
+    markers = [dict(m.__dict__) for m in presets()["vicon-plug-in-gait"].markers]
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps({"schema": "favor.marker-map/v1", "name": "mine", "markers": markers}))
+    with pytest.raises(FavorError) as e:
+        ingest_bytes(capture[0].read_bytes(), "walk.c3d", IngestOptions(markers=str(path)))
+    assert e.value.type == "unknown-marker-set"

@@ -68,18 +68,32 @@ def ingest_bytes(
     body: BodyModel | None = None,
     config: FitConfig | None = None,
 ) -> IngestResult:
-    """Ingest an uploaded capture (its bytes and its file name); what the HTTP worker calls."""
+    """Ingest an uploaded capture (its bytes and its file name); what the HTTP worker calls.
+
+    ``options.markers`` may not name a file here (a client must not read the server's files): a preset
+    name, ``"auto"`` or an inline map.
+    """
     from favor.capture.readers import read_capture
 
     model = _body(body)
     capture = read_capture(data, filename, options.up, body=model)
-    return ingest_capture(capture, _name(options, filename), options, body=model, config=config)
+    name = _name(options, filename)
+    return ingest_capture(capture, name, options, body=model, config=config, allow_paths=False)
 
 
 def ingest_capture(
-    capture: Any, name: str, options: IngestOptions, *, body: BodyModel, config: FitConfig | None = None
+    capture: Any,
+    name: str,
+    options: IngestOptions,
+    *,
+    body: BodyModel,
+    config: FitConfig | None = None,
+    allow_paths: bool = True,
 ) -> IngestResult:
-    """Ingest an already-read capture: a :class:`MarkerCapture` or a reader's ``BodyCapture``."""
+    """Ingest an already-read capture: a :class:`MarkerCapture` or a reader's ``BodyCapture``.
+
+    ``allow_paths``: whether ``options.markers`` may be the path of a ``favor.marker-map/v1`` file.
+    """
     if not isinstance(capture, MarkerCapture):
         return _ingest_body_capture(capture, name, options, body)
     from favor.capture.markers import resolve_marker_map
@@ -89,7 +103,7 @@ def ingest_capture(
     _check_frames(capture.num_frames, capture.rate_hz, options.fps)
     body_markers = np.flatnonzero(~_in_object_groups(capture, options))
     subject_capture = capture.select(body_markers)
-    marker_map, used, map_warnings = resolve_marker_map(subject_capture, options.markers)
+    marker_map, used, map_warnings = resolve_marker_map(subject_capture, options.markers, allow_paths=allow_paths)
     objects = _track(capture, options)
     subject = subject_capture.select(np.asarray(used, dtype=np.int64))
     specs = marker_map.by_label()
