@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from favor.body import get_body_model, standing_at
-from favor.capture.refine import grasp_pairs, refine_and_bind, refine_grasp, wrist_transforms
+from favor.capture.refine import grasp_pairs, refine_and_bind, refine_grasp, release_ramp, wrist_transforms
 from favor.capture.types import CaptureEvent, TrackedObject
 from favor.geometry.transforms import invert_T
 
@@ -44,9 +44,11 @@ def test_object_is_bound_to_the_wrist_from_grasp_to_release(setup):
     assert len(infos) == 1
     wrist = wrist_transforms(body, new_params, "right")
     rel = [invert_T(wrist[t]) @ bound.poses[t] for t in range(2, 7)]
-    assert all(np.allclose(r, rel[0], atol=1e-5) for r in rel)
+    assert all(np.allclose(r, rel[0], atol=1e-5) for r in rel[:3])  # bound: frames 2-4 of the hold 2-6
     assert np.allclose(bound.poses[2], box.poses[2], atol=1e-6)  # the grasp frame keeps the tracked pose
-    assert bound.poses[6, 0, 3] - box.poses[6, 0, 3] == pytest.approx(0.3 * 4 / 7, abs=1e-3)  # carried along
+    assert bound.poses[4, 0, 3] - box.poses[4, 0, 3] == pytest.approx(0.3 * 2 / 7, abs=1e-3)  # carried along
+    assert np.allclose(bound.poses[6], box.poses[6], atol=1e-9)  # eased onto the tracked release pose
+    assert release_ramp(5).tolist() == pytest.approx([0.0, 0.0, 0.0, 0.5, 1.0])
     assert np.allclose(bound.poses[:2], box.poses[:2]) and np.allclose(bound.poses[7], box.poses[7])
     assert np.allclose(box.poses[6], setup[2].poses[6])  # the input is untouched
 

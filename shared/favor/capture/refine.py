@@ -9,8 +9,11 @@ hand's pose (its wrist and fingers) is refined by
 with the keyframe package's own loss functions and weights (:mod:`favor.keyframes.losses`,
 :class:`favor.keyframes.config.LossWeights`); the object pose stays the tracked one (it is measured).
 Between grasp and release the object is then bound to the wrist with the grasp frame's transform
-(as :mod:`favor.motion.carry`, eq. 6's binding); the hand keeps the refined finger pose and the wrist
-its correction (a constant local turn) until the release.
+(as :mod:`favor.motion.carry`, eq. 6's binding); over the last third of the hold the one correction
+that lands it on its tracked release pose is eased in (``favor.motion.carry.ramp_to``; the fitted hand
+drifts from the measured object by a few cm over a carry, 3.6 cm on the Vicon box lift, which would
+otherwise jump at the release).  The hand keeps the refined finger pose and the wrist its correction
+(a constant local turn) until the release.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from favor.geometry.primitives import shape_mesh
 from favor.geometry.transforms import invert_T
 from favor.keyframes import losses
 from favor.keyframes.config import LossWeights
-from favor.motion.carry import object_frame_sdf
+from favor.motion.carry import object_frame_sdf, ramp_to
 from favor.schemas.scene import SceneObject
 
 REFINE_ITERS = 60
@@ -36,6 +39,15 @@ REFINE_LR = 0.01
 CONTACT_RADIUS_M = 0.03
 """eq. 2's indicator threshold (3 cm in the paper)."""
 _SURFACE_POINTS = 600
+RELEASE_RAMP = 1.0 / 3.0
+"""Share of a hold, at its end, over which the bound object is eased onto its tracked release pose."""
+
+
+def release_ramp(frames: int) -> np.ndarray:
+    """``(frames,)`` weights: 0, then a smoothstep over the last third of a hold to 1 at its last frame."""
+    n = max(1, int(np.ceil(frames * RELEASE_RAMP)))
+    x = np.clip((np.arange(frames) - (frames - 1 - n)) / n, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 @dataclass(frozen=True)
@@ -182,8 +194,9 @@ def refine_and_bind(
         body_pose[g : r + 1, wrist] = roma.rotmat_to_rotvec(R @ fix)
         params.body_pose = body_pose
         T_wrist = wrist_transforms(body, params.index(slice(g, r + 1)), grasp.hand)
+        tracked_release = poses[grasp.object][r].copy()
         binding = invert_T(T_wrist[0]) @ poses[grasp.object][g]
-        poses[grasp.object][g : r + 1] = T_wrist @ binding
+        poses[grasp.object][g : r + 1] = ramp_to(T_wrist @ binding, tracked_release, release_ramp(r - g + 1))
     bound = [
         TrackedObject(o.object_id, o.shape, poses[o.object_id], o.marker_labels, o.visible_fraction) for o in objects
     ]
