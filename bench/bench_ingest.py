@@ -18,11 +18,12 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from favor.body import get_body_model
+from favor.body import BodyModel, BodyParams, get_body_model
 from favor.capture.evaluate import BENCH_LANDMARKS, joint_error_mm, landmark_markers, swing_motion
 from favor.capture.fit import fit_body
 
@@ -69,12 +70,14 @@ def main() -> None:
     print(json.dumps(record), flush=True)
 
 
-def _fit_runner(body, positions, ids, offsets, rate):  # type: ignore[no-untyped-def]
+def _fit_runner(
+    body: BodyModel, positions: np.ndarray, ids: np.ndarray, offsets: np.ndarray, rate: float
+) -> Callable[[], BodyParams]:
     labels = tuple(BENCH_LANDMARKS)
     return lambda: fit_body(positions, rate, ids, offsets, body, labels).params
 
 
-def _ingest_runner(positions: np.ndarray, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _ingest_runner(positions: np.ndarray, args: argparse.Namespace) -> Callable[[], BodyParams]:
     import tempfile
     from pathlib import Path
 
@@ -83,12 +86,13 @@ def _ingest_runner(positions: np.ndarray, args: argparse.Namespace):  # type: ig
     from favor.capture.output import params_of_record
     from favor.schemas.ingest import IngestOptions
 
-    path = Path(tempfile.mkdtemp()) / "bench.c3d"
-    marker_map = landmark_capture_c3d(path, positions, args.rate)
-    data = path.read_bytes()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.c3d"
+        marker_map = landmark_capture_c3d(path, positions, args.rate)
+        data = path.read_bytes()
     options = IngestOptions(markers=marker_map, fps=round(args.rate))
 
-    def run():  # type: ignore[no-untyped-def]
+    def run() -> BodyParams:
         return params_of_record(ingest_bytes(data, "bench.c3d", options).sequence)
 
     return run
