@@ -354,20 +354,12 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             raise FavorError("job-expired", f"the {stage} output of job {job_id} is no longer stored", 410)
         return Response(blob, media_type="application/json")
 
-    # placeholders answering 501 until glTF export and capture ingest land: kept out of the
+    # a placeholder answering 501 until glTF export lands: kept out of the
     # OpenAPI document so clients (and fuzzers) see only what this build serves
     @app.get("/jobs/{job_id}/motion.glb", include_in_schema=False)
     async def job_motion_glb(job_id: str, _: Caller) -> Response:
         await _status(job_id)
         raise FavorError("not-implemented", "glTF export is not part of this build yet; use /motion", 501)
-
-    @app.post("/captures", include_in_schema=False)
-    async def post_capture(_: Caller) -> Response:
-        raise FavorError("not-implemented", "capture ingest is not part of this build yet", 501)
-
-    @app.get("/captures/{capture_id}", include_in_schema=False)
-    async def get_capture(capture_id: str, _: Caller) -> Response:
-        raise FavorError("not-implemented", "capture ingest is not part of this build yet", 501)
 
     @app.get("/healthz")
     async def healthz() -> dict[str, str]:
@@ -408,6 +400,9 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+    from gateway import captures  # the capture routes (their own module; it imports this one)
+
+    captures.install(app)
     # the job routes are dispatched by _HotRoutes, innermost of the middlewares, ahead of the
     # exception middleware and the router; their FastAPI twins stay in the route list for the
     # OpenAPI document (reached only by a request with another method: the same 405 as before)

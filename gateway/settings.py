@@ -33,6 +33,12 @@ class GatewaySettings(BaseSettings):
     )
     rate_limit_per_minute: int = Field(600, ge=0, description="requests per API key (or client address); 0: off")
     max_body_bytes: int = Field(33 * 1024 * 1024, gt=0, description="largest request body accepted")
+    max_capture_bytes: int = Field(
+        64 * 1024 * 1024,
+        gt=0,
+        description="largest POST /captures body (file and options); the file is held in Redis "
+        "until the job expires, so this bounds Redis memory per capture",
+    )
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list, description="allowed CORS origins")
     sse_keepalive_s: float = Field(15.0, gt=0, description="comment line sent when no event came for this long")
     sse_max_s: float = Field(3600.0, gt=0, description="an event stream closes after this long")

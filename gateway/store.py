@@ -64,12 +64,20 @@ class AsyncJobStore:
         self.blocking.close()
 
     async def create(
-        self, request_obj: Any, stages: Sequence[str], idempotency: str | None, rate: RateArgs | None = None
+        self,
+        request_obj: Any,
+        stages: Sequence[str],
+        idempotency: str | None,
+        rate: RateArgs | None = None,
+        pipeline: str = "rearrange",
+        payload: bytes | None = None,
     ) -> CreateResult:
         job_id = new_job_id()
         # stored in canonical form, so one encoding serves as the request and its fingerprint
         body = canonical_json(request_obj)
-        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate)
+        k, a = create_args(
+            self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
+        )
         outcome, jid = await self.lean.script(self._create, k, a)
         if outcome == b"limited":
             raise OverRateLimit(rate or NO_RATE)
@@ -93,6 +101,21 @@ class AsyncJobStore:
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         return self._parse_result(reply)
+
+    async def pipeline_result(
+        self, job_id: str, rate: RateArgs | None = None
+    ) -> tuple[JobStatus | None, str, bytes | None, str | None]:
+        """:meth:`result` and the job's pipeline (``rearrange`` for a record that names none), in
+        the same one round trip (the record the RESULT script reads holds it)."""
+        rate = rate or NO_RATE
+        reply = await self.lean.script(self._result, *self._result_args(job_id, rate))
+        if reply[0] == b"limited":
+            raise OverRateLimit(rate)
+        st, blob, span = self._parse_result(reply)
+        flat = reply[1]
+        raw = dict(zip(flat[::2], flat[1::2], strict=True))
+        name = raw.get(b"pipeline")
+        return st, name.decode() if name else "rearrange", blob, span
 
     def _result_args(self, job_id: str, rate: RateArgs) -> tuple[list[Any], list[Any]]:
         return [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]

@@ -14,6 +14,7 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from typing import Annotated, Any
 
 import redis
@@ -22,9 +23,8 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode
 
 from favor import pipeline
-from favor.queue import QueueConfig, StageWorker
+from favor.queue import Keys, QueueConfig, StageWorker
 from favor.queue.worker import Handler, Outcome
-from favor.schemas.validate import request_from_obj
 from services.health import serve_health
 from services.logs import setup_logging
 
@@ -70,7 +70,7 @@ class WorkerSettings(BaseSettings):
 
 def load_stage(stage: str, extra_modules: list[str]) -> pipeline.StageFn:
     """The stage function, or exit 78 with a message saying what this build has."""
-    builtin = pipeline.stage_names()
+    builtin = pipeline.stage_names(pipeline.pipeline_of(stage).name)
     for module in extra_modules:
         importlib.import_module(module)
         log.warning("stage functions from %s registered by configuration", module, extra={"stage": stage})
@@ -87,12 +87,29 @@ def load_stage(stage: str, extra_modules: list[str]) -> pipeline.StageFn:
         sys.exit(EX_CONFIG)
 
 
-def adapter(fn: pipeline.StageFn) -> Handler:
-    """Queue handler around a stage function: the stored request is validated again at this boundary."""
+PayloadReader = Callable[[str], bytes | None]
+"""``read(job_id) -> the job's payload`` (``None`` when it is gone)."""
+
+
+def adapter(
+    fn: pipeline.StageFn,
+    stage: str = "grounding",
+    payloads: PayloadReader | None = None,
+    configure: Callable[[Any], None] | None = None,
+) -> Handler:
+    """Queue handler around a stage function: the stored request is validated again at this
+    boundary, by the model of the stage's pipeline (:func:`favor.pipeline.pipeline_of`); a
+    pipeline whose jobs carry a payload (the capture file) has it read by ``payloads`` inside the
+    attempt (a Redis error there is the attempt's, retried).  ``configure`` sets the worker's own
+    limits on the input (the ingest worker's frame limit)."""
+    pipe = pipeline.pipeline_of(stage)
 
     def handle(job_id: str, request_obj: Any, previous: dict[str, Any]) -> dict[str, Any]:
-        inp = pipeline.StageInput.from_request(request_from_obj(request_obj), job_id)
+        payload = payloads(job_id) if pipe.payload and payloads is not None else None
+        inp = pipe.build_input(request_obj, job_id, payload)
         inp.previous = dict(previous)
+        if configure is not None:
+            configure(inp)
         return fn(inp)
 
     return handle
@@ -123,7 +140,11 @@ class _Metrics:
             self._seconds.observe(o.seconds)
 
 
-def main(stage: str, settings_cls: type[WorkerSettings]) -> None:
+def main(
+    stage: str, settings_cls: type[WorkerSettings], configure: Callable[[WorkerSettings, Any], None] | None = None
+) -> None:
+    """Run one replica of ``stage``'s service until SIGTERM; ``configure(settings, input)`` applies
+    a worker's own settings to each stage input."""
     settings = settings_cls()
     setup_logging(f"{stage}-worker", settings.log_level)
     fn = load_stage(stage, settings.stage_modules)  # loads the stage's models once, here
@@ -132,7 +153,22 @@ def main(stage: str, settings_cls: type[WorkerSettings]) -> None:
         settings.redis_url, health_check_interval=30, socket_keepalive=True, socket_timeout=queue.block_ms / 1000 + 5
     )  # longer than a blocking read
     metrics = _Metrics(stage)
-    worker = StageWorker(stage, adapter(fn), client, settings.consumer, queue, on_outcome=metrics)
+    keys = Keys(queue.prefix)
+
+    def payload(job_id: str) -> bytes | None:
+        blob = client.get(keys.payload(job_id))
+        return blob if isinstance(blob, bytes) or blob is None else str(blob).encode()
+
+    handler = adapter(fn, stage, payload, None if configure is None else lambda inp: configure(settings, inp))
+    worker = StageWorker(
+        stage,
+        handler,
+        client,
+        settings.consumer,
+        queue,
+        on_outcome=metrics,
+        pipeline=pipeline.pipeline_of(stage).name,
+    )
 
     def _stop(signum: int, _frame: Any) -> None:
         log.info("signal %d: finishing the entry in progress, then stopping", signum, extra={"stage": stage})

@@ -42,6 +42,10 @@ class Keys:
     def request(self, job_id: str) -> str:
         return f"{self.job(job_id)}:request"
 
+    def payload(self, job_id: str) -> str:
+        """A job's binary payload beside its request (a capture job's file), when its pipeline has one."""
+        return f"{self.job(job_id)}:payload"
+
     def output(self, job_id: str, stage: str) -> str:
         return f"{self.job(job_id)}:out:{stage}"
 

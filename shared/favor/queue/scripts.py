@@ -1,7 +1,8 @@
 """The Lua scripts that change job state, each one atomic on the Redis server.
 
 Job record (a hash at ``Keys.job``): ``job_id``, ``status``, ``stage``,
-``stages`` (comma list, pipeline order), ``created_at``, ``error`` (problem
+``stages`` (comma list, pipeline order), ``pipeline`` (its name: ``rearrange``,
+``ingest``; absent in records older than named pipelines), ``created_at``, ``error`` (problem
 JSON or absent), ``fingerprint`` and per stage ``<s>.status``,
 ``<s>.started_at``, ``<s>.finished_at``, ``<s>.attempts`` (also the fencing
 token of the current attempt) and ``<s>.last_error``.
@@ -133,10 +134,13 @@ end
 """
 )
 
-# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off)
-# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit
+# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off),
+#       payload key ('' when the job has none)
+# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit,
+#       pipeline name, payload bytes ('' when none)
 # -> {'created'|'existing'|'conflict', job id} | {'limited', ''}
-# (The caller's request is counted here: rate limit and job in one round trip.)
+# (The caller's request is counted here: rate limit and job in one round trip.  The payload, a
+# capture file, is written only when the job is created: a replayed request writes nothing.)
 CREATE = (
     _PRELUDE
     + r"""
@@ -155,9 +159,10 @@ end
 local first = string.match(ARGV[3], '[^,]+')
 local m = {}
 put(KEYS[1], m, 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages', ARGV[3],
-    'created_at', ARGV[2], 'fingerprint', ARGV[5])
+    'created_at', ARGV[2], 'fingerprint', ARGV[5], 'pipeline', ARGV[9])
 redis.call('EXPIRE', KEYS[1], ttl)
 redis.call('SET', KEYS[2], ARGV[4], 'EX', ttl)
+if KEYS[7] ~= '' then redis.call('SET', KEYS[7], ARGV[10], 'EX', ttl) end
 redis.call('XADD', KEYS[3], '*', 'job_id', ARGV[1])
 emit(m, KEYS[4], ARGV[7])
 redis.call('EXPIRE', KEYS[4], ttl)
@@ -209,6 +214,7 @@ local function begin(k, a)
     if s == stage then break end
     reply[#reply + 1] = redis.call('GET', a.out_prefix .. s)
   end
+  reply[#reply + 1] = m['pipeline'] or ''
   return reply
 end
 """
@@ -216,7 +222,8 @@ end
 # KEYS: job, stream, events, dead-letter stream, request, ended
 # ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
 #       dead-letter maxlen, consumer, output key prefix of the job ('<prefix>:job:<id>:out:')
-# -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...}
+# -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...,
+#     the job's pipeline ('' for a record written before pipelines had names)}
 #    | {'dead', attempts} | {'duplicate'|'finished'|'gone', 0}
 # (The inputs come back with the go-ahead: one round trip per attempt instead of two.)
 BEGIN = (

@@ -186,9 +186,13 @@ def create_args(
     fp: str,
     idempotency: str | None,
     rate: RateArgs | None = None,
+    pipeline: str = "rearrange",
+    payload: bytes | None = None,
 ) -> tuple[list[str], list[Any]]:
     """The CREATE script's keys and arguments; ``rate`` counts the request against the caller's
-    limit in the same script (``None``: not counted)."""
+    limit in the same script (``None``: not counted).  ``pipeline`` is stored in the job record;
+    ``payload`` (a capture file) is stored at :meth:`Keys.payload` with the job's TTL, only when
+    the job is created (not on an idempotent replay)."""
     if not stages:
         raise ValueError("a job needs at least one stage")
     rate = rate or NO_RATE
@@ -199,8 +203,20 @@ def create_args(
         keys.events(job_id),
         idempotency or "",
         rate.key,
+        keys.payload(job_id) if payload is not None else "",
     ]
-    a = [job_id, now_iso(), ",".join(stages), request_json, fp, cfg.job_ttl_s, cfg.events_maxlen, rate.limit]
+    a = [
+        job_id,
+        now_iso(),
+        ",".join(stages),
+        request_json,
+        fp,
+        cfg.job_ttl_s,
+        cfg.events_maxlen,
+        rate.limit,
+        pipeline,
+        payload if payload is not None else b"",
+    ]
     return k, a
 
 
@@ -225,11 +241,19 @@ class JobStore:
         self._create = client.register_script(scripts.CREATE)
 
     def create(
-        self, request_obj: Any, stages: Sequence[str], idempotency: str | None = None, job_id: str | None = None
+        self,
+        request_obj: Any,
+        stages: Sequence[str],
+        idempotency: str | None = None,
+        job_id: str | None = None,
+        pipeline: str = "rearrange",
+        payload: bytes | None = None,
     ) -> CreateResult:
         job_id = job_id or new_job_id()
         body = canonical_json(request_obj)
-        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency)
+        k, a = create_args(
+            self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, None, pipeline, payload
+        )
         outcome, jid = self._create(keys=k, args=a)
         return CreateResult(_s(outcome), _s(jid))  # type: ignore[arg-type]
 
@@ -239,6 +263,18 @@ class JobStore:
     def request(self, job_id: str) -> Any | None:
         raw = self.r.get(self.keys.request(job_id))
         return None if raw is None else json.loads(raw)
+
+    def pipeline(self, job_id: str) -> str | None:
+        """The job's pipeline name (``rearrange`` for records older than named pipelines); ``None``
+        when there is no such job."""
+        name, exists = self.r.hmget(self.keys.job(job_id), "pipeline", "job_id")
+        if exists is None:
+            return None
+        return _s(name) if name else "rearrange"
+
+    def payload(self, job_id: str) -> bytes | None:
+        blob: bytes | None = self.r.get(self.keys.payload(job_id))
+        return blob
 
     def output(self, job_id: str, stage: str) -> Any | None:
         raw = self.r.get(self.keys.output(job_id, stage))

@@ -84,9 +84,13 @@ class StageWorker:
         consumer: str,
         cfg: QueueConfig | None = None,
         on_outcome: Callable[[Outcome], None] | None = None,
+        pipeline: str | None = None,
     ) -> None:
         self.stage = stage
         self.handler = handler
+        # the pipeline this replica's stage belongs to: a job whose record names another one is
+        # failed (``wrong-pipeline``) instead of being run with a request of another shape
+        self.pipeline = pipeline
         # redis-py's reply types are unions over decode modes; replies are parsed at this boundary
         self.r: Any = client
         self.consumer = consumer
@@ -367,6 +371,7 @@ class StageWorker:
         self.busy = True
         try:
             request, previous = self._inputs(job_id, stages, blobs)
+            self._check_pipeline(job_id, stages, blobs)
             output = self.handler(job_id, request, previous)
             # encoded here, inside the attempt: an output that is not JSON is the stage's error
             # (retried, then dead-lettered), not a crash of the worker loop
@@ -463,6 +468,23 @@ class StageWorker:
                 raise FavorError("job-expired", f"the {s} output of job {job_id} is no longer stored", 410)
             previous[s] = from_json(blob)
         return from_json(raw[0]), previous
+
+    def _check_pipeline(self, job_id: str, stages: list[str], raw: list[bytes | None]) -> None:
+        """BEGIN's reply ends with the job's pipeline (after the request and the earlier outputs);
+        a record without one is a ``rearrange`` job (written before pipelines had names)."""
+        if self.pipeline is None:
+            return
+        before = stages.index(self.stage) if self.stage in stages else 0
+        tail = raw[1 + before] if len(raw) > 1 + before else None
+        name = _s(tail) if tail else "rearrange"
+        if name != self.pipeline:
+            raise FavorError(
+                "wrong-pipeline",
+                f"job {job_id} belongs to the {name} pipeline, but the {self.stage} stage is "
+                f"{self.pipeline}'s (the job's stage list is {','.join(stages)})",
+                500,
+                "Wrong pipeline",
+            )
 
     def _report(self, outcome: Outcome) -> Outcome:
         if self.on_outcome is not None:

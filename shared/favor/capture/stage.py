@@ -1,0 +1,114 @@
+"""The ``ingest`` pipeline's one stage: a capture file's bytes in, a JSON-able output out.
+
+Registered with :mod:`favor.pipeline` only when this build has the ingest library
+(:mod:`favor.capture.ingest`); the library itself (and ezc3d) is imported on the first call, so
+loading the pipeline registry stays cheap.  The output (:mod:`favor.schemas.captures`)::
+
+    {"motion": <favor.motion/v1>,             # only when the library made one; first, so the
+                                              # gateway serves it by its byte span
+     "report": <favor.ingest-report/v1>,
+     "sequence": {"media_type": "application/octet-stream", "encoding": "base64",
+                  "bytes": <n>, "data": <base64 of the DESIGN §6 .npz>}}
+
+Limits, checked before any fitting: the capture's frames (a C3D header's count) against the
+worker's ``max_frames``; the file's size is the gateway's limit.
+"""
+
+from __future__ import annotations
+
+import base64
+import importlib.util
+import struct
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from favor.capture.types import IngestResult
+from favor.dataset.sequence import write_sequence
+from favor.errors import FavorError
+from favor.pipeline import CaptureInput, register
+from favor.schemas.captures import SEQUENCE_MEDIA_TYPE
+
+C3D_HEADER_BYTES = 512
+
+
+def c3d_header_frames(data: bytes) -> int | None:
+    """Frames a C3D file's header declares (``last - first + 1``), or ``None`` when ``data`` is
+    not a C3D header (too short, or byte 2 is not the format's 0x50 key).
+
+    The header's frame numbers are 16-bit words (little-endian for Intel/DEC files, big-endian
+    for MIPS ones, told by the processor type in the parameter section; both are tried and the
+    plausible one taken).  Files past 65,535 frames keep the true count in ``POINT:FRAMES``: the
+    reader sees those; this cheap check is for the common case.
+    """
+    if len(data) < C3D_HEADER_BYTES or data[1] != 0x50:
+        return None
+    counts = []
+    for order in ("<", ">"):
+        first, last = struct.unpack_from(order + "HH", data, 6)
+        if 1 <= first <= last:
+            counts.append(last - first + 1)
+    return min(counts) if counts else None
+
+
+def check_frames(inp: CaptureInput) -> None:
+    """Refuse a capture longer than the worker allows, before any fitting.
+
+    Raises:
+        FavorError: ``capture-too-long`` (422) naming the count and the limit.
+    """
+    if inp.max_frames is None or not inp.request.filename.lower().endswith(".c3d"):
+        return
+    frames = c3d_header_frames(inp.data)
+    if frames is not None and frames > inp.max_frames:
+        raise FavorError(
+            "capture-too-long",
+            f"{inp.request.filename} has {frames} frames; this service ingests at most {inp.max_frames}",
+            422,
+            "Capture too long",
+            extra={"frames": frames, "max_frames": inp.max_frames},
+        )
+
+
+def sequence_bytes(result: IngestResult) -> bytes:
+    """The result's sequence as the DESIGN §6 ``.npz`` file's bytes (written by the dataset's own
+    atomic writer into a private temporary folder, then read back)."""
+    with tempfile.TemporaryDirectory(prefix="favor-ingest-") as tmp:
+        path = write_sequence(Path(tmp) / "sequence.npz", result.sequence)
+        return path.read_bytes()
+
+
+def stage_output(result: IngestResult) -> dict[str, Any]:
+    """The stage's JSON-able output for ``result`` (layout in the module docstring)."""
+    npz = sequence_bytes(result)
+    out: dict[str, Any] = {}
+    if result.motion is not None:
+        out["motion"] = result.motion
+    out["report"] = result.report.model_dump(mode="json", by_alias=True)
+    out["sequence"] = {
+        "media_type": SEQUENCE_MEDIA_TYPE,
+        "encoding": "base64",
+        "bytes": len(npz),
+        "data": base64.b64encode(npz).decode("ascii"),
+    }
+    return out
+
+
+def ingest_stage(inp: CaptureInput) -> dict[str, Any]:
+    """Fit one capture (:func:`favor.capture.ingest.ingest_bytes`) and encode the result."""
+    check_frames(inp)
+    from favor.capture.ingest import ingest_bytes
+
+    result = ingest_bytes(inp.data, inp.request.filename, inp.request.options)
+    return stage_output(result)
+
+
+def _library_present() -> bool:
+    try:
+        return importlib.util.find_spec("favor.capture.ingest") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+if _library_present():
+    register("ingest")(ingest_stage)
