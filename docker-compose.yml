@@ -47,6 +47,7 @@ services:
       FAVOR_GATEWAY_API_KEYS: ${FAVOR_GATEWAY_API_KEYS:-}
       FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: ${FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE:-600}
       FAVOR_GATEWAY_CORS_ORIGINS: ${FAVOR_GATEWAY_CORS_ORIGINS:-}
+      FAVOR_GATEWAY_MAX_CAPTURE_BYTES: ${FAVOR_GATEWAY_MAX_CAPTURE_BYTES:-67108864}
     ports: ["127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}:${FAVOR_GATEWAY_PORT:-8000}"]
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}/readyz"]
@@ -95,6 +96,23 @@ services:
       FAVOR_INBETWEEN_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_INBETWEEN_HEALTH_PORT:-8083}/healthz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+  # the ingest pipeline's one stage (POST /captures): capture file in, fitted sequence out
+  ingest:
+    <<: *worker
+    build: {context: ., dockerfile: services/ingest/Dockerfile}
+    command: ["python", "-m", "services.ingest.app"]
+    environment:
+      <<: *queue-env
+      FAVOR_INGEST_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_INGEST_HEALTH_PORT: ${FAVOR_INGEST_HEALTH_PORT:-8084}
+      FAVOR_INGEST_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      FAVOR_INGEST_MAX_FRAMES: ${FAVOR_INGEST_MAX_FRAMES:-180000}
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_INGEST_HEALTH_PORT:-8084}/healthz"]
       interval: 10s
       timeout: 4s
       retries: 5

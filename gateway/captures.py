@@ -158,6 +158,9 @@ def install(app: FastAPI) -> None:
             "status": st.status,
             "job": st.model_dump(mode="json"),
             "error": st.error,
+            "report": None,
+            "sequence_url": None,
+            "motion_url": None,
         }
         if st.status == "succeeded" and blob is not None:
             output = await asyncio.to_thread(from_json, blob)

@@ -41,7 +41,12 @@ SCENE = ROOT / "examples" / "kitchen_counter.json"
 INSTRUCTION = "please put the wine bottle on top of the rack"
 OUT = ROOT / "out" / "demo"
 MOTION_STAGE = "inbetween"
-HEALTH_PORTS = ("FAVOR_GROUNDING_HEALTH_PORT", "FAVOR_KEYFRAME_HEALTH_PORT", "FAVOR_INBETWEEN_HEALTH_PORT")
+HEALTH_PORTS = (
+    "FAVOR_GROUNDING_HEALTH_PORT",
+    "FAVOR_KEYFRAME_HEALTH_PORT",
+    "FAVOR_INBETWEEN_HEALTH_PORT",
+    "FAVOR_INGEST_HEALTH_PORT",
+)
 
 
 class Stopped(Exception):

@@ -10,6 +10,8 @@ data:
   FAVOR_QUEUE_JOB_TTL_S: "604800"
   FAVOR_GATEWAY_STAGES: grounding,keyframe,inbetween
   FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: "600"
+  FAVOR_GATEWAY_MAX_CAPTURE_BYTES: "67108864"   # 64 MiB per POST /captures (held in Redis with the job)
+  FAVOR_INGEST_MAX_FRAMES: "180000"             # 15 min at 200 Hz
   OMP_NUM_THREADS: "1"
 ---
 apiVersion: v1

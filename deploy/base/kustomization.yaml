@@ -12,3 +12,4 @@ resources:
   - grounding.yaml
   - keyframe.yaml
   - inbetween.yaml
+  - ingest.yaml

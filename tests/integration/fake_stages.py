@@ -11,6 +11,8 @@ give the same motion as an undisturbed one.  The instruction steers behaviour:
 - ``missing``: grounding raises ``object-not-found``;
 - ``frames=<n>``: the motion has ``n`` frames (default 12; the benchmark asks for realistic sizes);
 - ``wrap``: inbetween answers ``{"motion": <document>}``, as the library's stage does.
+
+The fake ``ingest`` stage (:func:`fake_ingest`) reads a fake capture file (:data:`FAKE_CAPTURE`).
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ import re
 import time
 from typing import Any
 
+import numpy as np
+
 from favor.errors import FavorError
-from favor.pipeline import StageInput
+from favor.pipeline import CaptureInput, StageInput
 
 
 def _knobs(inp: StageInput) -> dict[str, str]:
@@ -114,7 +118,63 @@ def fake_inbetween(inp: StageInput) -> dict[str, Any]:
     return {"motion": motion} if "wrap" in inp.instruction.split() else motion
 
 
-FAKES = {"grounding": fake_grounding, "keyframe": fake_keyframe, "inbetween": fake_inbetween}
+FAKE_CAPTURE = b"FAKE-CAPTURE"
+"""A fake capture file starts with this, then ``frames=<n>`` (and the instruction's knobs)."""
+
+
+def fake_ingest(inp: CaptureInput) -> dict[str, Any]:
+    """The ``ingest`` stage's interface with no fitting: the real frame check and output encoder
+    (:mod:`favor.capture.stage`), a sequence of ``frames`` still frames; anything that is not a
+    fake capture is the real stage's ``invalid-capture`` problem."""
+    from favor.capture.stage import check_frames, stage_output
+    from favor.capture.types import IngestResult
+    from favor.dataset.sequence import SequenceRecord
+    from favor.schemas.ingest import IngestReport
+
+    check_frames(inp)
+    if not inp.data.startswith(FAKE_CAPTURE):
+        raise FavorError("invalid-capture", f"{inp.request.filename} is not a capture file", 422, "Invalid capture")
+    knobs = dict(re.findall(rb"(\w+)=([\w.]+)", inp.data[:200]))
+    if b"slow" in knobs:
+        time.sleep(float(knobs[b"slow"]))
+    opts = inp.request.options
+    n = int(knobs.get(b"frames", b"10"))
+    name = opts.name or inp.request.filename.rsplit(".", 1)[0]
+    record = SequenceRecord(
+        name=name,
+        poses=np.zeros((n, 165), np.float32),
+        trans=np.tile(np.array([0.0, 0.0, 0.9], np.float32), (n, 1)),
+        betas=np.zeros(10, np.float32),
+        fps=float(opts.fps),
+        source="capture",
+        instruction=opts.instruction or "",
+    )
+    report = IngestReport(
+        sequence=name,
+        frames=n,
+        fps=float(opts.fps),
+        preset="fake",
+        markers_used=["LASI", "RASI"],
+        missing_fraction=0.0,
+        marker_rms_mm=1.5,
+        marker_max_mm=3.0,
+        events=[],
+        objects=[],
+        warnings=[f"sha256 {inp.request.sha256[:12]}"],
+    )
+    motion = {
+        "schema": "favor.motion/v1",
+        "job_id": inp.job_id,
+        "fps": opts.fps,
+        "num_frames": n,
+        "frames": {"transl": record.trans.tolist(), "body_pose": [[0.0] * 63] * n},
+        "objects": {},
+        "events": [],
+    }
+    return stage_output(IngestResult(report, record, motion))
+
+
+FAKES = {"grounding": fake_grounding, "keyframe": fake_keyframe, "inbetween": fake_inbetween, "ingest": fake_ingest}
 
 
 def reference(body: dict[str, Any], job_id: str | None = None) -> dict[str, dict[str, Any]]:

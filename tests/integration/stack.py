@@ -76,6 +76,7 @@ class Stack:
             "FAVOR_GROUNDING_HEALTH_PORT": "0",
             "FAVOR_KEYFRAME_HEALTH_PORT": "0",
             "FAVOR_INBETWEEN_HEALTH_PORT": "0",
+            "FAVOR_INGEST_HEALTH_PORT": "0",
             **env,
         }
         self.env.pop("SCALE", None)
@@ -100,9 +101,13 @@ class Stack:
         """``up`` returns when the gateway is ready; workers may still be loading. Wait until every
         replica has joined its stage's consumer group (it does so with its first read)."""
         r = self.redis()
+        # a checkout older than the ingest service (a benchmark's baseline) runs three workers
+        stages = ("grounding", "keyframe", "inbetween")
+        if (self.root / "services" / "ingest" / "app.py").is_file():
+            stages = (*stages, "ingest")
 
         def joined() -> bool:
-            for stage in ("grounding", "keyframe", "inbetween"):
+            for stage in stages:
                 try:
                     names = {c["name"].decode() for c in r.xinfo_consumers(f"favor:stream:{stage}", f"{stage}-svc")}
                 except redis.ResponseError:

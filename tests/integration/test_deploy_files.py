@@ -20,7 +20,7 @@ from tests.integration.stack import ROOT
 pytestmark = pytest.mark.integration
 
 COMPOSE = ROOT / "docker-compose.yml"
-WORKERS = {"grounding": "worker,grounding", "keyframe": "worker", "inbetween": "worker"}
+WORKERS = {"grounding": "worker,grounding", "keyframe": "worker", "inbetween": "worker", "ingest": "worker,ingest"}
 K8S_VERSION = "1.32"
 
 
