@@ -28,7 +28,7 @@ def test_a_job_runs_through_every_service_and_matches_the_in_process_run(stack: 
 
 def test_one_pid_file_per_replica_named_after_service_and_replica(stack: Stack) -> None:
     names = sorted(p.stem for p in stack.run_dir.glob("*-*.pid"))
-    assert names == ["gateway-1", "grounding-1", "inbetween-1", "keyframe-1", "redis-1"]
+    assert names == ["gateway-1", "grounding-1", "inbetween-1", "ingest-1", "keyframe-1", "redis-1"]
 
 
 def test_workers_log_json_with_the_job_id(stack: Stack) -> None:
