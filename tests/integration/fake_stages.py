@@ -23,12 +23,15 @@ import os
 import random
 import re
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from favor.errors import FavorError
-from favor.pipeline import CaptureInput, StageInput
+from favor.pipeline import StageInput
+
+if TYPE_CHECKING:
+    from favor.pipeline import CaptureInput
 
 
 def _knobs(inp: StageInput) -> dict[str, str]:
@@ -182,6 +185,6 @@ def reference(body: dict[str, Any], job_id: str | None = None) -> dict[str, dict
     from favor.schemas.validate import request_from_obj
 
     inp = StageInput.from_request(request_from_obj(body), job_id)
-    for name, fn in FAKES.items():
-        inp.previous[name] = fn(inp)
+    for name in ("grounding", "keyframe", "inbetween"):
+        inp.previous[name] = FAKES[name](inp)
     return inp.previous

@@ -54,7 +54,7 @@ def test_a_capture_runs_through_the_ingest_worker(stack: Stack) -> None:
     r = stack.redis()
     try:
         assert r.hget(f"favor:job:{acc['capture_id']}", "pipeline") == b"ingest"
-        assert 0 < r.ttl(f"favor:job:{acc['capture_id']}:payload") <= 7 * 24 * 3600
+        assert not r.exists(f"favor:job:{acc['capture_id']}:payload")  # dropped when the job ended
         # the rearrange streams never saw it
         assert all(r.xlen(f"favor:stream:{s}") == 0 for s in ("grounding",) if r.exists(f"favor:stream:{s}"))
     finally:

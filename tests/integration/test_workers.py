@@ -64,7 +64,7 @@ def test_sigterm_lets_the_running_stage_finish_then_exits_0() -> None:
     health = free_port()
     env = {
         **os.environ,
-        "PYTHONPATH": str(ROOT),
+        "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "shared")]),  # this checkout's library first
         "FAVOR_REDIS_URL": REDIS_URL,
         "FAVOR_QUEUE_PREFIX": prefix,
         "FAVOR_QUEUE_BLOCK_MS": "100",

@@ -95,8 +95,13 @@ def test_upload_ingest_and_fetch_report_sequence_and_motion(queue: QueueConfig) 
             problem(await c.get(acc["motion_url"]), 409, "job-not-finished")
             job = (await c.get(f"/jobs/{cid}")).json()  # a capture is a job like any other
             assert job["stage"] == "ingest"
+            r = redis.Redis.from_url(REDIS_URL)
+            payload = Keys(queue.prefix).payload(cid)
+            assert r.get(payload) == CAPTURE and 0 < r.ttl(payload) <= queue.job_ttl_s
 
             await asyncio.to_thread(run_ingest, queue)
+            assert not r.exists(payload), "the file is dropped once its job has ended"
+            r.close()
             st = (await c.get(f"/captures/{cid}")).json()
             assert st["status"] == "succeeded" and st["error"] is None
             report = st["report"]
@@ -135,6 +140,9 @@ def test_not_a_capture_fails_the_job_with_the_stages_problem(queue: QueueConfig)
             await asyncio.to_thread(run_ingest, queue)
             st = (await c.get(f"/captures/{cid}")).json()
             assert st["status"] == "failed" and st["error"]["type"].endswith("/invalid-capture")
+            r = redis.Redis.from_url(REDIS_URL)
+            assert not r.exists(Keys(queue.prefix).payload(cid))
+            r.close()
             assert st["error"]["stage"] == "ingest" and st["report"] is None
             problem(await c.get(f"/captures/{cid}/sequence.npz"), 422, "invalid-capture")
             problem(await c.get(f"/captures/{cid}/motion"), 422, "invalid-capture")

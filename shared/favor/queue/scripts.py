@@ -93,10 +93,13 @@ local function emit(m, events, maxlen)
   redis.call('XADD', events, 'MAXLEN', '~', maxlen, '*', 'data', snapshot(m))
 end
 
--- the job's one "ended" entry: what a wait for the end blocks on
-local function mark_ended(ended, status, ttl)
+-- the job's one "ended" entry: what a wait for the end blocks on; and its payload (a capture
+-- file, '<job>:payload', as Keys names it) dropped: no stage reads it once the job has ended, so
+-- Redis holds an upload only while its job is queued or running
+local function mark_ended(ended, status, ttl, job)
   redis.call('XADD', ended, 'MAXLEN', 1, '*', 'status', status)
   redis.call('EXPIRE', ended, ttl)
+  redis.call('DEL', job .. ':payload')
 end
 
 -- Redis's clock as '2026-12-18T12:34:56.789Z' (what now_iso() writes), for a script that cannot be
@@ -201,7 +204,7 @@ local function begin(k, a)
                'stage', stage, 'entry', entry, 'attempts', n, 'consumer', a.consumer, 'reason', last or '')
     redis.call('XACK', k.stream, group, entry)
     emit(m, k.events, a.maxlen)
-    mark_ended(k.ended, 'failed', tonumber(a.ttl))
+    mark_ended(k.ended, 'failed', tonumber(a.ttl), k.job)
     return {'dead', n}
   end
   put(k.job, m, 'status', 'running', 'stage', stage, stage .. '.status', 'running',
@@ -321,7 +324,7 @@ redis.call('XACK', KEYS[3], group, entry)
 redis.call('HINCRBY', KEYS[5], 'b:' .. ARGV[11], 1)
 redis.call('HINCRBYFLOAT', KEYS[5], 'sum', ARGV[10])
 emit(m, KEYS[4], ARGV[8])
-if not nxt then mark_ended(KEYS[6], 'succeeded', ttl) end
+if not nxt then mark_ended(KEYS[6], 'succeeded', ttl, KEYS[1]) end
 return {'ok', nxt or ''}
 """
 )
@@ -338,7 +341,7 @@ put(KEYS[1], m, 'status', 'failed', 'error', ARGV[5], stage .. '.status', 'faile
     stage .. '.finished_at', ARGV[6])
 redis.call('XACK', KEYS[2], ARGV[2], ARGV[3])
 emit(m, KEYS[3], ARGV[8])
-mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]))
+mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]), KEYS[1])
 return 'failed'
 """
 )
