@@ -66,9 +66,9 @@ def test_register_refuses_a_stage_of_no_pipeline_and_names_the_known_ones() -> N
 def test_stage_names_are_per_pipeline_and_ingest_is_absent_without_its_library() -> None:
     assert set(pipeline.stage_names()) <= set(pipeline.ORDER)
     assert pipeline.stage_names() == pipeline.stage_names("rearrange")
-    try:
-        import favor.capture.ingest  # noqa: F401
-    except ModuleNotFoundError:
+    from favor.capture.stage import library_present
+
+    if not library_present():
         assert pipeline.stage_names("ingest") == ()
         with pytest.raises(KeyError, match="not available"):
             pipeline.get_stage("ingest")
@@ -199,3 +199,18 @@ def test_stage_output_sequence_reads_back_with_the_dataset_reader(tmp_path: obje
     back = read_sequence(path)
     assert back.fps == 120.0 and back.num_frames == n and back.source == "capture"
     np.testing.assert_allclose(back.betas, 1.0)
+
+
+def test_c3d_header_frames_reads_a_file_written_by_ezc3d(tmp_path: object) -> None:
+    from pathlib import Path
+
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["LASI", "RASI", "C7"]
+    points = np.ones((4, 3, 321))
+    points[:3] = np.random.default_rng(0).uniform(0, 1000, (3, 3, 321))
+    c["data"]["points"] = points
+    path = Path(str(tmp_path)) / "t.c3d"
+    c.write(str(path))
+    assert c3d_header_frames(path.read_bytes()) == 321

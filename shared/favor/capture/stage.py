@@ -1,7 +1,7 @@
 """The ``ingest`` pipeline's one stage: a capture file's bytes in, a JSON-able output out.
 
 Registered with :mod:`favor.pipeline` only when this build has the ingest library
-(:mod:`favor.capture.ingest`); the library itself (and ezc3d) is imported on the first call, so
+(:data:`REQUIRED_MODULES`); the library itself (torch, ezc3d) is imported on the first call, so
 loading the pipeline registry stays cheap.  The output (:mod:`favor.schemas.captures`)::
 
     {"motion": <favor.motion/v1>,             # only when the library made one; first, so the
@@ -11,7 +11,8 @@ loading the pipeline registry stays cheap.  The output (:mod:`favor.schemas.capt
                   "bytes": <n>, "data": <base64 of the DESIGN §6 .npz>}}
 
 Limits, checked before any fitting: the capture's frames (a C3D header's count) against the
-worker's ``max_frames``; the file's size is the gateway's limit.
+worker's ``max_frames``; the file's size is the gateway's limit; the library refuses more than
+its ``MAX_OUTPUT_FRAMES`` at the output rate (``capture-too-large``).
 """
 
 from __future__ import annotations
@@ -94,21 +95,29 @@ def stage_output(result: IngestResult) -> dict[str, Any]:
     return out
 
 
+REQUIRED_MODULES = ("favor.capture.ingest", "favor.capture.readers", "favor.capture.markers")
+"""What :func:`favor.capture.ingest.ingest_bytes` needs for any capture file: the orchestration,
+the readers and the marker maps.  The stage is registered only when all are in the build (a
+worker for an absent stage exits 78 instead of failing every job)."""
+
+
 def ingest_stage(inp: CaptureInput) -> dict[str, Any]:
-    """Fit one capture (:func:`favor.capture.ingest.ingest_bytes`) and encode the result."""
+    """Fit one capture (:func:`favor.capture.ingest.ingest_bytes`, then its favor.motion/v1
+    document with :func:`favor.capture.ingest.with_motion`) and encode the result."""
     check_frames(inp)
-    from favor.capture.ingest import ingest_bytes
+    from favor.capture.ingest import ingest_bytes, with_motion
 
     result = ingest_bytes(inp.data, inp.request.filename, inp.request.options)
-    return stage_output(result)
+    return stage_output(with_motion(result) if result.motion is None else result)
 
 
-def _library_present() -> bool:
+def library_present() -> bool:
+    """Whether every module of :data:`REQUIRED_MODULES` is part of this build (none is imported)."""
     try:
-        return importlib.util.find_spec("favor.capture.ingest") is not None
+        return all(importlib.util.find_spec(m) is not None for m in REQUIRED_MODULES)
     except ModuleNotFoundError:
         return False
 
 
-if _library_present():
+if library_present():
     register("ingest")(ingest_stage)
