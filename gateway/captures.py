@@ -77,6 +77,8 @@ def install(app: FastAPI) -> None:
     settings and limiter are on ``app.state``) and the upload's schemas to its OpenAPI document."""
     settings, store, limiter, metrics = app.state.settings, app.state.store, app.state.limiter, app.state.metrics
     stages = list(PIPELINES[PIPELINE].stages)
+    # /metrics reports the ingest stream's lag, pending entries and stage latency too
+    metrics.stages.extend(s for s in stages if s not in metrics.stages)
 
     async def _result(request: Request, capture_id: str) -> tuple[JobStatus, bytes | None, str | None]:
         who = _who(request)

@@ -33,6 +33,8 @@ from favor.queue.store import (
 from favor.schemas.api import JobStatus
 
 TERMINAL = ("succeeded", "failed")
+PAYLOAD_TIMEOUT_S = 60.0
+"""Longest a job's creation with a payload (a capture of up to 64 MiB) may take in Redis."""
 
 
 class OverRateLimit(Exception):
@@ -78,10 +80,22 @@ class AsyncJobStore:
         k, a = create_args(
             self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
         )
-        outcome, jid = await self.lean.script(self._create, k, a)
+        if payload is None:
+            outcome, jid = await self.lean.script(self._create, k, a)
+        else:
+            # megabytes: on a connection of its own, so the shared one's small commands do not
+            # queue behind the upload (and its timeout, sized for them, does not cut it)
+            outcome, jid = await self._lent_script(self._create, k, a, PAYLOAD_TIMEOUT_S)
         if outcome == b"limited":
             raise OverRateLimit(rate or NO_RATE)
         return CreateResult(outcome.decode(), jid.decode())
+
+    async def _lent_script(self, script: Script, keys: list[Any], args: list[Any], timeout: float) -> Any:
+        try:
+            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
+        except NoScriptError:
+            await self.blocking.call("SCRIPT", "LOAD", script.source, timeout=timeout)
+            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
 
     async def status(self, job_id: str, rate: RateArgs | None = None) -> JobStatus | None:
         rate = rate or NO_RATE

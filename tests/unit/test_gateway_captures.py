@@ -115,6 +115,9 @@ def test_upload_ingest_and_fetch_report_sequence_and_motion(queue: QueueConfig) 
                 assert str(z["instruction"]) == "lift the box" and str(z["source"]) == "capture"
             motion = await c.get(acc["motion_url"])
             assert motion.status_code == 200 and motion.json()["schema"] == "favor.motion/v1"
+            text = (await c.get("/metrics")).text
+            assert 'favor_stream_lag{stage="ingest"} 0.0' in text
+            assert 'favor_stage_seconds_count{stage="ingest"} 1.0' in text
             assert motion.json()["num_frames"] == 7 and motion.json()["job_id"] == cid
 
     asyncio.run(go())
