@@ -736,3 +736,29 @@ def test_lean_connections_refuse_a_tls_client_instead_of_speaking_plain_tcp_to_i
         LeanConnection(redis.Redis.from_url("rediss://127.0.0.1:6380/0"))
     with pytest.raises(ValueError, match="TLS"):
         AsyncLeanConnection(redis.asyncio.Redis.from_url("rediss://127.0.0.1:6380/0"))
+
+
+def test_a_job_stores_its_pipeline_and_a_worker_refuses_another_pipelines_job(r: redis.Redis, cfg: QueueConfig) -> None:
+    store = JobStore(r, cfg)
+    ingest = StageWorker("ingest", lambda *_: {"ok": 1}, r, "ingest-1", cfg, pipeline="ingest")
+    ingest.ensure_group()
+    # a capture job: its record names its pipeline, its payload is stored with it
+    good = store.create({"filename": "a.c3d"}, ["ingest"], pipeline="ingest", payload=b"\x00\x01bytes").job_id
+    assert store.pipeline(good) == "ingest" and store.payload(good) == b"\x00\x01bytes"
+    assert 0 < r.ttl(store.keys.payload(good)) <= cfg.job_ttl_s
+    # a rearrange job put on the ingest stream by mistake (its record names no pipeline: older)
+    wrong = store.create(REQUEST, ["ingest"]).job_id
+    r.hdel(store.keys.job(wrong), "pipeline")
+    assert store.pipeline(wrong) == "rearrange" and store.pipeline("0" * 32) is None
+    for _ in range(4):
+        ingest.step()
+    assert store.status(good).status == "succeeded"
+    assert not r.exists(store.keys.payload(good)), "the payload is dropped when the job ends"
+    st = store.status(wrong)
+    assert st.status == "failed" and st.error["type"].endswith("/wrong-pipeline") and st.stages["ingest"].attempts == 1
+    # a rearrange worker (no pipeline given) runs whatever its stream holds, as before
+    job = store.create(REQUEST, ["grounding"]).job_id
+    w = StageWorker("grounding", echo("grounding"), r, "grounding-1", cfg)
+    w.ensure_group()
+    w.step()
+    assert store.status(job).status == "succeeded" and store.pipeline(job) == "rearrange"
