@@ -9,7 +9,8 @@
   job's problem (``error``) when it failed.
 - ``GET /captures/{id}/sequence.npz``: the DESIGN §6 sequence (``application/octet-stream``).
 - ``GET /captures/{id}/motion``: the favor.motion/v1 document (served by its byte span).
-  Both: 409 ``job-not-finished`` while queued or running, the job's problem when it failed.
+  Both: 409 ``job-not-finished`` while queued or running, the job's problem when it failed;
+  ``Prefer: wait=N`` (RFC 7240) holds the request until the job ends, as on ``/jobs/{id}/motion``.
 
 An id that is not a capture's (unknown, expired, or a ``rearrange`` job's) is 404
 ``capture-not-found``.  The job itself is also at ``/jobs/{id}`` (status, events).
@@ -32,9 +33,10 @@ from favor.schemas.api import JobStatus
 from favor.schemas.captures import SEQUENCE_MEDIA_TYPE, CaptureAccepted, CaptureStatus
 from favor.schemas.ingest import IngestOptions
 from gateway import problems
-from gateway.app import JOB_ID, _documented, _idempotency_key, _problem_responses, _who
+from gateway.app import JOB_ID, _documented, _idempotency_key, _prefer_wait, _problem_responses, _who
 from gateway.multipart import read_capture_upload
 from gateway.problems import HeaderedProblem
+from gateway.store import TERMINAL
 
 PIPELINE = "ingest"
 
@@ -80,7 +82,12 @@ def install(app: FastAPI) -> None:
     # /metrics reports the ingest stream's lag, pending entries and stage latency too
     metrics.stages.extend(s for s in stages if s not in metrics.stages)
 
-    async def _result(request: Request, capture_id: str) -> tuple[JobStatus, bytes | None, str | None]:
+    async def _result(
+        request: Request, capture_id: str, may_wait: bool = False
+    ) -> tuple[JobStatus, bytes | None, str | None, dict[str, str]]:
+        """The capture's job, its output and motion span, and the ``Preference-Applied`` header
+        of an RFC 7240 ``Prefer: wait=N`` (honoured where ``may_wait``: held until the job ends,
+        at most N seconds, capped by ``FAVOR_GATEWAY_MAX_WAIT_S``)."""
         who = _who(request)
         if not JOB_ID.match(capture_id):
             await limiter.check(who)
@@ -88,12 +95,18 @@ def install(app: FastAPI) -> None:
         st, pipeline, blob, span = await store.pipeline_result(capture_id, limiter.args(who))
         if st is None or pipeline != PIPELINE:
             raise _not_found(capture_id)
-        return st, blob, span
+        wait = _prefer_wait(request.headers.get("prefer"), settings.max_wait_s) if may_wait else 0.0
+        if wait > 0 and st.status not in TERMINAL:
+            waited, blob, span = await store.wait_result(capture_id, wait, settings.sse_keepalive_s)
+            if waited is None:
+                raise _not_found(capture_id)
+            st = waited
+        return st, blob, span, ({"Preference-Applied": f"wait={wait:g}"} if wait > 0 else {})
 
-    def _finished(st: JobStatus, blob: bytes | None) -> bytes:
+    def _finished(st: JobStatus, blob: bytes | None, headers: dict[str, str]) -> bytes:
         """The stored output of a succeeded capture job; the job's problem or 409 otherwise."""
         if st.status == "failed" and st.error:
-            raise _Failed(st.error)
+            raise _Failed(st.error, headers)
         if st.status != "succeeded":
             raise HeaderedProblem(
                 "job-not-finished",
@@ -101,6 +114,7 @@ def install(app: FastAPI) -> None:
                 409,
                 "Job not finished",
                 extra={"job_status": st.status, "stage": st.stage},
+                headers=headers,
             )
         if blob is None:
             raise FavorError("job-expired", f"the results of capture {st.job_id} are no longer stored", 410)
@@ -108,7 +122,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(_Failed)
     async def _failed(_: Request, exc: _Failed) -> Response:
-        return problems.raw_problem_response(exc.problem)
+        return problems.raw_problem_response(exc.problem, headers=exc.headers or None)
 
     @app.post(
         "/captures",
@@ -154,7 +168,7 @@ def install(app: FastAPI) -> None:
     )
     async def get_capture(request: Request, capture_id: str) -> Response:
         """The capture job's status; with the ingest report once it succeeded, its problem once it failed."""
-        st, blob, _ = await _result(request, capture_id)
+        st, blob, _, _ = await _result(request, capture_id)
         doc: dict[str, Any] = {
             "capture_id": capture_id,
             "status": st.status,
@@ -177,27 +191,27 @@ def install(app: FastAPI) -> None:
             200: {"description": "the DESIGN §6 sequence", "content": {SEQUENCE_MEDIA_TYPE: {}}},
             **_problem_responses(401, 404, 409, 422, 429),
         },
-        openapi_extra=_documented(),
+        openapi_extra=_documented("Prefer"),
     )
     async def get_capture_sequence(request: Request, capture_id: str) -> Response:
-        """The fitted sequence as the dataset's ``.npz`` file."""
-        st, blob, _ = await _result(request, capture_id)
-        data, name = await asyncio.to_thread(_sequence, _finished(st, blob), capture_id)
+        """The fitted sequence as the dataset's ``.npz`` file; ``Prefer: wait=N`` waits for it."""
+        st, blob, _, applied = await _result(request, capture_id, may_wait=True)
+        data, name = await asyncio.to_thread(_sequence, _finished(st, blob, applied), capture_id)
         return Response(
             data,
             media_type=SEQUENCE_MEDIA_TYPE,
-            headers={"Content-Disposition": f'attachment; filename="{name}.npz"'},
+            headers={"Content-Disposition": f'attachment; filename="{name}.npz"', **applied},
         )
 
     @app.get(
         "/captures/{capture_id}/motion",
         responses={200: {"description": "a favor.motion/v1 document"}, **_problem_responses(401, 404, 409, 422, 429)},
-        openapi_extra=_documented(),
+        openapi_extra=_documented("Prefer"),
     )
     async def get_capture_motion(request: Request, capture_id: str) -> Response:
-        """The fitted sequence as a favor.motion/v1 document."""
-        st, blob, span = await _result(request, capture_id)
-        motion = motion_slice(_finished(st, blob), span)
+        """The fitted sequence as a favor.motion/v1 document; ``Prefer: wait=N`` waits for it."""
+        st, blob, span, applied = await _result(request, capture_id, may_wait=True)
+        motion = motion_slice(_finished(st, blob, applied), span)
         if motion is None:
             raise FavorError(
                 "motion-not-produced",
@@ -205,7 +219,7 @@ def install(app: FastAPI) -> None:
                 404,
                 "No motion",
             )
-        return Response(motion, media_type="application/json")
+        return Response(motion, media_type="application/json", headers=applied)
 
     base = app.openapi
 
@@ -225,9 +239,9 @@ def install(app: FastAPI) -> None:
 class _Failed(Exception):
     """A capture job that failed: its stored problem is the answer."""
 
-    def __init__(self, problem: dict[str, Any]) -> None:
+    def __init__(self, problem: dict[str, Any], headers: dict[str, str]) -> None:
         super().__init__(problem.get("detail", "failed"))
-        self.problem = problem
+        self.problem, self.headers = problem, headers
 
 
 def _sequence(blob: bytes, capture_id: str) -> tuple[bytes, str]:

@@ -313,3 +313,25 @@ def test_openapi_documents_the_capture_routes(queue: QueueConfig) -> None:
             )
 
     asyncio.run(go())
+
+
+def test_prefer_wait_holds_the_sequence_until_the_capture_is_done(queue: QueueConfig) -> None:
+    async def go() -> None:
+        async with make_client(queue) as c:
+            cid = (await c.post("/captures", **upload())).json()["capture_id"]
+            quick = await c.get(f"/captures/{cid}/motion", headers={"Prefer": "wait=1"})
+            problem(quick, 409, "job-not-finished")
+            assert quick.headers["preference-applied"] == "wait=1"
+            worker = asyncio.create_task(asyncio.to_thread(run_ingest, queue))
+            seq = await c.get(f"/captures/{cid}/sequence.npz", headers={"Prefer": "wait=20"})
+            await worker
+            assert seq.status_code == 200 and seq.headers["preference-applied"] == "wait=20"
+            assert seq.content[:2] == b"PK"  # an npz is a zip
+            bad = (await c.post("/captures", **upload(b"junk", "junk.c3d"))).json()["capture_id"]
+            worker = asyncio.create_task(asyncio.to_thread(run_ingest, queue))
+            failed = await c.get(f"/captures/{bad}/motion", headers={"Prefer": "wait=20"})
+            await worker
+            problem(failed, 422, "invalid-capture")
+            assert failed.headers["preference-applied"] == "wait=20"
+
+    asyncio.run(go())
