@@ -141,13 +141,21 @@ class _Metrics:
 
 
 def main(
-    stage: str, settings_cls: type[WorkerSettings], configure: Callable[[WorkerSettings, Any], None] | None = None
+    stage: str,
+    settings_cls: type[WorkerSettings],
+    configure: Callable[[WorkerSettings, Any], None] | None = None,
+    warm: Callable[[pipeline.StageFn], None] | None = None,
 ) -> None:
     """Run one replica of ``stage``'s service until SIGTERM; ``configure(settings, input)`` applies
-    a worker's own settings to each stage input."""
+    a worker's own settings to each stage input; ``warm(stage_fn)`` does a stage's start-up work
+    (imports, models) once, before the worker serves."""
     settings = settings_cls()
     setup_logging(f"{stage}-worker", settings.log_level)
     fn = load_stage(stage, settings.stage_modules)  # loads the stage's models once, here
+    if warm is not None:
+        started = time.monotonic()
+        warm(fn)
+        log.info("warmed up in %.1f s", time.monotonic() - started, extra={"stage": stage})
     queue = QueueConfig()
     client = redis.Redis.from_url(
         settings.redis_url, health_check_interval=30, socket_keepalive=True, socket_timeout=queue.block_ms / 1000 + 5

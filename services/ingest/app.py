@@ -34,5 +34,14 @@ def configure(settings: WorkerSettings, inp: Any) -> None:
         inp.max_frames = settings.max_frames
 
 
+def warm(stage: Any) -> None:
+    """The library's start-up work, before the worker serves (its startup probe covers it)."""
+    from favor.capture.stage import ingest_stage
+    from favor.capture.stage import warm as warm_library
+
+    if stage is ingest_stage:  # not for a fake stage plugged in by configuration
+        warm_library()
+
+
 if __name__ == "__main__":
-    main("ingest", Settings, configure)
+    main("ingest", Settings, configure, warm)

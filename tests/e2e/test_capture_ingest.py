@@ -81,8 +81,17 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         s.down()
 
 
-def test_a_c3d_is_ingested_by_the_real_worker(stack: Stack, tmp_path: Path) -> None:
+def _seconds(stage: dict[str, Any]) -> float:
+    from datetime import datetime
+
+    start, end = (datetime.fromisoformat(stage[k].replace("Z", "+00:00")) for k in ("started_at", "finished_at"))
+    return (end - start).total_seconds()
+
+
+def test_a_c3d_is_ingested_by_the_real_worker(stack: Stack, tmp_path: Path, record_property: Any) -> None:
     data = write_c3d(tmp_path / "trial.c3d")
+    # the worker imported the library and built the body model before it served
+    assert "warmed up in" in stack.log("ingest-1")
     with stack.client(timeout=30) as c:
         files = {
             "file": ("trial.c3d", data, "application/octet-stream"),
@@ -98,6 +107,7 @@ def test_a_c3d_is_ingested_by_the_real_worker(stack: Stack, tmp_path: Path) -> N
                 break
             time.sleep(0.5)
         assert st["status"] == "succeeded", st
+        record_property("ingest_stage_s", _seconds(st["job"]["stages"]["ingest"]))
         report = st["report"]
         assert report["schema"] == "favor.ingest-report/v1" and report["fps"] == 30
         assert report["frames"] == 36  # 1.18 s at 30 fps

@@ -111,6 +111,15 @@ def ingest_stage(inp: CaptureInput) -> dict[str, Any]:
     return stage_output(with_motion(result) if result.motion is None else result)
 
 
+def warm() -> None:
+    """Import the ingest library and build the body model once (a worker calls this at start,
+    so its first job does not pay ~5 s of imports and model building)."""
+    from favor.body.registry import get_body_model
+    from favor.capture import ingest, readers  # noqa: F401
+
+    get_body_model()
+
+
 def library_present() -> bool:
     """Whether every module of :data:`REQUIRED_MODULES` is part of this build (none is imported)."""
     try:
