@@ -29,8 +29,9 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from favor.errors import FavorError
 from favor.schemas.api import Options, RearrangeRequest
-from favor.schemas.captures import CaptureRequest
+from favor.schemas.captures import CaptureRequest, capture_request_from_obj
 from favor.schemas.scene import Scene
 
 ORDER = ("grounding", "keyframe", "inbetween")
@@ -90,12 +91,8 @@ def _rearrange_input(obj: Any, job_id: str | None, _payload: bytes | None) -> St
 
 
 def _capture_input(obj: Any, job_id: str | None, payload: bytes | None) -> CaptureInput:
-    from favor.schemas.captures import capture_request_from_obj
-
     request = capture_request_from_obj(obj)
     if payload is None:
-        from favor.errors import FavorError
-
         raise FavorError("job-expired", f"the capture file of job {job_id} is no longer stored", 410)
     return CaptureInput(request, payload, job_id)
 
