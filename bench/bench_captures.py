@@ -56,12 +56,11 @@ def main() -> None:
                         raise SystemExit(f"POST refused: {resp.status_code} {resp.text[:300]}")
                     cid = resp.json()["capture_id"]
                     queued_mem.append(r.info("memory")["used_memory"] / 2**20)
-                    wait_for(
-                        lambda cid=cid: c.get(f"/captures/{cid}").json()["status"] in ("succeeded", "failed"),
-                        120,
-                        "capture to end",
-                        poll=0.02,
-                    )
+
+                    def ended(cid: str = cid) -> bool:
+                        return c.get(f"/captures/{cid}").json()["status"] in ("succeeded", "failed")
+
+                    wait_for(ended, 120, "capture to end", poll=0.02)
                     done_s.append(time.perf_counter() - t0)
                     if c.get(f"/captures/{cid}").json()["status"] != "succeeded":
                         raise SystemExit(f"capture {cid} failed")
