@@ -71,6 +71,23 @@ def test_y_up_files_are_turned_to_z_up_unless_told(tmp_path: Path) -> None:
     np.testing.assert_allclose(raw.positions[..., 1], pos[..., 2], atol=1e-6)
 
 
+def test_a_silent_file_gets_its_up_axis_from_the_markers_spread(tmp_path: Path) -> None:
+    import ezc3d
+
+    rng = np.random.default_rng(5)
+    body = rng.uniform([-0.2, -0.15, 0.0], [0.2, 0.15, 1.7], (30, 12, 3))  # 1.7 m tall, z up
+    body[3:9, 4] = np.nan
+    body[10] = np.nan  # a frame with nothing seen
+    for up in ("y", "z"):
+        write_c3d(tmp_path / f"{up}.c3d", [f"M{i}" for i in range(12)], body, 100.0, up=up)
+        c3d = ezc3d.c3d(str(tmp_path / f"{up}.c3d"))
+        del c3d["parameters"]["POINT"]["Y_SCREEN"]
+        c3d.write(str(tmp_path / f"{up}.c3d"))
+        cap = read_capture(tmp_path / f"{up}.c3d")
+        assert isinstance(cap, MarkerCapture) and cap.up_axis == up and "Y_SCREEN" in cap.warnings[0]
+        np.testing.assert_allclose(cap.positions, body, atol=1e-6)
+
+
 def test_zero_points_and_negative_residuals_are_missing(tmp_path: Path) -> None:
     import ezc3d
 
@@ -123,6 +140,33 @@ def test_hostile_bytes_are_errors_never_crashes(small_c3d: tuple[Path, np.ndarra
                 "capture-too-large",
                 "unknown-capture-format",
             }
+
+
+def _read_in_pool_worker(path: str) -> tuple[int, str]:
+    try:
+        cap = read_capture(path)
+        return cap.num_frames, "ok"
+    except FavorError as e:
+        return 0, e.type
+
+
+def test_a_pool_worker_reads_through_a_subprocess(small_c3d: tuple[Path, np.ndarray], tmp_path: Path) -> None:
+    import multiprocessing
+
+    cut = tmp_path / "cut.c3d"
+    cut.write_bytes(small_c3d[0].read_bytes()[:3000])
+    with multiprocessing.get_context("fork").Pool(1) as pool:  # pool workers are daemonic: no forked children
+        assert pool.map(_read_in_pool_worker, [str(small_c3d[0]), str(cut)]) == [(60, "ok"), (0, "truncated-capture")]
+    from favor.capture.c3d import _parse, _parse_in_subprocess
+
+    direct, isolated = _parse(str(small_c3d[0])), _parse_in_subprocess(str(small_c3d[0]), 5.0)
+    assert direct["labels"] == isolated["labels"] and np.array_equal(
+        direct["points"], isolated["points"], equal_nan=True
+    )
+    (tmp_path / "junk.c3d").write_bytes(b"\x02\x50" + b"\xff" * 2000)
+    with pytest.raises(FavorError) as err:
+        _parse_in_subprocess(str(tmp_path / "junk.c3d"), 5.0)
+    assert err.value.type == "invalid-capture"
 
 
 @pytest.mark.parametrize(
@@ -191,10 +235,10 @@ def test_amass_npz_smplx_and_smplh() -> None:
 
 def test_npz_bombs_and_pickles_are_refused() -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, poses=np.zeros((200_000, 165)), trans=np.zeros((200_000, 3)), mocap_framerate=30.0)
-    assert len(buf.getvalue()) < 1_000_000  # small on the wire, 264 MB unpacked
+    np.savez_compressed(buf, poses=np.zeros((40_000, 165)), trans=np.zeros((40_000, 3)), mocap_framerate=30.0)
+    assert len(buf.getvalue()) < 200_000  # small on the wire, 53 MB unpacked
     with pytest.raises(FavorError) as err:
-        read_capture(buf.getvalue(), "bomb.npz", limits=CaptureLimits(max_frames=100_000))
+        read_capture(buf.getvalue(), "bomb.npz", limits=CaptureLimits(max_frames=10_000))
     assert err.value.type == "capture-too-large"
     buf = io.BytesIO()
     np.savez(buf, poses=np.array([{"a": 1}], dtype=object), trans=np.zeros((1, 3)), mocap_framerate=30.0)
@@ -212,9 +256,8 @@ def test_y_up_npz_is_turned_exactly() -> None:
     cap_y = read_capture(_npz(poses), "y.npz", up="y", body=body)
     cap_z = read_capture(_npz(poses), "z.npz", up="z")
     assert isinstance(cap_y, BodyCapture) and isinstance(cap_z, BodyCapture)
-    zero_betas = lambda p: BodyParams(**{**p.tensors(), "betas": torch.zeros_like(p.betas)})  # noqa: E731
-    joints_y = body(zero_betas(cap_y.params)).joints.numpy()
-    joints_z = body(zero_betas(cap_z.params)).joints.numpy()  # the file's own (y-up) frame, untouched
+    joints_y = body(cap_y.params).joints.numpy()  # with the file's betas (0.0 .. 0.9)
+    joints_z = body(cap_z.params).joints.numpy()  # the file's own (y-up) frame, untouched
     turned = np.stack([joints_z[..., 0], -joints_z[..., 2], joints_z[..., 1]], axis=-1)
     np.testing.assert_allclose(joints_y, turned, atol=1e-5)
 
