@@ -197,4 +197,12 @@ async def _options(part: _Part | None) -> IngestOptions:
         obj = parse_json(raw, what="options part")
     except FavorError as e:
         raise invalid_request(e.detail, [FieldError("options", e.detail)]) from e
-    return options_from_obj(obj)
+    options = options_from_obj(obj)
+    markers = options.markers
+    if isinstance(markers, str) and ("/" in markers or "\\" in markers or markers.lower().endswith(".json")):
+        # the service never reads a marker map from its own disk (the stage checks presets too)
+        raise invalid_request(
+            "options.markers: a marker map path is not accepted over HTTP; send the map inline",
+            [FieldError("options.markers", "a path; use 'auto', a preset name or an inline favor.marker-map/v1")],
+        )
+    return options

@@ -196,6 +196,16 @@ def test_bad_uploads_are_problems_naming_what_is_wrong(queue: QueueConfig) -> No
                 await c.post("/captures", **upload(CAPTURE[:100], options={"speed": 2})), 422, "invalid-request"
             )
             assert unknown["errors"][0]["loc"] == "options.speed"
+            for path in ("/etc/passwd", "maps/lab.json", "C:\\maps\\lab", "LAB.JSON"):
+                refused = problem(
+                    await c.post("/captures", **upload(CAPTURE[:100], options={"markers": path})),
+                    422,
+                    "invalid-request",
+                )
+                assert refused["errors"][0]["loc"] == "options.markers"
+            assert (
+                await c.post("/captures", **upload(CAPTURE[:100], options={"markers": "cmu-41"}))
+            ).status_code == 202
             extra = upload(CAPTURE[:100])
             extra["files"]["notes"] = (None, "hi", "text/plain")
             assert problem(await c.post("/captures", **extra), 422, "invalid-request")["errors"][0]["loc"] == "notes"
@@ -208,9 +218,9 @@ def test_bad_uploads_are_problems_naming_what_is_wrong(queue: QueueConfig) -> No
             assert broken.status_code in (400, 422), broken.text
             nob = await c.post("/captures", content=b"abc", headers={"content-type": "multipart/form-data"})
             problem(nob, 400, "invalid-multipart")
-            # nothing was queued by any of these
+            # nothing was queued by any of these (but the one with a preset name)
             r = redis.Redis.from_url(REDIS_URL)
-            assert r.exists(Keys(queue.prefix).stream("ingest")) == 0
+            assert r.xlen(Keys(queue.prefix).stream("ingest")) == 1
             r.close()
 
     asyncio.run(go())

@@ -214,3 +214,18 @@ def test_c3d_header_frames_reads_a_file_written_by_ezc3d(tmp_path: object) -> No
     path = Path(str(tmp_path)) / "t.c3d"
     c.write(str(path))
     assert c3d_header_frames(path.read_bytes()) == 321
+
+
+@pytest.mark.parametrize("spec", ["/etc/passwd", "lab.json", "no-such-preset"])
+def test_the_ingest_stage_never_takes_a_marker_map_path(spec: str) -> None:
+    pytest.importorskip("favor.capture.markers")
+    from favor.capture.stage import check_markers
+
+    data = b"x"
+    inp = CaptureInput(CaptureRequest(**capture_request(data, markers=spec)), data)
+    with pytest.raises(FavorError) as e:
+        check_markers(inp)
+    assert e.value.type == "unknown-marker-set" and e.value.status == 422
+    assert "vicon-plug-in-gait" in e.value.extra["presets"]
+    for ok in ("auto", "AUTO", "Vicon-Plug-In-Gait", {"schema": "favor.marker-map/v1"}):
+        check_markers(CaptureInput(CaptureRequest(**capture_request(data, markers=ok)), data))

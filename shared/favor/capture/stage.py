@@ -71,6 +71,30 @@ def check_frames(inp: CaptureInput) -> None:
         )
 
 
+def check_markers(inp: CaptureInput) -> None:
+    """A service never reads a marker map from its own disk: ``options.markers`` must be
+    ``auto``, a built-in preset's name or an inline map (the CLI's ``MAP.json`` is a local path).
+
+    Raises:
+        FavorError: ``unknown-marker-set`` (422) listing the presets, before anything is read.
+    """
+    spec = inp.request.options.markers
+    if not isinstance(spec, str) or spec.lower() == "auto":
+        return
+    from favor.capture.markers import presets
+
+    names = sorted(presets())
+    if spec.lower() not in {n.lower() for n in names}:
+        raise FavorError(
+            "unknown-marker-set",
+            f"{spec[:80]!r} is neither 'auto' nor a preset ({', '.join(names)}); over HTTP a marker "
+            "map is sent inline (options.markers as a favor.marker-map/v1 object), never as a path",
+            422,
+            "Unknown marker set",
+            extra={"presets": names},
+        )
+
+
 def sequence_bytes(result: IngestResult) -> bytes:
     """The result's sequence as the DESIGN §6 ``.npz`` file's bytes (written by the dataset's own
     atomic writer into a private temporary folder, then read back)."""
@@ -105,6 +129,7 @@ def ingest_stage(inp: CaptureInput) -> dict[str, Any]:
     """Fit one capture (:func:`favor.capture.ingest.ingest_bytes`, then its favor.motion/v1
     document with :func:`favor.capture.ingest.with_motion`) and encode the result."""
     check_frames(inp)
+    check_markers(inp)
     from favor.capture.ingest import ingest_bytes, with_motion
 
     result = ingest_bytes(inp.data, inp.request.filename, inp.request.options)
