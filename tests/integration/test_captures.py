@@ -96,3 +96,15 @@ def test_an_ingest_worker_killed_mid_stage_is_restarted_and_the_capture_still_su
         st = wait_capture(stack, c, acc["capture_id"], timeout=90)
         assert st["status"] == "succeeded" and st["job"]["stages"]["ingest"]["attempts"] == 2
         assert st["report"]["frames"] == 4
+
+
+@pytest.mark.slow
+def test_a_redis_restart_with_captures_queued_keeps_their_files(stack: Stack) -> None:
+    with stack.client() as c:
+        ids = [post_capture(c, FAKE_CAPTURE + f" frames={5 + i} slow=0.3".encode())["capture_id"] for i in range(4)]
+        stack.wait_stage_running(c, ids[0], "ingest")
+        old = stack.kill("redis", sig=signal.SIGTERM)  # a clean restart; the AOF is fsynced on shutdown
+        stack.wait_restarted("redis", old)
+        for i, cid in enumerate(ids):
+            st = wait_capture(stack, c, cid, timeout=90)
+            assert st["status"] == "succeeded" and st["report"]["frames"] == 5 + i, st
