@@ -33,6 +33,8 @@ from favor.queue.store import (
 from favor.schemas.api import JobStatus
 
 TERMINAL = ("succeeded", "failed")
+PAYLOAD_TIMEOUT_S = 60.0
+"""Longest a job's creation with a payload (a capture of up to 64 MiB) may take in Redis."""
 
 
 class OverRateLimit(Exception):
@@ -64,16 +66,36 @@ class AsyncJobStore:
         self.blocking.close()
 
     async def create(
-        self, request_obj: Any, stages: Sequence[str], idempotency: str | None, rate: RateArgs | None = None
+        self,
+        request_obj: Any,
+        stages: Sequence[str],
+        idempotency: str | None,
+        rate: RateArgs | None = None,
+        pipeline: str = "rearrange",
+        payload: bytes | None = None,
     ) -> CreateResult:
         job_id = new_job_id()
         # stored in canonical form, so one encoding serves as the request and its fingerprint
         body = canonical_json(request_obj)
-        k, a = create_args(self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate)
-        outcome, jid = await self.lean.script(self._create, k, a)
+        k, a = create_args(
+            self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
+        )
+        if payload is None:
+            outcome, jid = await self.lean.script(self._create, k, a)
+        else:
+            # megabytes: on a connection of its own, so the shared one's small commands do not
+            # queue behind the upload (and its timeout, sized for them, does not cut it)
+            outcome, jid = await self._lent_script(self._create, k, a, PAYLOAD_TIMEOUT_S)
         if outcome == b"limited":
             raise OverRateLimit(rate or NO_RATE)
         return CreateResult(outcome.decode(), jid.decode())
+
+    async def _lent_script(self, script: Script, keys: list[Any], args: list[Any], timeout: float) -> Any:
+        try:
+            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
+        except NoScriptError:
+            await self.blocking.call("SCRIPT", "LOAD", script.source, timeout=timeout)
+            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
 
     async def status(self, job_id: str, rate: RateArgs | None = None) -> JobStatus | None:
         rate = rate or NO_RATE
@@ -93,6 +115,21 @@ class AsyncJobStore:
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         return self._parse_result(reply)
+
+    async def pipeline_result(
+        self, job_id: str, rate: RateArgs | None = None
+    ) -> tuple[JobStatus | None, str, bytes | None, str | None]:
+        """:meth:`result` and the job's pipeline (``rearrange`` for a record that names none), in
+        the same one round trip (the record the RESULT script reads holds it)."""
+        rate = rate or NO_RATE
+        reply = await self.lean.script(self._result, *self._result_args(job_id, rate))
+        if reply[0] == b"limited":
+            raise OverRateLimit(rate)
+        st, blob, span = self._parse_result(reply)
+        flat = reply[1]
+        raw = dict(zip(flat[::2], flat[1::2], strict=True))
+        name = raw.get(b"pipeline")
+        return st, name.decode() if name else "rearrange", blob, span
 
     def _result_args(self, job_id: str, rate: RateArgs) -> tuple[list[Any], list[Any]]:
         return [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]

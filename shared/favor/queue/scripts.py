@@ -1,7 +1,8 @@
 """The Lua scripts that change job state, each one atomic on the Redis server.
 
 Job record (a hash at ``Keys.job``): ``job_id``, ``status``, ``stage``,
-``stages`` (comma list, pipeline order), ``created_at``, ``error`` (problem
+``stages`` (comma list, pipeline order), ``pipeline`` (its name: ``rearrange``,
+``ingest``; absent in records older than named pipelines), ``created_at``, ``error`` (problem
 JSON or absent), ``fingerprint`` and per stage ``<s>.status``,
 ``<s>.started_at``, ``<s>.finished_at``, ``<s>.attempts`` (also the fencing
 token of the current attempt) and ``<s>.last_error``.
@@ -92,10 +93,13 @@ local function emit(m, events, maxlen)
   redis.call('XADD', events, 'MAXLEN', '~', maxlen, '*', 'data', snapshot(m))
 end
 
--- the job's one "ended" entry: what a wait for the end blocks on
-local function mark_ended(ended, status, ttl)
+-- the job's one "ended" entry: what a wait for the end blocks on; and its payload (a capture
+-- file, '<job>:payload', as Keys names it) dropped: no stage reads it once the job has ended, so
+-- Redis holds an upload only while its job is queued or running
+local function mark_ended(ended, status, ttl, job)
   redis.call('XADD', ended, 'MAXLEN', 1, '*', 'status', status)
   redis.call('EXPIRE', ended, ttl)
+  redis.call('DEL', job .. ':payload')
 end
 
 -- Redis's clock as '2026-12-18T12:34:56.789Z' (what now_iso() writes), for a script that cannot be
@@ -133,10 +137,13 @@ end
 """
 )
 
-# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off)
-# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit
+# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off),
+#       payload key ('' when the job has none)
+# ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit,
+#       pipeline name, payload bytes ('' when none)
 # -> {'created'|'existing'|'conflict', job id} | {'limited', ''}
-# (The caller's request is counted here: rate limit and job in one round trip.)
+# (The caller's request is counted here: rate limit and job in one round trip.  The payload, a
+# capture file, is written only when the job is created: a replayed request writes nothing.)
 CREATE = (
     _PRELUDE
     + r"""
@@ -155,9 +162,10 @@ end
 local first = string.match(ARGV[3], '[^,]+')
 local m = {}
 put(KEYS[1], m, 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages', ARGV[3],
-    'created_at', ARGV[2], 'fingerprint', ARGV[5])
+    'created_at', ARGV[2], 'fingerprint', ARGV[5], 'pipeline', ARGV[9])
 redis.call('EXPIRE', KEYS[1], ttl)
 redis.call('SET', KEYS[2], ARGV[4], 'EX', ttl)
+if KEYS[7] ~= '' then redis.call('SET', KEYS[7], ARGV[10], 'EX', ttl) end
 redis.call('XADD', KEYS[3], '*', 'job_id', ARGV[1])
 emit(m, KEYS[4], ARGV[7])
 redis.call('EXPIRE', KEYS[4], ttl)
@@ -196,7 +204,7 @@ local function begin(k, a)
                'stage', stage, 'entry', entry, 'attempts', n, 'consumer', a.consumer, 'reason', last or '')
     redis.call('XACK', k.stream, group, entry)
     emit(m, k.events, a.maxlen)
-    mark_ended(k.ended, 'failed', tonumber(a.ttl))
+    mark_ended(k.ended, 'failed', tonumber(a.ttl), k.job)
     return {'dead', n}
   end
   put(k.job, m, 'status', 'running', 'stage', stage, stage .. '.status', 'running',
@@ -209,6 +217,7 @@ local function begin(k, a)
     if s == stage then break end
     reply[#reply + 1] = redis.call('GET', a.out_prefix .. s)
   end
+  reply[#reply + 1] = m['pipeline'] or ''
   return reply
 end
 """
@@ -216,7 +225,8 @@ end
 # KEYS: job, stream, events, dead-letter stream, request, ended
 # ARGV: stage, group, entry id, max deliveries, now, dead-letter problem json, ttl, events maxlen,
 #       dead-letter maxlen, consumer, output key prefix of the job ('<prefix>:job:<id>:out:')
-# -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...}
+# -> {'run', attempt, stages csv, request or false, output of each earlier stage or false, ...,
+#     the job's pipeline ('' for a record written before pipelines had names)}
 #    | {'dead', attempts} | {'duplicate'|'finished'|'gone', 0}
 # (The inputs come back with the go-ahead: one round trip per attempt instead of two.)
 BEGIN = (
@@ -314,7 +324,7 @@ redis.call('XACK', KEYS[3], group, entry)
 redis.call('HINCRBY', KEYS[5], 'b:' .. ARGV[11], 1)
 redis.call('HINCRBYFLOAT', KEYS[5], 'sum', ARGV[10])
 emit(m, KEYS[4], ARGV[8])
-if not nxt then mark_ended(KEYS[6], 'succeeded', ttl) end
+if not nxt then mark_ended(KEYS[6], 'succeeded', ttl, KEYS[1]) end
 return {'ok', nxt or ''}
 """
 )
@@ -331,7 +341,7 @@ put(KEYS[1], m, 'status', 'failed', 'error', ARGV[5], stage .. '.status', 'faile
     stage .. '.finished_at', ARGV[6])
 redis.call('XACK', KEYS[2], ARGV[2], ARGV[3])
 emit(m, KEYS[3], ARGV[8])
-mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]))
+mark_ended(KEYS[4], 'failed', tonumber(ARGV[7]), KEYS[1])
 return 'failed'
 """
 )
