@@ -7,17 +7,20 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
-EXTRAS := grounding,render,gateway,worker,ingest,owlvit-export,heldout,dev
+EXTRAS := grounding,render,gateway,worker,ingest,owlvit-export,heldout,export,dev
 OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: demo-local up down test-services test-faults bench-services help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
+.PHONY: setup-web demo-local up down test-services test-faults bench-services help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
-setup: setup-system $(STAMP) ## install Debian packages and the pinned virtual environment (.venv)
+setup: setup-system $(STAMP) setup-web ## install Debian packages, the pinned virtual environment (.venv) and the node tools
+
+setup-web: ## npm ci (package-lock.json: gltf-validator, three) and three.js copied into gateway/static/vendor
+	@bash scripts/setup_web.sh
 
 setup-system: ## Debian packages only (EGL/OSMesa, redis-server); idempotent
 	@bash scripts/setup_system.sh

@@ -31,7 +31,7 @@ from favor.queue import QueueConfig
 from favor.queue.store import motion_slice
 from favor.schemas.api import JobAccepted, JobStatus, Problem, RearrangeRequest
 from favor.schemas.validate import parse_json, request_from_obj
-from gateway import problems
+from gateway import exports, problems
 from gateway.metrics import GatewayMetrics
 from gateway.problems import HeaderedProblem
 from gateway.security import API_KEY_HEADER, RateLimiter, client_id
@@ -329,6 +329,8 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
                 "No motion",
                 extra={"stages": list(st.stages)},
             )
+        if exports.wants_glb(request):
+            return await exports.negotiated_glb(request, job_id, motion, applied)
         return Response(motion, media_type="application/json", headers=applied)
 
     @app.get(
@@ -354,13 +356,10 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
             raise FavorError("job-expired", f"the {stage} output of job {job_id} is no longer stored", 410)
         return Response(blob, media_type="application/json")
 
-    # placeholders answering 501 until glTF export and capture ingest land: kept out of the
-    # OpenAPI document so clients (and fuzzers) see only what this build serves
-    @app.get("/jobs/{job_id}/motion.glb", include_in_schema=False)
-    async def job_motion_glb(job_id: str, _: Caller) -> Response:
-        await _status(job_id)
-        raise FavorError("not-implemented", "glTF export is not part of this build yet; use /motion", 501)
+    exports.install(app, job_motion)  # /motion.glb, .npz, .bvh, /exports/glb, /viewer (gateway/exports.py)
 
+    # placeholders answering 501 until capture ingest lands: kept out of the
+    # OpenAPI document so clients (and fuzzers) see only what this build serves
     @app.post("/captures", include_in_schema=False)
     async def post_capture(_: Caller) -> Response:
         raise FavorError("not-implemented", "capture ingest is not part of this build yet", 501)

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Debian packages the product needs: Mesa EGL/OSMesa for off-screen rendering,
 # redis-server for local runs and tests, docker-compose (the Python v1 implementation)
-# to validate docker-compose.yml with `config -q` where no Docker engine runs.  Idempotent: installs only what is
+# to validate docker-compose.yml with `config -q` where no Docker engine runs, chromium
+# for the viewer's headless browser test, and node + npm (Debian's, only when no node/npm
+# is on the PATH already) for the glTF validator and three.js (scripts/setup_web.sh).  Idempotent: installs only what is
 # missing, and runs `apt-get update` once, only when something is missing.
 set -euo pipefail
 
-PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server docker-compose)
+PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server docker-compose chromium)
 
 missing=()
 for pkg in "${PACKAGES[@]}"; do
@@ -13,6 +15,10 @@ for pkg in "${PACKAGES[@]}"; do
         missing+=("$pkg")
     fi
 done
+# a node from elsewhere (e.g. a nodesource package, which bundles npm) is kept as it is
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+    missing+=(nodejs npm)
+fi
 
 if [ ${#missing[@]} -eq 0 ]; then
     echo "setup-system: all Debian packages present (${PACKAGES[*]})"
