@@ -1,7 +1,8 @@
 // The FAVORITE viewer: plays a job's motion.glb (or a dropped motion) with three.js.
 // window.favorViewer exposes what a person's browser shows, for the headless test:
 //   ready (a promise of the load), duration, markers, seek(t), play(), pause(), playing(),
-//   time(), project(name) / projectCenter(name) (CSS pixels on the canvas), viewProjection(),
+//   time(), project(name) / projectCenter(name) / projectPoint(x, y, z) (CSS pixels on the canvas),
+//   viewProjection() (column-major projection x view of the camera),
 //   firstFrameMs (page start to the first rendered frame of the motion).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
@@ -148,7 +149,12 @@ async function fetchGlb(url, label, init = {}) {
   status(`loading ${label} …`);
   // the API key goes only to this gateway
   const own = new URL(url, location.href).origin === location.origin;
-  const resp = await fetch(url, { ...init, headers: { ...(own ? headers() : {}), ...(init.headers || {}) } });
+  const { early: wanted, ...options } = init;
+  const early = window.favorEarly;
+  window.favorEarly = null;
+  const resp = early && wanted === early.job
+    ? await early.answer
+    : await fetch(url, { ...options, headers: { ...(own ? headers() : {}), ...(options.headers || {}) } });
   if (!resp.ok) {
     let detail = resp.statusText;
     try { detail = (await resp.json()).detail || detail; } catch { /* not a problem document */ }
@@ -183,6 +189,10 @@ viewer.projectCenter = (name) => {
   return box.isEmpty() ? null : toScreen(box.getCenter(new THREE.Vector3()));
 };
 viewer.projectPoint = (x, y, z) => toScreen(new THREE.Vector3(x, y, z));
+viewer.viewProjection = () => {
+  camera.updateMatrixWorld(true);
+  return new THREE.Matrix4().multiplyMatrices(camera.projectionMatrix, camera.matrixWorldInverse).toArray();
+};
 
 // wiring ---------------------------------------------------------------------------------------
 $("play").addEventListener("click", () => setPlaying(!playing));
@@ -211,7 +221,7 @@ const job = params.get("job");
 const src = params.get("src");
 if (job) {
   if (!/^[0-9a-f]{32}$/.test(job)) { status(`not a job id: ${job}`); rejectReady(new Error("bad job id")); }
-  else fetchGlb(`/jobs/${job}/motion.glb?scene=true`, `job ${job}`);
+  else fetchGlb(`/jobs/${job}/motion.glb?scene=true`, `job ${job}`, { early: job });
 } else if (src) {
   fetchGlb(new URL(src, location.href).href, src);
 }
