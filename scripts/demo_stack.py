@@ -11,7 +11,8 @@ started when it ends, also on Ctrl-C, SIGTERM or an error.
 The stack runs the stages this build has (``favor.pipeline.stage_names()``, or ``FAVOR_STAGES``
 when set): a worker for a missing stage refuses to start and the gateway does not route to it.
 The motion (GET /jobs/{id}/motion) is saved when the last stage is the motion stage
-(``inbetween``); every other stage's output comes from GET /jobs/{id}/outputs/{stage}.
+(``inbetween``), with its GLB (GET /jobs/{id}/motion.glb?scene=true) and the viewer link
+(``/viewer?job={id}``); every other stage's output comes from GET /jobs/{id}/outputs/{stage}.
 
 Isolated from anything else running here: its own run folder (``<out>/run``, logs included), its
 own Redis on a free port unless ``FAVOR_REDIS_URL`` is set, the gateway on ``FAVOR_GATEWAY_PORT``
@@ -202,6 +203,12 @@ def run_job(c: httpx.Client, args: argparse.Namespace, stages: list[str], t_star
                     "events": [f"{e['type']} {e['object']} at frame {e['frame']}" for e in doc.get("events", [])],
                     "metrics": doc.get("metrics", {}),
                 }
+                # the same motion as glTF, from the gateway's export route (docs/export.md)
+                glb = c.get(f"/jobs/{job['job_id']}/motion.glb", params={"scene": "true"})
+                glb.raise_for_status()
+                (out / "motion.glb").write_bytes(glb.content)
+                written.append(out / "motion.glb")
+                summary["viewer"] = f"{str(c.base_url).rstrip('/')}/viewer?job={job['job_id']}"
             else:
                 got = c.get(f"/jobs/{job['job_id']}/outputs/{stage}")
                 got.raise_for_status()
@@ -232,6 +239,9 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
     if motion:
         say(f"motion: {motion['num_frames']} frames at {motion['fps']} fps ({motion['seconds']} s)")
         say(f"  moved: {', '.join(motion['objects_moved']) or 'nothing'}; events: {'; '.join(motion['events'])}")
+        if summary.get("viewer"):
+            say(f"viewer: {summary['viewer']} (while this stack runs; `make up` keeps one up) —")
+            say("  or drop motion.glb on any gateway's /viewer page, or open it in a glTF viewer")
     elif summary.get("note"):
         say(summary["note"])
     if summary.get("error"):

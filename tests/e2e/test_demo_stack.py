@@ -56,8 +56,11 @@ def test_demo_runs_the_example_through_the_stack_and_saves_the_motion(tmp_path: 
         "grounding.json",
         "keyframe.json",
         "motion.json",
+        "motion.glb",
         "summary.json",
     }
+    assert (out / "motion.glb").read_bytes()[:4] == b"glTF"
+    assert summary["viewer"].endswith(f"/viewer?job={summary['job_id']}") and "viewer: http://" in proc.stdout
     motion = motion_from_obj(json.loads((out / "motion.json").read_text()))
     assert motion.job_id == summary["job_id"] and [e.type for e in motion.events] == ["grasp", "release"]
     assert json.loads((out / "grounding.json").read_text())["steps"][0]["object"] == "wine_bottle"

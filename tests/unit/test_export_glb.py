@@ -24,6 +24,20 @@ ROOT = Path(__file__).resolve().parents[2]
 VALIDATOR = ROOT / "scripts" / "validate_gltf.mjs"
 
 
+def every_shape(scene: Scene) -> Scene:
+    """``scene`` with a static object of every shape type (a sphere, a box, assets of the library)."""
+    extra = [
+        {"id": "orange", "category": "orange", "static": True, "shape": {"type": "sphere", "radius": 0.04},
+         "position": [0.3, 0.0, 0.75], "color": [1.0, 0.5, 0.0]},
+        {"id": "kettle", "category": "kettle", "static": True, "shape": {"type": "asset", "name": "kettle"},
+         "position": [-0.3, 0.1, 0.75]},
+        {"id": "rack", "category": "rack", "static": True, "shape": {"type": "asset", "name": "rack", "scale": 0.8},
+         "position": [-0.5, -0.1, 0.75], "rotation": [0.9238795, 0.0, 0.0, 0.3826834]},
+    ]  # fmt: skip
+    doc = scene.model_dump(mode="json", by_alias=True, exclude_none=True)
+    return Scene.model_validate(doc | {"objects": doc["objects"] + extra})
+
+
 @pytest.fixture(scope="module")
 def exports() -> dict[str, bytes]:
     scene, motion = can_motion()
@@ -31,6 +45,7 @@ def exports() -> dict[str, bytes]:
         "plain": export_glb(motion),
         "objects": export_glb(motion, scene),
         "static": export_glb(motion, scene, include_static=True),
+        "every_shape": export_glb(motion, every_shape(scene), include_static=True, instruction="tidy up"),
     }
 
 

@@ -22,16 +22,17 @@ Units are metres and seconds; quaternions are glTF's ``[x, y, z, w]``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import struct
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pygltflib as gl
-import trimesh
 
 from favor.errors import FavorError
-from favor.export.rig import Animation, Rig, animation_of, build_rig, motion_body
+from favor.export.rig import Animation, Rig, animation_of, build_rig, exported_body_name, motion_body, unit_normals
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene, SceneObject
 
@@ -97,12 +98,18 @@ class _Builder:
         self.gltf.materials.append(gl.Material(name=name, pbrMetallicRoughness=pbr, doubleSided=True))
         return len(self.gltf.materials) - 1
 
-    def mesh(self, name: str, vertices: np.ndarray, faces: np.ndarray, material: int, **extra: int) -> int:
-        """A triangle mesh with positions, unit normals and ``extra`` attribute accessors."""
+    def mesh(
+        self,
+        name: str,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        material: int,
+        normals: np.ndarray | None = None,
+        **extra: int,
+    ) -> int:
+        """A triangle mesh with positions, unit normals (computed when None) and ``extra`` attribute accessors."""
         v = np.asarray(vertices, dtype=np.float32)
-        normals = trimesh.Trimesh(vertices=v, faces=faces, process=False).vertex_normals.astype(np.float64)
-        length = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.where(length > 1e-8, normals / np.maximum(length, 1e-12), [0.0, 1.0, 0.0]).astype(np.float32)
+        normals = unit_normals(vertices, faces) if normals is None else normals
         index_type = np.uint16 if len(v) < 65535 else np.uint32
         attrs = gl.Attributes(
             POSITION=self.accessor(v, gl.VEC3, target=gl.ARRAY_BUFFER, bounds=True),
@@ -121,11 +128,42 @@ class _Builder:
         return len(self.gltf.nodes) - 1
 
     def finish(self) -> bytes:
+        """The GLB container (glTF 2.0 §4.4): 12-byte header, the JSON chunk, the BIN chunk."""
         blob = b"".join(self._chunks)
         blob += b"\0" * ((-len(blob)) % 4)
         self.gltf.buffers.append(gl.Buffer(byteLength=len(blob)))
-        self.gltf.set_binary_blob(blob)
-        return b"".join(self.gltf.save_to_bytes())
+        text = json.dumps(_plain(self.gltf), separators=(",", ":"), ensure_ascii=False).encode()
+        text += b" " * ((-len(text)) % 4)
+        total = 12 + 8 + len(text) + 8 + len(blob)
+        return b"".join(
+            [
+                struct.pack("<4sII", b"glTF", 2, total),
+                struct.pack("<I4s", len(text), b"JSON"),
+                text,
+                struct.pack("<I4s", len(blob), b"BIN\0"),
+                blob,
+            ]
+        )
+
+
+def _plain(obj: Any) -> Any:
+    """pygltflib's objects as JSON values, unset (None) and empty members left out (as pygltflib
+    writes them, at a fifth of the cost: no deep copies; a motion has ~200 accessors and channels)."""
+    if isinstance(obj, gl.Attributes):
+        return {k: v for k, v in vars(obj).items() if v is not None}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if value is None or (isinstance(value, (list, dict, str)) and not value):
+                continue
+            out[f.name] = _plain(value)
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    return obj
 
 
 def _skeleton(b: _Builder, rig: Rig, anim: Animation) -> list[int]:
@@ -158,6 +196,7 @@ def _body(b: _Builder, rig: Rig, anim: Animation, joints: list[int]) -> int:
         rig.vertices,
         rig.faces,
         b.material("body", _BODY_COLOR),
+        rig.normals,
         JOINTS_0=b.accessor(rig.joint_ids.astype(np.uint8), gl.VEC4, target=gl.ARRAY_BUFFER),
         WEIGHTS_0=b.accessor(rig.weights.astype(np.float32), gl.VEC4, target=gl.ARRAY_BUFFER),
     )
@@ -283,7 +322,8 @@ def export_glb(
         "num_frames": motion.num_frames,
         "duration_s": motion.num_frames / motion.fps,
         "job_id": motion.job_id,
-        "body": motion.body.model,
+        "body": exported_body_name(motion),
+        "motion_body": motion.body.model,
         "metrics": dict(motion.metrics),
         "program": motion.grounding.program if motion.grounding else None,
         "instruction": instruction or None,

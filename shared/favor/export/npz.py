@@ -14,24 +14,32 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import roma
 import torch
 
 from favor.body import BodyParams
+from favor.body.base import FRAME_COLUMNS
 from favor.dataset.sequence import SequenceRecord, write_sequence
 from favor.export.rig import motion_body
-from favor.geometry.transforms import T_from_pose
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
 
 
 def _object_poses(motion: Motion, oid: str) -> np.ndarray:
+    """``(T, 4, 4)`` ``T_world_object`` of one moved object, every frame at once."""
     track = motion.objects[oid]
-    return np.stack([T_from_pose(p, q) for p, q in zip(track.position, track.rotation, strict=True)])
+    wxyz = torch.as_tensor(np.asarray(track.rotation, dtype=np.float64))
+    xyzw = wxyz[:, [1, 2, 3, 0]]
+    poses = np.tile(np.eye(4), (motion.num_frames, 1, 1))
+    poses[:, :3, :3] = roma.unitquat_to_rotmat(xyzw / xyzw.norm(dim=-1, keepdim=True)).numpy()
+    poses[:, :3, 3] = np.asarray(track.position, dtype=np.float64)
+    return poses
 
 
 def sequence_record(motion: Motion, scene: Scene | None = None, instruction: str = "") -> SequenceRecord:
     """The motion as a :class:`SequenceRecord` (float64 arrays; absolute hand poses, see the module doc)."""
-    params = BodyParams.from_frames(motion.frames, motion.body.betas, dtype=torch.float64)
+    columns = {name: getattr(motion.frames, name) for name in FRAME_COLUMNS}
+    params = BodyParams.from_frames(columns, motion.body.betas, dtype=torch.float64)
     poses = params.full_pose().numpy().copy()
     if not motion.body.flat_hand_mean:
         poses[:, 25:55] += motion_body(motion).hand_mean[None]

@@ -16,13 +16,17 @@ z-up world under one node that turns it to their own up axis.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 import roma
 import torch
+import trimesh
 
 from favor.body import SMPLX_JOINT_NAMES, SMPLX_PARENTS, BodyModel, BodyParams, get_body_model
+from favor.body.base import FRAME_COLUMNS
 from favor.errors import FavorError
 from favor.schemas.motion import Motion
 
@@ -42,6 +46,7 @@ class Rig:
         rest_joints: ``(55, 3)`` joint positions at zero pose (flat hands).
         offsets: ``(55, 3)`` rest offset of each joint from its parent; row 0 is the pelvis position.
         vertices: ``(V, 3)`` rest skin.
+        normals: ``(V, 3)`` unit vertex normals of the rest skin (float32).
         faces: ``(F, 3)`` int64 triangles.
         joint_ids: ``(V, 4)`` int64 influencing joints per vertex (unused slots point at joint 0).
         weights: ``(V, 4)`` their weights, rows summing to 1 (unused slots 0).
@@ -52,6 +57,7 @@ class Rig:
     rest_joints: np.ndarray
     offsets: np.ndarray
     vertices: np.ndarray
+    normals: np.ndarray
     faces: np.ndarray
     joint_ids: np.ndarray
     weights: np.ndarray
@@ -104,14 +110,60 @@ def top_influences(weights: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.nda
     return ids.astype(np.int64), top / total
 
 
+STAND_IN = "mannequin"
+"""The body an ``smplx`` motion is exported on when no SMPL-X model file is configured."""
+
+
 def motion_body(motion: Motion) -> BodyModel:
-    """The body model the motion was made with (``motion.body``), bound to its shape."""
+    """The body model the motion names (``motion.body``), bound to its shape.
+
+    An ``smplx`` motion uses the configured SMPL-X model file (``FAVOR_SMPLX_MODEL_PATH``); without
+    one it is shown on the mannequin, which takes the same SMPL-X parameters and joint hierarchy
+    (calibrated to SMPL-X's skeleton): :func:`exported_body_name` tells which one an export used.
+    """
     body = motion.body
-    return get_body_model(body.model, betas=body.betas, flat_hand_mean=body.flat_hand_mean)
+    return get_body_model(exported_body_name(motion), betas=body.betas, flat_hand_mean=body.flat_hand_mean)
+
+
+def exported_body_name(motion: Motion) -> str:
+    """The backend an export of ``motion`` uses: its own, or :data:`STAND_IN` for an unconfigured ``smplx``."""
+    from favor.body.registry import available_body_models
+
+    name = motion.body.model
+    return STAND_IN if name == "smplx" and name not in available_body_models() else name
+
+
+def unit_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(V, 3)`` float32 unit vertex normals (area-weighted; +y where a vertex has no face area)."""
+    normals = trimesh.Trimesh(vertices=vertices, faces=faces, process=False).vertex_normals.astype(np.float64)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.where(length > 1e-8, normals / np.maximum(length, 1e-12), [0.0, 1.0, 0.0]).astype(np.float32)
+
+
+_RIGS: OrderedDict[tuple[str, str, tuple[float, ...]], Rig] = OrderedDict()
+_RIGS_LOCK = threading.Lock()
+_RIG_CACHE_SIZE = 8
 
 
 def build_rig(model: BodyModel, betas: np.ndarray | list[float]) -> Rig:
-    """The rig of ``model`` at shape ``(10,)`` ``betas``: its own forward pass at the all-zero pose."""
+    """The rig of ``model`` at shape ``(10,)`` ``betas``: its own forward pass at the all-zero pose.
+
+    Built once per backend, topology and shape (the last few are kept; treat the arrays as read-only).
+    """
+    key = (model.name, model.cache_key, tuple(float(b) for b in np.asarray(betas, dtype=np.float64)))
+    with _RIGS_LOCK:
+        if key in _RIGS:
+            _RIGS.move_to_end(key)
+            return _RIGS[key]
+    rig = _build_rig(model, betas)
+    with _RIGS_LOCK:
+        _RIGS[key] = rig
+        while len(_RIGS) > _RIG_CACHE_SIZE:
+            _RIGS.popitem(last=False)
+    return rig
+
+
+def _build_rig(model: BodyModel, betas: np.ndarray | list[float]) -> Rig:
     params = BodyParams.zeros(1, dtype=torch.float64)
     params.betas = torch.as_tensor(np.asarray(betas, dtype=np.float64))[None].clone()
     mean = torch.as_tensor(model.hand_mean, dtype=torch.float64)
@@ -127,13 +179,16 @@ def build_rig(model: BodyModel, betas: np.ndarray | list[float]) -> Rig:
     offsets = joints.copy()
     offsets[1:] = joints[1:] - joints[list(parents[1:])]
     ids, weights = top_influences(model.skin_weights)
+    vertices = out.vertices[0].double().numpy()
+    faces = np.asarray(model.faces, dtype=np.int64)
     return Rig(
         names=SMPLX_JOINT_NAMES,
         parents=parents,
         rest_joints=joints,
         offsets=offsets,
-        vertices=out.vertices[0].double().numpy(),
-        faces=np.asarray(model.faces, dtype=np.int64),
+        vertices=vertices,
+        normals=unit_normals(vertices, faces),
+        faces=faces,
         joint_ids=ids,
         weights=weights,
     )
@@ -147,7 +202,9 @@ def animation_of(motion: Motion, rig: Rig, hand_mean: np.ndarray) -> Animation:
             motion's relative hand poses so the rig's flat-hand rest is rotated to the pose the model shows.
     """
     frames = motion.frames
-    params = BodyParams.from_frames(frames, motion.body.betas, dtype=torch.float64)
+    # the columns as they are (a Frames model_dump would copy every list first)
+    columns = {name: getattr(frames, name) for name in FRAME_COLUMNS}
+    params = BodyParams.from_frames(columns, motion.body.betas, dtype=torch.float64)
     pose = params.full_pose().numpy().copy()  # (T, 55, 3)
     pose[:, 25:55] += np.asarray(hand_mean, dtype=np.float64)[None]
     quats = roma.rotvec_to_unitquat(torch.as_tensor(pose)).numpy()
