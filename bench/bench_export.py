@@ -1,4 +1,4 @@
-"""Export speed and size: a 600-frame motion as GLB (with and without the static scene), npz and BVH.
+"""Export speed and size: a 600-frame motion as GLB (with and without the static scene), npz, BVH and USDZ.
 
     .venv/bin/python bench/bench_export.py [--runs 10] [--motion MOTION.json --scene SCENE.json]
 
@@ -58,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     motion = first_frames(load_motion(args.motion or kitchen_motion()), FRAMES)
     scene = load_scene(args.scene or SCENE)
-    cases = [("glb", False), ("glb", True), ("npz", False), ("bvh", False)]
+    cases = [("glb", False), ("glb", True), ("npz", False), ("bvh", False), ("usdz", True)]
     for fmt, static in cases:
         export_motion(motion, fmt, scene, include_static=static)  # warm-up: the body model, imports
         times, size = [], 0

@@ -2,9 +2,10 @@
 
 Routes (installed by :func:`install`):
 
-- ``GET /jobs/{id}/motion.glb`` (``model/gltf-binary``), ``/motion.npz`` and ``/motion.bvh``: the job's
-  motion (the same answers as ``/jobs/{id}/motion`` while it runs or when it failed) exported with
-  :mod:`favor.export`; ``?scene=true`` adds the static scene to the GLB.
+- ``GET /jobs/{id}/motion.glb`` (``model/gltf-binary``), ``/motion.npz``, ``/motion.bvh`` and
+  ``/motion.usdz`` (``model/vnd.usdz+zip``, when usd-core is installed): the job's motion (the same
+  answers as ``/jobs/{id}/motion`` while it runs or when it failed) exported with
+  :mod:`favor.export`; ``?scene=true`` adds the static scene to the GLB and the USDZ.
 - ``GET /jobs/{id}/motion`` with ``Accept: model/gltf-binary`` preferred over JSON: the GLB
   (:func:`wants_glb`, called by that route).
 - ``POST /exports/glb``: a ``favor.motion/v1`` body (a file dropped on the viewer) as GLB.
@@ -29,7 +30,7 @@ from fastapi.responses import FileResponse
 from starlette.staticfiles import StaticFiles
 
 from favor.errors import FavorError
-from favor.export import MEDIA_TYPES
+from favor.export import MEDIA_TYPES, WITH_SCENE
 from favor.schemas.scene import Scene
 from gateway.security import client_id
 
@@ -140,8 +141,8 @@ def install(app: FastAPI, job_motion: MotionRoute) -> None:
     def export_route(fmt: str) -> Callable[[Request, str], Awaitable[Response]]:
         async def route(request: Request, job_id: str) -> Response:
             static = _flag(request, "scene")
-            if static and fmt != "glb":
-                raise FavorError("invalid-query", "scene=true is for the GLB only", 400)
+            if static and fmt not in WITH_SCENE:
+                raise FavorError("invalid-query", f"scene=true is for {' and '.join(WITH_SCENE)} only", 400)
             answer = await job_motion(request, job_id)
             if answer.status_code != 200:
                 return answer

@@ -68,6 +68,10 @@ def test_a_finished_job_is_served_as_glb_npz_and_bvh(queue: QueueConfig) -> None
             with np.load(io.BytesIO(npz.content), allow_pickle=False) as z:
                 assert z["poses"].shape == (motion.num_frames, 165)
                 assert str(z["instruction"]) == INSTRUCTION
+            usdz = await c.get(f"/jobs/{jid}/motion.usdz?scene=true")
+            assert usdz.status_code in (200, 503), usdz.text  # 503 export-format-unavailable without usd-core
+            if usdz.status_code == 200:
+                assert usdz.headers["content-type"] == "model/vnd.usdz+zip" and usdz.content[:2] == b"PK"
             bvh = await c.get(f"/jobs/{jid}/motion.bvh")
             assert bvh.status_code == 200 and bvh.content.startswith(b"HIERARCHY")
             assert f"Frames: {motion.num_frames}".encode() in bvh.content

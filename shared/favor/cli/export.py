@@ -1,4 +1,4 @@
-"""``favor export MOTION.json --format glb|npz|bvh -o FILE [--scene SCENE.json]``."""
+"""``favor export MOTION.json --format glb|npz|bvh|usdz -o FILE [--scene SCENE.json]``."""
 
 from __future__ import annotations
 
@@ -18,18 +18,19 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
 
     p = sub.add_parser(
         "export",
-        help="a motion as glTF (GLB), AMASS npz or BVH for AR apps and animation tools",
+        help="a motion as glTF (GLB), AMASS npz, BVH or USDZ for AR apps and animation tools",
         description=(
             "Write MOTION.json (favor.motion/v1) as a skinned, animated GLB (glTF 2.0, y up), an "
-            "AMASS / SMPL-X npz or a BVH; prints a JSON summary. With --scene the GLB gets the moved "
-            "objects' meshes and the static scene. See docs/export.md."
+            "AMASS / SMPL-X npz, a BVH or a USDZ (UsdSkel; needs usd-core); prints a JSON summary. "
+            "With --scene the GLB and USDZ get the moved objects' meshes and the static scene. "
+            "See docs/export.md."
         ),
     )
     p.add_argument("motion", type=Path, help="motion JSON file (favor.motion/v1)")
     p.add_argument("--format", choices=FORMATS, default=None, help="default: the extension of -o")
     p.add_argument("-o", "--out", type=Path, required=True, help="output file")
     p.add_argument("--scene", type=Path, default=None, help="the motion's scene JSON (object meshes, static scene)")
-    p.add_argument("--no-static", action="store_true", help="GLB: only the moved objects of --scene")
+    p.add_argument("--no-static", action="store_true", help="GLB/USDZ: only the moved objects of --scene")
     p.add_argument("--instruction", default="", help="npz: the instruction to store with the sequence")
     p.set_defaults(handler=cmd_export)
 

@@ -57,7 +57,7 @@ def export_motion(
 ) -> bytes:
     """``motion`` in format ``fmt`` (one of :data:`favor.export.FORMATS`), as file bytes.
 
-    ``scene`` gives the GLB its object meshes (and static objects with ``include_static``) and is
+    ``scene`` gives the GLB and USDZ their object meshes (and static objects with ``include_static``) and is
     stored in the npz; ``instruction`` goes into the GLB's extras and the npz; BVH holds the body only.
     """
     if fmt == "glb":
@@ -72,4 +72,8 @@ def export_motion(
         from favor.export.bvh import export_bvh
 
         return export_bvh(motion)
+    if fmt == "usdz":
+        from favor.export.usdz import export_usdz
+
+        return export_usdz(motion, scene, include_static=include_static)
     raise FavorError("unsupported-format", f"no export format {fmt[:32]!r}; the formats are {', '.join(FORMATS)}", 400)
