@@ -3,7 +3,8 @@
 //   ready (a promise of the load), duration, markers, seek(t), play(), pause(), playing(),
 //   time(), project(name) / projectCenter(name) / projectPoint(x, y, z) (CSS pixels on the canvas),
 //   viewProjection() (column-major projection x view of the camera),
-//   firstFrameMs (page start to the first rendered frame of the motion).
+//   firstFrameMs (page start to the first rendered frame of the motion), timings (ms since page
+//   start: module = viewer.js running, received = the GLB's bytes, parsed = GLTFLoader done).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
@@ -30,7 +31,7 @@ let mixer = null, action = null, clip = null, root = null, playing = false, last
 let markers = [], resolveReady, rejectReady;
 const ready = new Promise((res, rej) => { resolveReady = res; rejectReady = rej; });
 ready.catch(() => {});
-const viewer = { ready, duration: 0, markers, firstFrameMs: null };
+const viewer = { ready, duration: 0, markers, firstFrameMs: null, timings: { module: performance.now() } };
 window.favorViewer = viewer;
 
 function render() { renderer.render(scene, camera); }
@@ -75,7 +76,20 @@ function frame(object) {
   if (box.isEmpty()) return;
   const centre = box.getCenter(new THREE.Vector3());
   const size = Math.max(box.getSize(new THREE.Vector3()).length(), 1.0);
-  camera.position.copy(centre).add(new THREE.Vector3(0.9, 0.55, 1.3).normalize().multiplyScalar(size * 1.5));
+  // in front of the body and a little to its right (most grasps are right-handed), from above
+  let view = new THREE.Vector3(0.9, 0.55, 1.3);
+  const left = object.getObjectByName("left_hip"), right = object.getObjectByName("right_hip");
+  if (left && right) {
+    const up = new THREE.Vector3(0, 1, 0);
+    const lateral = left.getWorldPosition(new THREE.Vector3()).sub(right.getWorldPosition(new THREE.Vector3()));
+    lateral.y = 0;
+    if (lateral.lengthSq() > 1e-8) {
+      lateral.normalize();
+      const forward = new THREE.Vector3().crossVectors(lateral, up);
+      view = forward.multiplyScalar(1.2).addScaledVector(lateral, -0.7).addScaledVector(up, 0.6);
+    }
+  }
+  camera.position.copy(centre).add(view.normalize().multiplyScalar(size * 1.5));
   camera.near = size / 100;
   camera.far = size * 20;
   camera.updateProjectionMatrix();
@@ -113,7 +127,9 @@ function showInfo(gltf) {
 
 function load(buffer, label) {
   const loader = new GLTFLoader();
+  viewer.timings.received = performance.now();
   loader.parse(buffer, "", (gltf) => {
+    viewer.timings.parsed = performance.now();
     if (root) scene.remove(root);
     root = gltf.scene;
     root.traverse((o) => { if (o.isSkinnedMesh) o.frustumCulled = false; });

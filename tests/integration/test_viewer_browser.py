@@ -91,7 +91,7 @@ def test_viewer_plays_the_job_in_chromium(gateway: tuple[str, str]) -> None:
             page.wait_for_function("window.favorViewer && window.favorViewer.firstFrameMs !== null", timeout=60_000)
             info: dict[str, Any] = page.evaluate(
                 "({duration: favorViewer.duration, markers: favorViewer.markers, first: favorViewer.firstFrameMs,"
-                " playing: favorViewer.playing()})"
+                " playing: favorViewer.playing(), timings: favorViewer.timings})"
             )
             assert info["duration"] == pytest.approx(motion.num_frames / motion.fps, abs=1e-3)
             assert [m["type"] for m in info["markers"]] == [e.type for e in motion.events]
@@ -100,14 +100,18 @@ def test_viewer_plays_the_job_in_chromium(gateway: tuple[str, str]) -> None:
             assert page.locator("#markers .marker").count() == len(motion.events)
 
             canvas = page.locator("#view")
+            page.evaluate("favorViewer.seek(0)")
             first = _image(canvas.screenshot())
             assert first.std() > 8, "the canvas is blank"
-            t0 = page.evaluate("favorViewer.time()")
-            page.wait_for_function(f"favorViewer.time() > {t0} + 0.8 || favorViewer.time() < {t0}", timeout=20_000)
+            # played (not seeked) from the start to past the grasp: the body has moved
+            grasp_s = grasp.frame / motion.fps
+            page.evaluate("favorViewer.play()")
+            page.wait_for_function(f"favorViewer.time() > {grasp_s}", timeout=30_000)
+            page.evaluate("favorViewer.pause()")
             later = _image(canvas.screenshot())
             assert np.abs(first - later).mean() > 0.3, "two moments of the playing animation look the same"
 
-            page.evaluate(f"favorViewer.seek({grasp.frame / motion.fps})")
+            page.evaluate(f"favorViewer.seek({grasp_s})")
             state = page.evaluate(
                 "({hand: favorViewer.project('right_middle1'), wrist: favorViewer.project('right_wrist'),"
                 " can: favorViewer.projectCenter('can'), vp: favorViewer.viewProjection(),"
@@ -128,4 +132,8 @@ def test_viewer_plays_the_job_in_chromium(gateway: tuple[str, str]) -> None:
         finally:
             browser.close()
     assert problems == [], problems
-    print(f"viewer: first frame {info['first']:.0f} ms after navigation start")
+    t = info["timings"]
+    print(
+        f"viewer: first frame {info['first']:.0f} ms after navigation start (viewer.js ran at {t['module']:.0f}, "
+        f"GLB in at {t['received']:.0f}, parsed at {t['parsed']:.0f})"
+    )
