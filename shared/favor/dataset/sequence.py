@@ -23,7 +23,9 @@ key                   shape / type               meaning
 
 Optional keys: ``object_ids`` ``(K,)`` str and ``objects_poses`` ``(K, T, 4, 4)`` for every moved
 object (multi-step sequences); ``marker_labels`` ``(M,)`` str and ``marker_positions`` ``(T, M, 3)``
-(metres, NaN where unseen) for ingested captures.
+(metres, NaN where unseen) for ingested captures; ``grounding`` str (the ``favor.motion/v1`` grounding
+object as JSON: program and steps with each step's relation) and ``generator`` str (JSON of what made a
+synthetic sequence: seed, index, template, clutter) -- both ``""`` or absent when unknown.
 """
 
 from __future__ import annotations
@@ -68,6 +70,8 @@ class SequenceRecord:
     objects_poses: np.ndarray | None = None
     marker_labels: tuple[str, ...] = ()
     marker_positions: np.ndarray | None = None
+    grounding: dict[str, Any] | None = None
+    generator: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         problems = _check(self)
@@ -143,6 +147,10 @@ def write_sequence(path: str | Path, record: SequenceRecord, dtype: type = np.fl
     if record.marker_positions is not None:
         arrays["marker_labels"] = np.array(record.marker_labels, dtype=np.str_)
         arrays["marker_positions"] = record.marker_positions.astype(dtype)
+    if record.grounding is not None:
+        arrays["grounding"] = np.str_(json.dumps(record.grounding))
+    if record.generator:
+        arrays["generator"] = np.str_(json.dumps(record.generator))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
     try:
@@ -179,10 +187,16 @@ def read_sequence(path: str | Path) -> SequenceRecord:
 
     betas = data["betas"].astype(np.float32).reshape(-1)[:NUM_BETAS]
     betas = np.pad(betas, (0, NUM_BETAS - betas.shape[0]))
-    try:
-        events = json.loads(text("events", "[]"))
-    except json.JSONDecodeError as e:
-        raise FavorError("invalid-sequence", f"{path.name}: events is not JSON ({e})") from e
+
+    def doc(key: str, default: str) -> Any:
+        try:
+            return json.loads(text(key) or default)
+        except json.JSONDecodeError as e:
+            raise FavorError("invalid-sequence", f"{path.name}: {key} is not JSON ({e})") from e
+
+    events = doc("events", "[]")
+    grounding = doc("grounding", "null")
+    generator = doc("generator", "{}")
     return SequenceRecord(
         name=path.stem,
         poses=data["poses"].astype(np.float32),
@@ -203,4 +217,6 @@ def read_sequence(path: str | Path) -> SequenceRecord:
         objects_poses=f32("objects_poses"),
         marker_labels=tuple(str(s) for s in data["marker_labels"]) if "marker_labels" in data else (),
         marker_positions=f32("marker_positions"),
+        grounding=grounding if isinstance(grounding, dict) else None,
+        generator=generator if isinstance(generator, dict) else {},
     )

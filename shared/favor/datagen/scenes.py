@@ -1,0 +1,237 @@
+"""Random tabletop scenes from the asset library, with the task (object, relation, reference) they pose.
+
+A scene is a table or a kitchen counter (a static box), 0-2 pieces of furniture at its back, and
+2-8 small assets on its top with non-overlapping footprints (at least :data:`GAP_M` apart), each
+at a random yaw and a scale near 1.  The avatar stands in front of the support, facing it.  The
+relation is drawn first (uniformly over DESIGN §3's vocabulary) and the scene is made so that it
+can hold: a flat object for ``on``, a container for ``in``, another object for the directional
+ones, a region of the support for ``at``.  Everything is then settled with MuJoCo
+(:mod:`favor.datagen.settle`) and the moved object must be reachable from a standing spot
+(:func:`favor.keyframes.standing.ranked_standing_spots`).
+
+All randomness comes from the ``numpy.random.Generator`` passed in, so a sample is a function of
+its seed alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
+
+from favor.errors import FavorError
+from favor.geometry.assets import SPECS
+from favor.schemas.motion import RELATIONS
+from favor.schemas.scene import Scene
+
+MOVABLE = (
+    "bottle", "wine_bottle", "mug", "cup", "glass", "can", "jar", "cereal_box", "milk_carton", "apple",
+    "orange", "sponge", "vase", "mouse", "remote", "teapot", "bread", "banana",
+)  # fmt: skip
+"""Assets the task may move (graspable, hand-sized)."""
+FLAT_REFERENCES = ("plate", "cutting_board", "book")
+"""References for ``on``: flat tops."""
+CONTAINERS = ("bowl", "basket", "box", "tray", "pot")
+"""References for ``in``."""
+FURNITURE = ("microwave", "rack", "shelf", "monitor")
+"""Static assets at the back of the support."""
+DISTRACTORS = tuple(
+    n for n, s in SPECS.items() if s.graspable and n not in (*FLAT_REFERENCES, *CONTAINERS) and n not in FURNITURE
+)
+THIN = ("spoon", "fork", "knife", "phone", "keyboard", "remote")
+"""Too thin or flat to be a good reference for a directional relation."""
+REGIONS = ("left", "right", "front", "back", "center")
+GAP_M = 0.03
+"""Minimum distance between two footprints on the support."""
+EDGE_M = 0.04
+"""Footprints stay this far inside the support's top."""
+AVATAR_GAP_M = 0.45
+"""The avatar's start: this far in front of the support's front edge."""
+PLACE_TRIES = 60
+
+
+@dataclass(frozen=True)
+class Task:
+    """What the instruction will ask: move ``object`` (an id) ``relation`` ``reference`` (an id) or ``region``."""
+
+    object: str
+    relation: str
+    reference: str | None
+    region: str | None
+
+
+@dataclass(frozen=True)
+class ScenePlan:
+    """A generated scene (``favor.scene/v1`` dict, validated) and its task."""
+
+    scene: dict
+    task: Task
+
+    @property
+    def model(self) -> Scene:
+        return Scene.model_validate(self.scene)
+
+    def category(self, oid: str) -> str:
+        return next(o["category"] for o in self.scene["objects"] if o["id"] == oid)
+
+
+def category_of(asset: str) -> str:
+    return asset.replace("_", " ")
+
+
+def footprint(asset: str, scale: float, x: float, y: float, yaw: float) -> Polygon:
+    """The asset's bounding-box footprint on the floor plane (metres) at ``(x, y)`` turned by ``yaw``."""
+    sx, sy, _ = SPECS[asset].size
+    hx, hy = sx * scale / 2, sy * scale / 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    corners = [(x + c * px - s * py, y + s * px + c * py) for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+    return Polygon(corners)
+
+
+def _yaw_quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _support(rng: np.random.Generator) -> dict:
+    if rng.random() < 0.7:
+        size = [rng.uniform(1.0, 1.8), rng.uniform(0.6, 1.0), rng.uniform(0.70, 0.78)]
+        category = "table"
+    else:
+        size = [rng.uniform(1.6, 2.4), rng.uniform(0.55, 0.7), rng.uniform(0.88, 0.94)]
+        category = "counter"
+    size = [round(float(v), 3) for v in size]
+    return {"id": "support", "category": category, "static": True, "color": [0.7, 0.55, 0.4],
+            "shape": {"type": "box", "size": size}, "position": [0.0, 0.0, 0.0],
+            "rotation": [1.0, 0.0, 0.0, 0.0]}  # fmt: skip
+
+
+def asset_object(asset: str, oid: str, x: float, y: float, z: float, yaw: float, scale: float, static: bool) -> dict:
+    spec = SPECS[asset]
+    return {
+        "id": oid, "category": category_of(asset), "static": static, "color": [round(c, 3) for c in spec.color],
+        "shape": {"type": "asset", "name": asset, "scale": round(scale, 3)},
+        "position": [round(x, 4), round(y, 4), round(z, 4)], "rotation": [round(q, 6) for q in _yaw_quat(yaw)],
+    }  # fmt: skip
+
+
+class _Placer:
+    """Rejection sampling of free footprints on the support's top."""
+
+    def __init__(self, rng: np.random.Generator, size: list[float]) -> None:
+        self.rng = rng
+        w, d, self.top = size
+        self.area: BaseGeometry = box(-w / 2, -d / 2, w / 2, d / 2).buffer(-EDGE_M)
+        self.taken: list[Polygon] = []
+
+    def place(
+        self, asset: str, scale: float, y_range: tuple[float, float] | None = None, yaw: float | None = None
+    ) -> tuple[float, float, float]:
+        """A free ``(x, y, yaw)`` for the asset (``y_range``: bounds on y; ``yaw`` fixed when given)."""
+        lo_x, lo_y, hi_x, hi_y = self.area.bounds
+        if y_range is not None:
+            lo_y, hi_y = max(lo_y, y_range[0]), min(hi_y, y_range[1])
+        for _ in range(PLACE_TRIES):
+            x, y = float(self.rng.uniform(lo_x, hi_x)), float(self.rng.uniform(lo_y, hi_y))
+            turn = float(self.rng.choice([0.0, math.pi / 2])) + float(self.rng.uniform(-0.4, 0.4))
+            a = turn if yaw is None else yaw
+            fp = footprint(asset, scale, x, y, a)
+            if self.area.contains(fp) and all(fp.distance(t) >= GAP_M for t in self.taken):
+                self.taken.append(fp)
+                return x, y, a
+        raise FavorError("scene-generation-failed", f"no free spot for a {asset} on the support")
+
+
+def _pick(rng: np.random.Generator, names: tuple[str, ...], used: set[str]) -> str:
+    left = [n for n in names if n not in used]
+    if not left:
+        raise FavorError("scene-generation-failed", "the asset library ran out of distinct categories")
+    name = str(rng.choice(left))
+    used.add(name)
+    return name
+
+
+def _fits(moved: str, container: str, scale_m: float, scale_c: float) -> bool:
+    """Whether the moved asset's footprint fits well inside the container's."""
+    mx, my, _ = SPECS[moved].size
+    cx, cy, _ = SPECS[container].size
+    m, c = sorted((mx * scale_m, my * scale_m)), sorted((cx * scale_c, cy * scale_c))
+    return m[0] < 0.7 * c[0] and m[1] < 0.7 * c[1]
+
+
+def random_layout(rng: np.random.Generator, name: str, relation: str | None = None) -> ScenePlan:
+    """One unsettled scene and its task (see the module docstring); ``relation`` forces the relation."""
+    relation = relation or str(rng.choice(RELATIONS))
+    if relation not in RELATIONS:
+        raise FavorError("invalid-request", f"unknown relation {relation!r}; relations are {', '.join(RELATIONS)}")
+    support = _support(rng)
+    w, d, top = support["shape"]["size"]
+    placer = _Placer(rng, [w, d, top])
+    used: set[str] = set()
+    objects = [support]
+    for k in range(int(rng.integers(0, 3))):
+        asset = _pick(rng, FURNITURE, used)
+        sy = SPECS[asset].size[1]
+        x, y, _ = placer.place(asset, 1.0, (d / 2 - EDGE_M - sy / 2 - 0.01, d / 2 - EDGE_M - sy / 2), yaw=0.0)
+        objects.append(asset_object(asset, f"{asset}_{k}", x, y, top, 0.0, 1.0, True))
+    count = int(rng.integers(2, 9))
+    moved = _pick(rng, MOVABLE, used)
+    scale_m = float(rng.uniform(0.9, 1.1))
+    reference_asset: str | None = None
+    if relation == "on":
+        reference_asset = _pick(rng, FLAT_REFERENCES, used)
+    elif relation == "in":
+        fitting = tuple(c for c in CONTAINERS if _fits(moved, c, scale_m, 1.0))
+        if not fitting:
+            used.discard(moved)
+            moved = _pick(rng, ("apple", "orange", "can", "sponge", "cup"), used)
+            scale_m = 1.0
+            fitting = tuple(c for c in CONTAINERS if _fits(moved, c, scale_m, 1.0))
+        reference_asset = _pick(rng, fitting, used)
+    elif relation != "at":
+        reference_asset = _pick(rng, tuple(n for n in DISTRACTORS + FLAT_REFERENCES if n not in THIN), used)
+    # the moved object sits in the front half (reachable), the rest anywhere
+    fx, fy, fyaw = placer.place(moved, scale_m, (-d / 2, d / 4))
+    objects.append(asset_object(moved, f"{moved}_0", fx, fy, top, fyaw, scale_m, False))
+    reference: str | None = None
+    if reference_asset is not None:
+        scale_r = float(rng.uniform(0.95, 1.1))
+        # a reference with room around it for the directional relations (not against an edge)
+        band = (-d / 2, d / 2) if relation in ("on", "in") else (-d / 3, d / 5)
+        x, y, yaw = placer.place(reference_asset, scale_r, band)
+        reference = f"{reference_asset}_0"
+        objects.append(asset_object(reference_asset, reference, x, y, top, yaw, scale_r, False))
+    while len(objects) - 1 - sum(o["static"] for o in objects[1:]) < count:
+        asset = _pick(rng, DISTRACTORS, used)
+        scale = float(rng.uniform(0.9, 1.1))
+        try:
+            x, y, yaw = placer.place(asset, scale)
+        except FavorError:
+            break  # the top is full: fewer distractors
+        objects.append(asset_object(asset, f"{asset}_0", x, y, top, yaw, scale, False))
+    if relation == "at":
+        region: str | None = str(rng.choice(REGIONS))
+        reference = "support"
+    else:
+        region = None
+    human = {"position": [round(float(rng.uniform(-0.15, 0.15)) * w, 3), round(-(d / 2 + AVATAR_GAP_M), 3)],
+             "yaw": round(math.pi / 2, 6), "betas": [0.0] * 10}  # fmt: skip
+    scene = {"schema": "favor.scene/v1", "name": name, "human": human, "objects": objects}
+    Scene.model_validate(scene)
+    return ScenePlan(scene, Task(f"{moved}_0", relation, reference, region))
+
+
+def is_reachable(plan: ScenePlan) -> bool:
+    """Whether some standing spot reaches the moved object's centre (``unreachable`` otherwise)."""
+    from favor.keyframes.standing import ranked_standing_spots
+
+    obj = next(o for o in plan.scene["objects"] if o["id"] == plan.task.object)
+    height = SPECS[obj["shape"]["name"]].size[2] * float(obj["shape"]["scale"])
+    centre = np.asarray(obj["position"], dtype=np.float64) + np.array([0.0, 0.0, height / 2])
+    try:
+        ranked_standing_spots(plan.model, [centre], "auto")
+    except FavorError:
+        return False
+    return True
