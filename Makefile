@@ -7,12 +7,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
-EXTRAS := grounding,render,gateway,worker,ingest,owlvit-export,heldout,dev
+EXTRAS := grounding,render,gateway,worker,ingest,datagen,owlvit-export,heldout,dev
 OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: demo-local up down test-services test-faults bench-services help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
+.PHONY: demo-local up down test-services test-faults bench-services data help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -83,6 +83,14 @@ schemas: setup ## regenerate docs/schemas from the pydantic models
 export-owlvit: setup ## MODEL_DIR=<local OWL-ViT checkpoint> [OWLVIT_OUT=models/owlvit]: ONNX fp32 + int8 + tokenizer
 	@test -n "$(MODEL_DIR)" || { echo "usage: make export-owlvit MODEL_DIR=path/to/checkpoint [OWLVIT_OUT=models/owlvit]"; exit 2; }
 	$(PY) scripts/export_owlvit.py "$(MODEL_DIR)" "$(OWLVIT_OUT)"
+
+DATA_COUNT ?= 200
+DATA_SEED ?= 0
+DATA_JOBS ?= 2
+DATA_OUT ?= data/synth
+data: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DATA_JOBS=2 DATA_SEED=0; resumable; docs/dataset.md)
+	OMP_NUM_THREADS=1 $(VENV)/bin/favor data generate --count $(DATA_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(DATA_OUT)
+	$(VENV)/bin/favor dataset stats $(DATA_OUT)
 
 clean: ## remove caches and outputs (keeps .venv)
 	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run

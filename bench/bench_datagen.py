@@ -22,7 +22,7 @@ from favor.datagen.runner import generate
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--count", type=int, default=12, help="samples (0..count-1 of the seed)")
+    ap.add_argument("--count", type=int, default=8, help="samples (0..count-1 of the seed)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: a temporary one)")
