@@ -20,6 +20,7 @@ from favor.dataset.sequence import read_sequence
 from favor.errors import FavorError
 from favor.motion.examples import keyframe_document
 from favor.pipeline import StageInput
+from favor.schemas.scene import Scene
 
 pytestmark = pytest.mark.unit
 
@@ -44,8 +45,12 @@ class FakeStages:
         return {"motion": doc.dump()}
 
 
+def _pass_checks(scene: Any, motion: Any) -> dict[str, dict[str, Any]]:
+    return {"fake": {"passed": True, "reason": None}}
+
+
 def _config(stages: FakeStages) -> SampleConfig:
-    return SampleConfig(stages=stages, checker=lambda scene, motion: {"fake": {"passed": True, "reason": None}})
+    return SampleConfig(stages=stages, checker=_pass_checks)
 
 
 def _state(out: Path) -> dict[str, tuple[int, bytes]]:
@@ -68,7 +73,7 @@ def test_rerun_to_a_larger_count_skips_what_exists(tmp_path):
     for path in tmp_path.rglob("shard-*/*.npz"):
         rec = read_sequence(path)
         assert rec.source == "synthetic" and rec.instruction and rec.scene and rec.generator["seed"] == 4
-        assert path.with_suffix(".scene.json").exists()
+        Scene.model_validate_json(path.with_suffix(".scene.json").read_text())  # every scene validates
 
 
 def test_a_sample_depends_only_on_seed_and_index(tmp_path):
@@ -99,6 +104,36 @@ def test_failures_are_counted_logged_and_not_fatal(tmp_path):
     assert reached, "no sample reached the keyframe stage"
     again = generate(tmp_path, 3, seed=0, jobs=1, config=_config(FakeStages()), progress=False)
     assert again.skipped_failed == summary.failed and again.generated == 0 and again.failed == 0
+
+
+@pytest.mark.slow
+def test_two_workers_write_what_one_writes(tmp_path):
+    """``--jobs 2`` (spawned workers) and ``--jobs 1`` make the same files for the same seed."""
+    one = generate(tmp_path / "one", 3, seed=2, jobs=1, config=_config(FakeStages()), progress=False)
+    two = generate(tmp_path / "two", 3, seed=2, jobs=2, config=_config(FakeStages()), progress=False)
+    assert (one.generated, one.failed, one.problems) == (two.generated, two.failed, two.problems)
+    a = {p.relative_to(tmp_path / "one"): p.read_bytes() for p in (tmp_path / "one").rglob("shard-*/*.scene.json")}
+    b = {p.relative_to(tmp_path / "two"): p.read_bytes() for p in (tmp_path / "two").rglob("shard-*/*.scene.json")}
+    assert a == b and len(a) == one.generated
+    for rel in a:
+        npz = rel.with_name(rel.name.replace(".scene.json", ".npz"))
+        ra, rb = read_sequence(tmp_path / "one" / npz), read_sequence(tmp_path / "two" / npz)
+        assert ra.instruction == rb.instruction and (ra.poses == rb.poses).all()
+
+
+@pytest.mark.slow
+def test_one_real_sample_through_the_whole_pipeline(tmp_path):
+    """The real stages and the real quality checks on one sample (slow: the keyframe optimizer)."""
+    from favor.schemas.validate import load_scene
+
+    res = generate_sample(0, 1, tmp_path)
+    assert res.ok, (res.problem, res.detail)
+    path = sample_path(tmp_path, 0, 1)
+    rec = read_sequence(path)
+    assert rec.num_frames > 30 and 0 <= rec.grasp_frame < rec.release_frame < rec.num_frames
+    assert rec.grounding["steps"][0]["relation"] == res.relation and rec.object_id in rec.object_ids
+    assert load_scene(path.with_suffix(".scene.json")).objects[0].id == "support"
+    assert set(res.seconds) == {"scene", "grounding", "clutter", "keyframe", "inbetween", "checks", "write"}
 
 
 def test_bad_arguments_are_problems(tmp_path):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -107,18 +107,26 @@ class LLMParaphraser:
 
     name = "openai"
 
-    def __init__(self) -> None:
+    def __init__(self, settings: Any = None, transport: Any = None) -> None:
+        import httpx
+
         from favor.grounding.llm_openai import OpenAISettings
 
-        self.cfg = OpenAISettings()
+        self.cfg = settings or OpenAISettings()
         self.fallback = RuleParaphraser()
+        headers = {"Content-Type": "application/json"}
+        if self.cfg.api_key is not None:
+            headers["Authorization"] = f"Bearer {self.cfg.api_key.get_secret_value()}"
+        self.client = httpx.Client(
+            base_url=self.cfg.base_url.rstrip("/") + "/",
+            headers=headers,
+            transport=transport,
+            timeout=self.cfg.timeout_s,
+        )
 
     def paraphrase(self, text: str, plan: ScenePlan, rng: np.random.Generator) -> str:
         import httpx
 
-        headers = {"Content-Type": "application/json"}
-        if self.cfg.api_key is not None:
-            headers["Authorization"] = f"Bearer {self.cfg.api_key.get_secret_value()}"
         body = {
             "model": self.cfg.model,
             "temperature": 0.9,
@@ -130,12 +138,7 @@ class LLMParaphraser:
             ],
         }  # fmt: skip
         try:
-            r = httpx.post(
-                self.cfg.base_url.rstrip("/") + "/chat/completions",
-                json=body,
-                headers=headers,
-                timeout=self.cfg.timeout_s,
-            )
+            r = self.client.post("chat/completions", json=body)
             r.raise_for_status()
             out = str(r.json()["choices"][0]["message"]["content"]).strip().strip('"')
         except (httpx.HTTPError, KeyError, IndexError, TypeError, json.JSONDecodeError):

@@ -22,17 +22,27 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from favor.datagen.sample import SampleConfig, SampleResult, generate_sample, load_failures, sample_path
+from favor.datagen.sample import (
+    SampleConfig,
+    SampleResult,
+    generate_sample,
+    load_failures,
+    sample_name,
+    sample_path,
+)
 from favor.dataset.index import write_json_atomic
 from favor.errors import FavorError
 
 FAILURES_FILE = "failures.jsonl"
 SUMMARY_FILE = "generate.json"
 MAX_COUNT = 1_000_000
+CRASHED = "worker-crashed"
+"""The problem type of samples lost with a dead worker (counted, not logged: a rerun retries them)."""
 
 
 @dataclass
@@ -87,16 +97,34 @@ def _run_one(seed: int, index: int, out_dir: str) -> SampleResult:
 
 
 def _results(pending: list[int], seed: int, out_dir: Path, jobs: int, config: SampleConfig) -> Iterator[SampleResult]:
+    """Each pending sample's result as it finishes.
+
+    A worker that dies (a crash, the OOM killer) breaks the pool: the samples not finished are
+    then reported as ``worker-crashed`` failures, which are not logged, so a rerun retries them.
+    """
     if jobs <= 1:
         _init_worker(config)
         for i in pending:
             yield generate_sample(seed, i, out_dir, _worker_config)
         return
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(config,)) as pool:
-        futures = [pool.submit(_run_one, seed, i, str(out_dir)) for i in pending]
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(config,))
+    finished: set[int] = set()
+    try:
+        futures = {pool.submit(_run_one, seed, i, str(out_dir)): i for i in pending}
         for f in as_completed(futures):
-            yield f.result()
+            try:
+                res = f.result()
+            except BrokenProcessPool as e:
+                for i in pending:
+                    if i not in finished:
+                        name = sample_name(seed, i)
+                        yield SampleResult(i, name, ok=False, problem=CRASHED, detail=f"a worker process died: {e}")
+                return
+            finished.add(futures[f])
+            yield res
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
@@ -151,9 +179,9 @@ def generate(
                 else:
                     summary.failed += 1
                     problems[res.problem or "unknown"] += 1
-                    doc = {"seed": seed, **res.as_dict()}
-                    log.write(json.dumps(doc) + "\n")
-                    log.flush()
+                    if res.problem != CRASHED:
+                        log.write(json.dumps({"seed": seed, **res.as_dict()}) + "\n")
+                        log.flush()
                 bar.set_postfix(ok=summary.generated, failed=summary.failed, refresh=False)
                 bar.update(1)
     finally:
