@@ -47,7 +47,8 @@ def test_scenes_are_valid_with_2_to_8_objects_and_some_furniture(plans):
         assert 2 <= len(movable) <= 8
         assert scene.objects[0].category in ("table", "counter") and scene.human is not None
         furniture += sum(o.static and o.shape.type == "asset" and o.shape.name in FURNITURE for o in scene.objects)
-        assert len({o.category for o in scene.objects}) == len(scene.objects)  # no ambiguous nouns
+        heads = [o.category.split()[-1] for o in scene.objects]
+        assert len(set(heads)) == len(heads), heads  # no ambiguous nouns ("bottle" / "wine bottle")
     assert furniture > 0
 
 

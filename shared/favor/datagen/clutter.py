@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from shapely.geometry import LineString, Point
 
-from favor.datagen.scenes import asset_object, category_of, footprint
+from favor.datagen.scenes import asset_object, category_of, distinct_names, footprint
 from favor.geometry.transforms import T_from_pose
 from favor.geometry.voxels import voxelize_object
 from favor.schemas.scene import SceneObject
@@ -122,8 +122,8 @@ def enrich(
     free, origin = free_path_cells(scene, start, target, keep)
     total = int(free.sum())
     top = float(origin[2])
-    present = {o["category"] for o in scene["objects"]}
-    choices = [a for a in CLUTTER_ASSETS if category_of(a) not in present]
+    present = {o["shape"]["name"] if o["shape"]["type"] == "asset" else o["category"] for o in scene["objects"]}
+    choices = [a for a in distinct_names(CLUTTER_ASSETS, present) if category_of(a) not in present]
     out = {**scene, "objects": list(scene["objects"])}
     added: list[str] = []
     filled = 0

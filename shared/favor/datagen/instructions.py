@@ -95,7 +95,8 @@ class RuleParaphraser:
             asset = _asset_of(plan, oid)
             if asset not in SPECS:
                 continue
-            names = [s for s in SPECS[asset].synonyms if find_asset(s) == asset and s != category_of(asset)]
+            cat = category_of(asset)
+            names = [s for s in SPECS[asset].synonyms if find_asset(s) == asset and s not in (cat, cat + "s")]
             if names:
                 rest = rest.replace(f"the {category_of(asset)}", f"the {rng.choice(names)}", 1)
         frame = FRAMES[int(rng.integers(len(FRAMES)))]

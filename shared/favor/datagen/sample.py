@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -56,8 +57,8 @@ class PipelineStages:
         return get_stage(name)(inp)
 
 
-Checker = Any
-"""``(scene, motion) -> {check: {"passed", "reason", ...}}``; :func:`favor.motion.evaluate.check_motion`."""
+Checker = Callable[[Scene, Motion], dict[str, dict[str, Any]]]
+"""``(scene, motion) -> {check: {"passed", "reason", ...}}``, as :func:`favor.motion.evaluate.check_motion`."""
 
 
 @dataclass
@@ -148,6 +149,15 @@ def _clutter(plan: ScenePlan, step: dict[str, Any], rng: np.random.Generator) ->
     return settled, info
 
 
+def clutter_distance_m(scene_doc: dict, motion: Motion, moved: str, added: list[str]) -> float | None:
+    """Closest horizontal approach (metres) of the moved object's origin to a clutter object's origin."""
+    if not added or moved not in motion.objects:
+        return None
+    path = np.asarray(motion.objects[moved].position)[:, :2]
+    where = {o["id"]: np.asarray(o["position"][:2]) for o in scene_doc["objects"] if o["id"] in added}
+    return round(float(min(np.linalg.norm(path - xy, axis=1).min() for xy in where.values())), 4)
+
+
 def _quality(scene: Scene, motion: Motion, checker: Checker | None) -> None:
     if checker is None:
         from favor.motion.evaluate import check_motion
@@ -196,6 +206,8 @@ def generate_sample(seed: int, index: int, out_dir: Path, config: SampleConfig |
         lap("inbetween")
         _quality(scene, motion, cfg.checker)
         lap("checks")
+        if clutter.get("added"):
+            clutter["closest_approach_m"] = clutter_distance_m(scene_doc, motion, plan.task.object, clutter["added"])
         generator = {
             "version": GENERATOR_VERSION, "seed": seed, "index": index, "task": plan.task.__dict__,
             "template": instruction.template, "paraphrase": instruction.paraphrase, "clutter": clutter,

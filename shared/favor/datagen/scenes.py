@@ -144,8 +144,19 @@ class _Placer:
         raise FavorError("scene-generation-failed", f"no free spot for a {asset} on the support")
 
 
+def head_noun(asset: str) -> str:
+    """The last word of an asset's category ("wine bottle" -> "bottle")."""
+    return asset.split("_")[-1]
+
+
+def distinct_names(names: tuple[str, ...] | list[str], used: set[str]) -> list[str]:
+    """``names`` whose head noun no used asset shares, so "the bottle" never also means "the wine bottle"."""
+    heads = {head_noun(u) for u in used}
+    return [n for n in names if n not in used and head_noun(n) not in heads]
+
+
 def _pick(rng: np.random.Generator, names: tuple[str, ...], used: set[str]) -> str:
-    left = [n for n in names if n not in used]
+    left = distinct_names(names, used)
     if not left:
         raise FavorError("scene-generation-failed", "the asset library ran out of distinct categories")
     name = str(rng.choice(left))

@@ -3,4 +3,8 @@
 Capture ingest (:mod:`favor.capture`) and the synthetic generator write sequences with
 :func:`favor.dataset.sequence.write_sequence`; training reads them with
 :func:`favor.dataset.sequence.read_sequence`.
+
+:mod:`favor.dataset.convert` turns a ``favor.motion/v1`` document into a sequence,
+:mod:`favor.dataset.index` writes ``DIR/index.json`` (``favor dataset build``) and
+:mod:`favor.dataset.stats` summarizes it (``favor dataset stats``).
 """
