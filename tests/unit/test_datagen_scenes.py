@@ -128,3 +128,10 @@ def test_generated_scene_passes_favor_validate(plans, tmp_path, capsys):
     path.write_text(json.dumps(plans[0].scene))
     assert main(["validate", str(path)]) == 0
     assert json.loads(capsys.readouterr().out)["valid"] is True
+
+
+def test_confusable_names_are_kept_apart():
+    from favor.datagen.scenes import distinct_names
+
+    assert distinct_names(["wine_bottle", "lamp", "toaster", "knife", "cup"], {"bottle", "table", "bread"}) == ["cup"]
+    assert distinct_names(["bottle", "apple"], {"wine_bottle"}) == ["apple"]

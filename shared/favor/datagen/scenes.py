@@ -34,7 +34,7 @@ MOVABLE = (
 """Assets the task may move (graspable, hand-sized)."""
 FLAT_REFERENCES = ("plate", "cutting_board", "book")
 """References for ``on``: flat tops."""
-CONTAINERS = ("bowl", "basket", "box", "tray", "pot")
+CONTAINERS = ("bowl", "basket", "box", "tray")
 """References for ``in``."""
 FURNITURE = ("microwave", "rack", "shelf", "monitor")
 """Static assets at the back of the support."""
@@ -145,14 +145,31 @@ class _Placer:
 
 
 def head_noun(asset: str) -> str:
-    """The last word of an asset's category ("wine bottle" -> "bottle")."""
+    """The last word of an asset's category ("wine bottle" -> "bottle"); a non-asset name as it is."""
     return asset.split("_")[-1]
 
 
+def _words(asset: str) -> set[str]:
+    spec = SPECS.get(asset)
+    phrases = [category_of(asset), *(spec.synonyms if spec else ())]
+    return {w for p in phrases for w in p.split()}
+
+
 def distinct_names(names: tuple[str, ...] | list[str], used: set[str]) -> list[str]:
-    """``names`` whose head noun no used asset shares, so "the bottle" never also means "the wine bottle"."""
-    heads = {head_noun(u) for u in used}
-    return [n for n in names if n not in used and head_noun(n) not in heads]
+    """``names`` no used name could be confused with: neither's head noun is a word of the other's phrases.
+
+    So "the bottle" never also means the wine bottle, nor "the table" the table lamp, nor "the bread"
+    the bread toaster.  ``used`` holds asset names (and plain categories such as ``table``).
+    """
+    out = []
+    for n in names:
+        if n in used:
+            continue
+        words = _words(n)
+        if any(head_noun(u) in words or head_noun(n) in _words(u) for u in used):
+            continue
+        out.append(n)
+    return out
 
 
 def _pick(rng: np.random.Generator, names: tuple[str, ...], used: set[str]) -> str:
@@ -180,7 +197,7 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
     support = _support(rng)
     w, d, top = support["shape"]["size"]
     placer = _Placer(rng, [w, d, top])
-    used: set[str] = set()
+    used: set[str] = {support["category"]}
     objects = [support]
     for k in range(int(rng.integers(0, 3))):
         asset = _pick(rng, FURNITURE, used)
@@ -210,7 +227,7 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
     if reference_asset is not None:
         scale_r = float(rng.uniform(0.95, 1.1))
         # a reference with room around it for the directional relations (not against an edge)
-        band = (-d / 2, d / 2) if relation in ("on", "in") else (-d / 3, d / 5)
+        band = (-d / 2, d / 2) if relation in ("on", "in") else (-d / 5, d / 5)
         x, y, yaw = placer.place(reference_asset, scale_r, band)
         reference = f"{reference_asset}_0"
         objects.append(asset_object(reference_asset, reference, x, y, top, yaw, scale_r, False))
