@@ -141,3 +141,12 @@ def test_bad_arguments_are_problems(tmp_path):
         with pytest.raises(FavorError) as e:
             generate(tmp_path, progress=False, **kwargs)
         assert e.value.type == "invalid-request"
+
+
+@pytest.mark.parametrize("argv", [["--count", "0"], ["--count", "2", "--fps", "500"], ["--count", "2", "--jobs", "0"]])
+def test_cli_bad_arguments_exit_2_with_a_problem(tmp_path, capsys, argv):
+    from favor.cli import main
+
+    assert main(["data", "generate", *argv, "-o", str(tmp_path / "out"), "--quiet"]) == 2
+    assert json.loads(capsys.readouterr().out)["type"].endswith("invalid-request")
+    assert not list((tmp_path).rglob("*.npz"))
