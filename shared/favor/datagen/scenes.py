@@ -32,8 +32,8 @@ MOVABLE = (
     "orange", "sponge", "vase", "mouse", "remote", "teapot", "bread", "banana",
 )  # fmt: skip
 """Assets the task may move (graspable, hand-sized)."""
-FLAT_REFERENCES = ("plate", "cutting_board", "book")
-"""References for ``on``: flat tops."""
+FLAT_REFERENCES = ("cutting_board", "book")
+"""References for ``on``: flat tops (a plate's rim makes most things unstable on it: placement-infeasible)."""
 CONTAINERS = ("bowl", "basket", "box", "tray")
 """References for ``in``."""
 FURNITURE = ("microwave", "rack", "shelf", "monitor")
@@ -219,15 +219,16 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
             fitting = tuple(c for c in CONTAINERS if _fits(moved, c, scale_m, 1.0))
         reference_asset = _pick(rng, fitting, used)
     elif relation != "at":
-        reference_asset = _pick(rng, tuple(n for n in DISTRACTORS + FLAT_REFERENCES if n not in THIN), used)
+        reference_asset = _pick(rng, tuple(n for n in (*DISTRACTORS, *FLAT_REFERENCES) if n not in THIN), used)
     # the moved object sits in the front half (reachable), the rest anywhere
     fx, fy, fyaw = placer.place(moved, scale_m, (-d / 2, d / 4))
     objects.append(asset_object(moved, f"{moved}_0", fx, fy, top, fyaw, scale_m, False))
     reference: str | None = None
     if reference_asset is not None:
         scale_r = float(rng.uniform(0.95, 1.1))
-        # a reference with room around it for the directional relations (not against an edge)
-        band = (-d / 2, d / 2) if relation in ("on", "in") else (-d / 5, d / 5)
+        # within reach, and for the directional relations with room around it (not against an edge);
+        # "behind" puts the target further back, so its reference stays nearer the front
+        band = {"on": (-d / 2, d / 5), "in": (-d / 2, d / 5), "behind": (-d / 3, 0.0)}.get(relation, (-d / 5, d / 5))
         x, y, yaw = placer.place(reference_asset, scale_r, band)
         reference = f"{reference_asset}_0"
         objects.append(asset_object(reference_asset, reference, x, y, top, yaw, scale_r, False))
