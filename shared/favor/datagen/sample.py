@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from favor.datagen.clutter import enrich
 from favor.datagen.instructions import Paraphraser, make_instruction
-from favor.datagen.scenes import ScenePlan, is_reachable, random_layout
+from favor.datagen.scenes import ScenePlan, is_reachable, object_centre, random_layout, reaches
 from favor.datagen.settle import settle_scene
 from favor.dataset.convert import record_from_motion
 from favor.dataset.index import write_json_atomic
@@ -194,6 +194,10 @@ def generate_sample(seed: int, index: int, out_dir: Path, config: SampleConfig |
         inp = StageInput(plan.model, instruction.text, options, job_id=name)
         grounding = cfg.stages.run("grounding", inp)
         step = _check_grounding(plan, grounding["grounding"])
+        target = object_centre(plan, plan.task.object, step["target_pose"]["position"])
+        if not reaches(plan.model, [object_centre(plan, plan.task.object), target]):
+            # the keyframe stage's own test, made before its optimizer spends tens of seconds
+            raise FavorError("unreachable", "no standing spot reaches both the object and its target")
         lap("grounding")
         scene_doc, clutter = _clutter(plan, step, rng) if cfg.clutter else (plan.scene, {})
         scene = Scene.model_validate(scene_doc)
@@ -209,7 +213,7 @@ def generate_sample(seed: int, index: int, out_dir: Path, config: SampleConfig |
         if clutter.get("added"):
             clutter["closest_approach_m"] = clutter_distance_m(scene_doc, motion, plan.task.object, clutter["added"])
         generator = {
-            "version": GENERATOR_VERSION, "seed": seed, "index": index, "task": plan.task.__dict__,
+            "version": GENERATOR_VERSION, "seed": seed, "index": index, "task": asdict(plan.task),
             "template": instruction.template, "paraphrase": instruction.paraphrase, "clutter": clutter,
         }  # fmt: skip
         record = record_from_motion(motion, scene_doc, instruction.text, name, source="synthetic", generator=generator)
@@ -220,8 +224,8 @@ def generate_sample(seed: int, index: int, out_dir: Path, config: SampleConfig |
         result.ok, result.path = True, str(path)
     except FavorError as e:
         result.problem, result.detail = e.type, e.detail
-    except (ValueError, RuntimeError, KeyError, IndexError, ArithmeticError) as e:
-        # a bug or a numerical failure deep in a stage: counted, never fatal to the run
+    except Exception as e:
+        # a bug or a numerical failure deep in a stage: counted and logged, never fatal to a long run
         result.problem, result.detail = "internal-error", f"{type(e).__name__}: {e}"
     return result
 

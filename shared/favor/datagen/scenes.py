@@ -51,6 +51,10 @@ EDGE_M = 0.04
 AVATAR_GAP_M = 0.45
 """The avatar's start: this far in front of the support's front edge."""
 PLACE_TRIES = 60
+REFERENCE_SPAN_M = 0.5
+"""The reference's centre is at most this far (x, metres) from the moved object's: one spot reaches both."""
+AT_SPAN_M = 0.4
+"""For ``at`` the moved object starts within this of the support's centre line (x, metres)."""
 
 
 @dataclass(frozen=True)
@@ -127,10 +131,17 @@ class _Placer:
         self.taken: list[Polygon] = []
 
     def place(
-        self, asset: str, scale: float, y_range: tuple[float, float] | None = None, yaw: float | None = None
+        self,
+        asset: str,
+        scale: float,
+        y_range: tuple[float, float] | None = None,
+        yaw: float | None = None,
+        x_range: tuple[float, float] | None = None,
     ) -> tuple[float, float, float]:
-        """A free ``(x, y, yaw)`` for the asset (``y_range``: bounds on y; ``yaw`` fixed when given)."""
+        """A free ``(x, y, yaw)`` for the asset (``x_range``/``y_range``: bounds; ``yaw`` fixed when given)."""
         lo_x, lo_y, hi_x, hi_y = self.area.bounds
+        if x_range is not None:
+            lo_x, hi_x = max(lo_x, x_range[0]), min(hi_x, x_range[1])
         if y_range is not None:
             lo_y, hi_y = max(lo_y, y_range[0]), min(hi_y, y_range[1])
         for _ in range(PLACE_TRIES):
@@ -221,7 +232,9 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
     elif relation != "at":
         reference_asset = _pick(rng, tuple(n for n in (*DISTRACTORS, *FLAT_REFERENCES) if n not in THIN), used)
     # the moved object sits in the front half (reachable), the rest anywhere
-    fx, fy, fyaw = placer.place(moved, scale_m, (-d / 2, d / 4))
+    # an "at" region of a long counter is reachable from the middle, not from the far end
+    x_span = (-AT_SPAN_M, AT_SPAN_M) if relation == "at" else None
+    fx, fy, fyaw = placer.place(moved, scale_m, (-d / 2, d / 4), x_range=x_span)
     objects.append(asset_object(moved, f"{moved}_0", fx, fy, top, fyaw, scale_m, False))
     reference: str | None = None
     if reference_asset is not None:
@@ -229,7 +242,8 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
         # within reach, and for the directional relations with room around it (not against an edge);
         # "behind" puts the target further back, so its reference stays nearer the front
         band = {"on": (-d / 2, d / 5), "in": (-d / 2, d / 5), "behind": (-d / 3, 0.0)}.get(relation, (-d / 5, d / 5))
-        x, y, yaw = placer.place(reference_asset, scale_r, band)
+        near = (fx - REFERENCE_SPAN_M, fx + REFERENCE_SPAN_M)  # grasp and place from one standing spot
+        x, y, yaw = placer.place(reference_asset, scale_r, band, x_range=near)
         reference = f"{reference_asset}_0"
         objects.append(asset_object(reference_asset, reference, x, y, top, yaw, scale_r, False))
     while len(objects) - 1 - sum(o["static"] for o in objects[1:]) < count:
@@ -252,15 +266,25 @@ def random_layout(rng: np.random.Generator, name: str, relation: str | None = No
     return ScenePlan(scene, Task(f"{moved}_0", relation, reference, region))
 
 
-def is_reachable(plan: ScenePlan) -> bool:
-    """Whether some standing spot reaches the moved object's centre (``unreachable`` otherwise)."""
+def reaches(scene: Scene, points: list[np.ndarray]) -> bool:
+    """Whether one standing spot reaches every point (:func:`~favor.keyframes.standing.ranked_standing_spots`)."""
     from favor.keyframes.standing import ranked_standing_spots
 
-    obj = next(o for o in plan.scene["objects"] if o["id"] == plan.task.object)
-    height = SPECS[obj["shape"]["name"]].size[2] * float(obj["shape"]["scale"])
-    centre = np.asarray(obj["position"], dtype=np.float64) + np.array([0.0, 0.0, height / 2])
     try:
-        ranked_standing_spots(plan.model, [centre], "auto")
+        ranked_standing_spots(scene, points, "auto")
     except FavorError:
         return False
     return True
+
+
+def object_centre(plan: ScenePlan, oid: str, position: list[float] | None = None) -> np.ndarray:
+    """The centre (metres) of asset object ``oid``'s box, at ``position`` (its origin) when given."""
+    obj = next(o for o in plan.scene["objects"] if o["id"] == oid)
+    height = SPECS[obj["shape"]["name"]].size[2] * float(obj["shape"]["scale"])
+    origin = np.asarray(position if position is not None else obj["position"], dtype=np.float64)
+    return origin + np.array([0.0, 0.0, height / 2])
+
+
+def is_reachable(plan: ScenePlan) -> bool:
+    """Whether some standing spot reaches the moved object's centre."""
+    return reaches(plan.model, [object_centre(plan, plan.task.object)])
