@@ -135,3 +135,33 @@ def test_confusable_names_are_kept_apart():
 
     assert distinct_names(["wine_bottle", "lamp", "toaster", "knife", "cup"], {"bottle", "table", "bread"}) == ["cup"]
     assert distinct_names(["bottle", "apple"], {"wine_bottle"}) == ["apple"]
+
+
+def test_in_relation_holds_inside_a_container_asset():
+    """verify_step judges 'in' by the floor and footprint, not as touching the container's walls."""
+    from favor.datagen.scenes import asset_object
+    from favor.geometry.assets import container_floor_z
+    from favor.grounding.physics import verify_step
+
+    sup = {"id": "support", "category": "table", "static": True, "shape": {"type": "box", "size": [1.4, 0.8, 0.75]},
+           "position": [0, 0, 0], "rotation": [1, 0, 0, 0]}  # fmt: skip
+    floor = 0.75 + float(container_floor_z("basket"))
+    objects = [sup, asset_object("basket", "basket_0", 0, 0, 0.75, 0, 1, False)]
+    inside = {
+        "schema": "favor.scene/v1",
+        "objects": [*objects, asset_object("apple", "apple_0", 0, 0, floor, 0, 1, False)],
+    }
+    assert verify_step(World(Scene.model_validate(inside)), "apple_0", "in", "basket_0", None) == []
+    beside = {
+        "schema": "favor.scene/v1",
+        "objects": [*objects, asset_object("apple", "apple_0", 0.3, 0, 0.75, 0, 1, False)],
+    }
+    assert verify_step(World(Scene.model_validate(beside)), "apple_0", "in", "basket_0", None)
+    bowl = asset_object("bowl", "bowl_0", 0.0, 0.0, floor, 0, 1, False)  # something else touching it still counts
+    crowded = {
+        "schema": "favor.scene/v1",
+        "objects": [*objects, asset_object("apple", "apple_0", 0, 0, floor, 0, 1, False), bowl],
+    }
+    assert any(
+        "bowl_0" in p for p in verify_step(World(Scene.model_validate(crowded)), "apple_0", "in", "basket_0", None)
+    )

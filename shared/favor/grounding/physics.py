@@ -135,8 +135,8 @@ def verify_step(
     problems: list[str] = []
     com = s.centroid
     for other in world:
-        if other.id == oid:
-            continue
+        if other.id == oid or (relation == "in" and other.id == reference):
+            continue  # inside a container its walls surround the object: the checks below judge that
         overlap_z = min(other.z_max, s.z_max) - max(other.z_min, s.z_min)
         if overlap_z > 1e-3 and other.footprint.distance(s.footprint) < 0.004:
             problems.append(f"touches or intersects '{other.id}'")
