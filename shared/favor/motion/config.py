@@ -53,6 +53,20 @@ class Gait:
 
 
 @dataclass(frozen=True)
+class RouteConfig:
+    """How walking routes are planned (metres)."""
+
+    inflate_m: float = 0.30
+    """A route's pelvis line keeps this far from every footprint: body radius 0.25 + 5 cm clearance."""
+    near_m: float = 0.12
+    """No pelvis line, straight or routed, comes closer to a footprint than this."""
+    floor_contact_m: float = 0.05
+    """An object whose lowest point is at most this high stands on the floor and blocks walks."""
+    simplify_m: float = 0.05
+    """Footprints are simplified to this tolerance (a round table keeps ~8 corners: a small graph, few turns)."""
+
+
+@dataclass(frozen=True)
 class MotionOptions:
     """How the in-between motion is synthesized."""
 
@@ -61,6 +75,8 @@ class MotionOptions:
     start_pose: StartPose = "rest"
     """Pose the avatar starts (and ends) in: arms relaxed, or the paper's T-pose."""
     timing: Timing = Timing()
+    route: RouteConfig = RouteConfig()
+    """How walks between standing spots go round the furniture (:mod:`favor.motion.route`)."""
     gait: Gait = Gait()
     """How the avatar walks between standing spots (from ``scene.human`` to the first, between steps)."""
     approach_m: float = 0.08
@@ -109,6 +125,17 @@ class MotionOptions:
     def avoid_ease_frames(self, fps: int) -> int:
         """:attr:`avoid_ease_s` in frames at ``fps``."""
         return round(self.avoid_ease_s * fps)
+
+    def cautious(self) -> MotionOptions:
+        """The fallback plan when a motion breaks a bound: slower hands and steps, wider walks, more eq. 5."""
+        t, g, r = self.timing, self.gait, self.route
+        return replace(
+            self,
+            timing=replace(t, hand_speed_m_s=0.7 * t.hand_speed_m_s, carry_speed_m_s=0.7 * t.carry_speed_m_s),
+            gait=replace(g, swing_s=1.3 * g.swing_s, step_m=0.8 * g.step_m),
+            route=replace(r, inflate_m=r.inflate_m + 0.1, near_m=r.near_m + 0.08),
+            avoid_iters=2 * self.avoid_iters,
+        )
 
     def fast(self) -> MotionOptions:
         """A smaller optimizer budget for tests."""
