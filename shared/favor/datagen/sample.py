@@ -9,7 +9,7 @@ never raised.
 
 Stage timings (seconds) are recorded per sample under ``scene`` (layout + MuJoCo settling +
 reachability), ``grounding``, ``clutter`` (voxels + settling), ``keyframe``, ``inbetween``,
-``checks`` (:func:`favor.motion.evaluate.check_motion`) and ``write``.
+``checks`` (:func:`favor.motion.bounds.check_motion`) and ``write``.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class PipelineStages:
 
 
 Checker = Callable[[Scene, Motion], dict[str, dict[str, Any]]]
-"""``(scene, motion) -> {check: {"passed", "reason", ...}}``, as :func:`favor.motion.evaluate.check_motion`."""
+"""``(scene, motion) -> {check: {"passed", "reason", ...}}``, as :func:`favor.motion.bounds.check_motion`."""
 
 
 @dataclass
@@ -72,7 +72,7 @@ class SampleConfig:
     paraphraser: Paraphraser | None = None
     stages: Stages = field(default_factory=PipelineStages)
     checker: Checker | None = None
-    """``None``: :func:`favor.motion.evaluate.check_motion`; a callable replaces it."""
+    """``None``: :func:`favor.motion.bounds.check_motion`; a callable replaces it."""
 
 
 @dataclass
@@ -160,7 +160,7 @@ def clutter_distance_m(scene_doc: dict, motion: Motion, moved: str, added: list[
 
 def _quality(scene: Scene, motion: Motion, checker: Checker | None) -> None:
     if checker is None:
-        from favor.motion.evaluate import check_motion
+        from favor.motion.bounds import check_motion
 
         checker = check_motion
     checks = checker(scene, motion)
