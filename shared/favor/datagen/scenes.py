@@ -193,11 +193,11 @@ def _pick(rng: np.random.Generator, names: tuple[str, ...], used: set[str]) -> s
 
 
 def _fits(moved: str, container: str, scale_m: float, scale_c: float) -> bool:
-    """Whether the moved asset's footprint fits well inside the container's."""
+    """Whether the moved asset's footprint fits well inside the container's (60 % of its box each way)."""
     mx, my, _ = SPECS[moved].size
     cx, cy, _ = SPECS[container].size
     m, c = sorted((mx * scale_m, my * scale_m)), sorted((cx * scale_c, cy * scale_c))
-    return m[0] < 0.7 * c[0] and m[1] < 0.7 * c[1]
+    return m[0] < 0.6 * c[0] and m[1] < 0.6 * c[1]  # a vessel's floor is narrower than its rim
 
 
 def random_layout(rng: np.random.Generator, name: str, relation: str | None = None) -> ScenePlan:
