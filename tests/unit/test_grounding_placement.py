@@ -138,16 +138,26 @@ def test_something_resting_on_the_object_blocks_moving_it() -> None:
     assert e.value.type == "placement-infeasible"
 
 
-def test_far_objects_are_unreachable() -> None:
-    def far(d: dict) -> None:
-        d["objects"][0]["shape"]["size"] = [1.4, 1.6, 0.9]
+def _deep_counter(apple_xy: list[float]):  # type: ignore[no-untyped-def]
+    def edit(d: dict) -> None:
+        d["objects"][0]["shape"]["size"] = [1.4, 1.6, 0.9]  # 1.6 m deep: y from -0.35 to 1.25
         d["objects"][0]["position"] = [0.0, 0.45, 0.0]
         apple = next(o for o in d["objects"] if o["id"] == "apple")
-        apple["position"] = [0.0, 1.1, 0.9]
+        apple["position"] = [*apple_xy, 0.9]
 
-    with pytest.raises(FavorError) as e:
-        ground_detailed(scene("kitchen_counter", far), "put the apple on the plate")
+    return scene("kitchen_counter", edit)
+
+
+def test_objects_out_of_reach_from_every_side_are_unreachable() -> None:
+    with pytest.raises(FavorError) as e:  # the middle of a 1.4 x 1.6 m counter: ~0.9 m from every side
+        ground_detailed(_deep_counter([0.0, 0.45]), "put the apple on the plate")
     assert e.value.type == "unreachable"
+
+
+def test_an_object_at_the_far_side_is_reached_by_walking_round() -> None:
+    """The far side of a deep counter is out of reach from the front, within reach from behind it."""
+    result = ground_detailed(_deep_counter([0.0, 1.1]), "put the apple next to the mug")
+    assert result.grounding.steps[0].object == "apple"
 
 
 @pytest.mark.skipif(not MujocoCheck.is_available(), reason="mujoco not installed")
