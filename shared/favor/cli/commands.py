@@ -55,12 +55,17 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     g = ev.add_parser("grounding", help="grounding accuracy over a case file")
     g.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
     g.add_argument("--min-accuracy", type=float, default=0.0, help="exit 2 below this accuracy (0–1)")
+    g.add_argument("--report", type=Path, default=None, metavar="DIR", help="also write an HTML report with plots here")
     g.set_defaults(handler=cmd_eval_grounding)
     m = ev.add_parser("motion", help="motion quality (issue checks) over the grounding cases, end to end")
     m.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
     m.add_argument("--scenes-dir", type=Path, default=Path("examples"))
     m.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     m.add_argument("--min-pass-rate", type=float, default=0.0, help="exit 2 below this share of passing cases")
+    m.add_argument(
+        "--report", type=Path, default=None, metavar="DIR",
+        help="also write an HTML report here: metric distributions and a contact sheet per failing case",
+    )  # fmt: skip
     m.set_defaults(handler=cmd_eval_motion)
     h = ev.add_parser(
         "heldout",
@@ -173,6 +178,10 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
     from favor.grounding.evaluate import run_cases
 
     report = run_cases(args.cases)
+    if args.report is not None:
+        from favor.eval.report import write_grounding_report
+
+        progress(f"report: {write_grounding_report(report, args.report)}")
     emit(report)
     return EXIT_OK if report["accuracy"] >= args.min_accuracy else EXIT_PROBLEM
 
@@ -269,9 +278,32 @@ def cmd_render_motion(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_motion(args: argparse.Namespace) -> int:
-    from favor.motion.evaluate import run_motion_eval
+    from favor.motion.evaluate import run_motion_eval, ungated_rearrange
 
-    report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+    if args.report is None:
+        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+    else:
+        from favor.eval.report import write_motion_report
+        from favor.schemas.api import Options
+        from favor.schemas.motion import Motion
+        from favor.schemas.scene import Scene
+
+        run = ungated_rearrange()
+        made: list[tuple[str, Scene, Motion]] = []  # in call order: at most one call per case, in case order
+
+        def keep(scene: Scene, instruction: str, options: Options) -> Motion:
+            motion = run(scene, instruction, options)
+            made.append((instruction, scene, motion))
+            return motion
+
+        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, pipeline=keep)
+        motions: dict[str, tuple[Scene, Motion]] = {}
+        k = 0
+        for r in report["results"]:
+            if k < len(made) and made[k][0] == r["instruction"]:
+                motions[str(r["id"])] = made[k][1:]
+                k += 1
+        progress(f"report: {write_motion_report(report, args.report, motions)}")
     emit(report)
     return EXIT_OK if report["pass_rate"] >= args.min_pass_rate else EXIT_PROBLEM
 
