@@ -18,22 +18,21 @@ from __future__ import annotations
 import json
 import re
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
 from favor.cli import progress
 from favor.errors import FavorError, invalid_request
+from favor.schemas.api import RearrangeRequest
 
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 MAX_LINE_BYTES = 32 * 1024 * 1024
 
 
-def _job(line: str, number: int, base_dir: Path) -> tuple[str, Any, str, Any]:
-    """``(id, scene, instruction, options)`` of one line, validated (``invalid-request`` otherwise)."""
-    from favor.schemas.api import Options
-    from favor.schemas.validate import load_scene, scene_from_obj
+def _job(line: str, number: int, base_dir: Path) -> tuple[str, RearrangeRequest]:
+    """``(id, request)`` of one line, validated as ``POST /rearrange`` is (``invalid-request`` otherwise)."""
+    from favor.schemas.validate import load_scene, request_from_obj
 
     try:
         doc = json.loads(line)
@@ -47,22 +46,14 @@ def _job(line: str, number: int, base_dir: Path) -> tuple[str, Any, str, Any]:
     job_id = doc.get("id", f"job-{number}")
     if not isinstance(job_id, str) or not ID_RE.match(job_id):
         raise invalid_request(f"line {number}: id must match [A-Za-z0-9_-]{{1,64}}, got {job_id!r}")
-    instruction = doc.get("instruction")
-    if not isinstance(instruction, str) or not instruction.strip() or len(instruction) > 2000:
-        raise invalid_request(f"line {number}: instruction must be a non-empty string of at most 2000 characters")
-    raw = doc.get("scene")
-    if isinstance(raw, str):
-        path = (base_dir / raw).resolve()
-        scene = load_scene(path)
-    elif isinstance(raw, dict):
-        scene = scene_from_obj(raw)
-    else:
-        raise invalid_request(f"line {number}: scene must be a path or a favor.scene/v1 object")
+    scene = doc.get("scene")
+    if isinstance(scene, str):  # a scene file, read as `favor rearrange SCENE.json` reads it
+        scene = load_scene((base_dir / scene).resolve()).dump()
+    body = {"scene": scene, "instruction": doc.get("instruction"), "options": doc.get("options") or {}}
     try:
-        options = Options.model_validate(doc.get("options") or {})
-    except ValidationError as e:
-        raise invalid_request(f"line {number}: options: {e.errors()[0]['msg']}") from e
-    return job_id, scene, instruction, options
+        return job_id, request_from_obj(body)
+    except FavorError as e:
+        raise replace(e, detail=f"line {number}: {e.detail}") from e
 
 
 def run_batch(jobs_path: Path, out_dir: Path) -> dict[str, Any]:
@@ -88,7 +79,7 @@ def run_batch(jobs_path: Path, out_dir: Path) -> dict[str, Any]:
             try:
                 if len(line.encode("utf-8")) > MAX_LINE_BYTES:
                     raise invalid_request(f"line {number} is larger than {MAX_LINE_BYTES} bytes")
-                job_id, scene, instruction, options = _job(line, number, jobs_path.parent)
+                job_id, req = _job(line, number, jobs_path.parent)
                 if job_id in seen:
                     raise invalid_request(f"line {number}: id {job_id!r} is used twice")
                 seen.add(job_id)
@@ -96,7 +87,7 @@ def run_batch(jobs_path: Path, out_dir: Path) -> dict[str, Any]:
                 if target.exists():
                     row = {"id": job_id, "status": "skipped", "motion": str(target)}
                 else:
-                    motion = rearrange(scene, instruction, options, job_id=job_id)
+                    motion = rearrange(req.scene, req.instruction, req.options, job_id=job_id)
                     _write_motion(motion.dump(), target)
                     row = {"id": job_id, "status": "succeeded", "motion": str(target)}
             except FavorError as e:

@@ -40,8 +40,10 @@ class Floor:
 
     near: shapely.Geometry | None
     """Footprints grown by ``near_m``: no pelvis line enters them."""
-    route: list[Polygon]
+    zone: shapely.Geometry | None
     """Footprints grown by ``inflate_m``, merged where they overlap: what a route goes round."""
+    route: list[Polygon]
+    """The pieces of :attr:`zone` (their corners are the route's graph nodes)."""
 
     @classmethod
     def of(cls, scene: Scene, config: RouteConfig | None = None) -> Floor:
@@ -53,20 +55,20 @@ class Floor:
             if float(world_aabb(obj)[0, 2]) > cfg.floor_contact_m:  # on a table, not on the floor: no mesh needed
                 continue
             verts = np.asarray(world_mesh(obj).vertices)
-            if len(verts) == 0 or float(verts[:, 2].min()) > cfg.floor_contact_m:
+            if len(verts) == 0:
                 continue
             hull = MultiPoint([tuple(p) for p in verts[:, :2]]).convex_hull
             if isinstance(hull, Polygon) and hull.area > 0:
                 simple = hull.simplify(cfg.simplify_m)
                 prints.append(simple if isinstance(simple, Polygon) and simple.contains(hull.centroid) else hull)
         if not prints:
-            return cls(None, [])
+            return cls(None, None, [])
         # mitred corners: a rectangular table grows into a rectangle, so a route round it turns at 2 corners
         near = unary_union([p.buffer(cfg.near_m, join_style="mitre") for p in prints])
         grown = unary_union([p.buffer(cfg.inflate_m, join_style="mitre") for p in prints])
         route = [g for g in getattr(grown, "geoms", [grown]) if isinstance(g, Polygon)]
         shapely.prepare(near)
-        return cls(near, route)
+        return cls(near, grown, route)
 
 
 def _blocked(line: LineString, zone: shapely.Geometry | None) -> bool:
@@ -77,10 +79,10 @@ def _blocked(line: LineString, zone: shapely.Geometry | None) -> bool:
     return bool(inter.length > 1e-6)
 
 
-def _escape(p: np.ndarray, floor: Floor) -> np.ndarray:
-    """The nearest point outside the route zone reachable from ``p`` without entering the near zone."""
+def _escape(p: np.ndarray, route: list[Polygon], near: shapely.Geometry | None) -> np.ndarray:
+    """The nearest point outside the ``route`` polygons reachable from ``p`` without entering ``near``."""
     pt = Point(p)
-    inside = [poly for poly in floor.route if poly.contains(pt)]
+    inside = [poly for poly in route if poly.contains(pt)]
     if not inside:
         return p
     ring = inside[0].exterior
@@ -93,7 +95,7 @@ def _escape(p: np.ndarray, floor: Floor) -> np.ndarray:
     order = np.argsort(np.linalg.norm(candidates - p, axis=1))
     for k in order:
         q = candidates[k]
-        if not _blocked(LineString([p, q]), floor.near):
+        if not _blocked(LineString([p, q]), near):
             away = q - p
             step = away / max(float(np.linalg.norm(away)), 1e-9) * 0.01  # just outside the zone
             return q + step
@@ -113,16 +115,14 @@ def plan_route(start_xy: np.ndarray, goal_xy: np.ndarray, floor: Floor) -> list[
     near = _without_ends(floor.near, a, b)
     if not _blocked(LineString([a, b]), near) or float(np.linalg.norm(b - a)) < 1e-3:
         return []
-    floor = Floor(near, floor.route)
-    ea, eb = _escape(a, floor), _escape(b, floor)
-    zone = unary_union(floor.route) if floor.route else None
+    ea, eb = _escape(a, floor.route, near), _escape(b, floor.route, near)
     corners = [np.asarray(c) for poly in floor.route for c in _outset(poly).exterior.coords[:-1]]
     nodes = [ea, eb, *corners]
     n = len(nodes)
     rows, cols, weights = [], [], []
     for i in range(n):
         for j in range(i + 1, n):
-            if not _blocked(LineString([nodes[i], nodes[j]]), zone):
+            if not _blocked(LineString([nodes[i], nodes[j]]), floor.zone):
                 d = float(np.linalg.norm(nodes[i] - nodes[j]))
                 rows += [i, j]
                 cols += [j, i]

@@ -39,7 +39,7 @@ PLANS: tuple[tuple[str, Callable[[MotionOptions], MotionOptions]], ...] = (
 """The synthesizer's plans, tried in order until one's motion passes the bounds gate."""
 
 
-def _synthesize(inp: StageInput, options: MotionOptions | None = None) -> Motion:
+def _synthesize(inp: StageInput, options: MotionOptions) -> Motion:
     try:
         keyframes = inp.previous["keyframe"]["motion"]
     except KeyError as e:
@@ -47,32 +47,31 @@ def _synthesize(inp: StageInput, options: MotionOptions | None = None) -> Motion
             "invalid-request", "the inbetween stage needs the keyframe stage's output (previous.keyframe.motion)"
         ) from e
     grounding = inp.previous.get("grounding", {}).get("grounding")
-    opts = options or options_from_request(inp.options)
-    return synthesize_motion(inp.scene, grounding, keyframes, opts, job_id=inp.job_id)
+    return synthesize_motion(inp.scene, grounding, keyframes, options, job_id=inp.job_id)
 
 
 def _gated(inp: StageInput, enforce: bool = True) -> Motion:
-    """The first plan's motion that passes the gate (or the first plan's, ungated)."""
+    """The first plan's motion that passes the gate (ungated: the first plan's motion)."""
     base = options_from_request(inp.options)
     t0 = time.perf_counter()
-    last: FavorError | None = None
-    for k, (name, plan) in enumerate(PLANS if enforce else PLANS[:1]):
+    broken: FavorError | None = None
+    for k, (name, plan) in enumerate(PLANS):
         motion = _synthesize(inp, plan(base))
-        try:
-            if enforce:
+        if enforce:
+            try:
                 gate(inp.scene, motion)
-        except FavorError as e:
-            if e.type != "motion-infeasible":
-                raise
-            last = e
-            continue
-        ms = 1000.0 * (time.perf_counter() - t0)
-        inbetween = InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=round(ms, 1))
+            except FavorError as e:
+                if e.type != "motion-infeasible":
+                    raise
+                broken = e
+                continue
+        ms = round(1000.0 * (time.perf_counter() - t0), 1)
+        inbetween = InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=ms)
         return motion.model_copy(update={"generator": Generator(inbetween=inbetween)})
-    if last is None:  # pragma: no cover - PLANS is never empty
-        raise RuntimeError("no synthesis plan")
-    last.extra["plans"] = [name for name, _ in PLANS]
-    raise last
+    if broken is None:  # pragma: no cover - the loop returns unless every plan broke a bound
+        raise RuntimeError("PLANS is empty")
+    broken.extra["plans"] = [name for name, _ in PLANS]
+    raise broken
 
 
 @register("inbetween")

@@ -102,7 +102,12 @@ def _with_human(model: BodyModel, scene: Scene, keys: BodyParams) -> tuple[BodyP
 
 
 def _with_routes(
-    model: BodyModel, scene: Scene, keys: BodyParams, pairs: list[tuple[int, int]], options: MotionOptions
+    model: BodyModel,
+    kin: PoseKinematics,
+    scene: Scene,
+    keys: BodyParams,
+    pairs: list[tuple[int, int]],
+    options: MotionOptions,
 ) -> tuple[BodyParams, dict[tuple[int, int], list[int]]]:
     """``keys`` plus a standing key at each waypoint of the floor route of each walk ``(key_a, key_b)``.
 
@@ -113,7 +118,7 @@ def _with_routes(
         return keys, {}
     floor = Floor.of(scene, options.route)
     with torch.no_grad():
-        pelvis = model(keys).joints[:, 0].double().numpy()
+        pelvis = kin.pose(keys).positions[:, 0].double().numpy()  # joints only: no skinning
     extra: list[BodyParams] = []
     routes: dict[tuple[int, int], list[int]] = {}
     for a, b in pairs:
@@ -180,8 +185,8 @@ def synthesize_detailed(
         pairs = [(s.key_start, s.key_end) for s in steps[:-1]]
         if human_key is not None:
             pairs.insert(0, (human_key, steps[0].key_start))
-        keys, routes = _with_routes(model, scene, keys, pairs, options)
-        kin = PoseKinematics(model, keys.betas[0])
+        kin = PoseKinematics(model, keys.betas[0])  # one shape for every key, waypoints included
+        keys, routes = _with_routes(model, kin, scene, keys, pairs, options)
         key_local = kin.local_rotmats(keys)
         key_posed = kin.pose(keys)
         key_wrist = {s: transform_of_joint(key_posed, wrist_joint(s)).double().numpy() for s in ("left", "right")}
