@@ -1,4 +1,5 @@
-"""``favor dataset build|stats DIR`` and ``favor data generate``: the dataset index and the synthetic generator."""
+"""``favor dataset build|stats DIR``, ``favor data generate`` and ``favor data keyframes``: the dataset index,
+the synthetic sequence generator and KNET's keyframe samples."""
 
 from __future__ import annotations
 
@@ -35,6 +36,19 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
     g.add_argument("--no-index", action="store_true", help="do not (re)build DIR/index.json at the end")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(handler=cmd_data_generate)
+    k = dsub.add_parser(
+        "keyframes",
+        help="grasp and place keyframes (KNET's data): random scenes through the grounding and the keyframe optimizer",
+        description="Resumable: a rerun with the same seed skips finished and logged-failed samples.",
+    )
+    k.add_argument("--count", type=int, required=True, help="samples 0..COUNT-1 of the seed (two keyframes each)")
+    k.add_argument("--seed", type=int, default=0, help="run seed; sample i draws from (seed, i)")
+    k.add_argument("--jobs", type=int, default=1, help="worker processes (each loads the models once)")
+    k.add_argument("-o", "--out", type=Path, required=True, help="output folder (keyframes-XXXX.npz shards)")
+    k.add_argument("--float32", action="store_true", help="store the pose columns as float32 (default float16)")
+    k.add_argument("--clutter", action="store_true", help="enrich the support with clutter first")
+    k.add_argument("--quiet", action="store_true", help="no progress bar")
+    k.set_defaults(handler=cmd_data_keyframes)
 
 
 def cmd_dataset_build(args: argparse.Namespace) -> int:
@@ -75,4 +89,15 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
         index = build_index(args.out)
         doc["index"] = {"path": str(write_index(args.out, index)), "sequences": len(index.sequences)}
     emit(doc)
+    return EXIT_OK
+
+
+def cmd_data_keyframes(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from favor.datagen.keyframes import KeyframeSampleConfig, generate_keyframes
+
+    config = KeyframeSampleConfig(clutter=args.clutter, dtype=np.float32 if args.float32 else np.float16)
+    summary = generate_keyframes(args.out, args.count, args.seed, args.jobs, config, progress=not args.quiet)
+    emit(summary.as_dict())
     return EXIT_OK
