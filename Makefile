@@ -12,7 +12,7 @@ OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: setup-web demo-local up down test-services test-faults bench-services data help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
+.PHONY: setup-web demo-local up down test-services test-faults bench-services data data-sequences data-keyframes help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -91,9 +91,16 @@ DATA_COUNT ?= 200
 DATA_SEED ?= 0
 DATA_JOBS ?= 2
 DATA_OUT ?= data/synth
-data: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DATA_JOBS=2 DATA_SEED=0; resumable; docs/dataset.md)
+KF_COUNT ?= 200
+KF_OUT ?= data/keyframes
+data: data-sequences data-keyframes ## both kinds of training data (below); resumable; docs/dataset.md
+
+data-sequences: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DATA_JOBS=2 DATA_SEED=0)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor data generate --count $(DATA_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(DATA_OUT)
 	$(VENV)/bin/favor dataset stats $(DATA_OUT)
+
+data-keyframes: setup ## KNET's keyframe samples into data/keyframes (KF_COUNT=200 DATA_JOBS=2 DATA_SEED=0)
+	OMP_NUM_THREADS=1 $(VENV)/bin/favor data keyframes --count $(KF_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(KF_OUT)
 
 clean: ## remove caches and outputs (keeps .venv)
 	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run

@@ -24,7 +24,7 @@ import multiprocessing
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -66,6 +66,8 @@ class KeyframeSampleConfig:
     """Enrich the support with clutter first (the keyframes then also avoid it; KNET does not see it)."""
     dtype: type = np.float16
     """Storage of the pose columns (:func:`favor.dataset.keyframes.write_shard`)."""
+    sampler: Callable[[int, int, KeyframeSampleConfig], KeyframeResult] | None = None
+    """Makes one sample ``(seed, index, config)``; ``None``: :func:`keyframe_sample` (tests give a fake)."""
 
 
 @dataclass
@@ -198,6 +200,9 @@ _config: KeyframeSampleConfig | None = None
 
 def _init_worker(config: KeyframeSampleConfig) -> None:
     global _config
+    _config = config
+    if config.sampler is not None:
+        return
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -209,18 +214,22 @@ def _init_worker(config: KeyframeSampleConfig) -> None:
 
     stage_names()
     get_body_model()
-    _config = config
+
+
+def _sample(seed: int, index: int, config: KeyframeSampleConfig) -> KeyframeResult:
+    return (config.sampler or keyframe_sample)(seed, index, config)
 
 
 def _run_one(seed: int, index: int) -> KeyframeResult:
-    return keyframe_sample(seed, index, _config)
+    assert _config is not None
+    return _sample(seed, index, _config)
 
 
 def _results(pending: list[int], seed: int, jobs: int, config: KeyframeSampleConfig) -> Iterator[KeyframeResult]:
     if jobs <= 1:
         _init_worker(config)
         for i in pending:
-            yield keyframe_sample(seed, i, config)
+            yield _sample(seed, i, config)
         return
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(config,))
@@ -283,6 +292,17 @@ def _pack(out_dir: Path, shard: int, seed: int, dtype: type) -> int:
     return len(table)
 
 
+def _repair_parts(out_dir: Path) -> None:
+    """Rewrite each part file with its whole lines only: a line torn by a kill would swallow the next append."""
+    for part in sorted((out_dir / PARTS_DIR).glob("keyframes-*.jsonl")):
+        text = part.read_text(encoding="utf-8")
+        if text and not text.endswith("\n"):
+            good = "".join(json.dumps(doc) + "\n" for doc in _read_part(part))
+            tmp = part.with_suffix(".jsonl.tmp")
+            tmp.write_text(good, encoding="utf-8")
+            tmp.replace(part)
+
+
 def _done_samples(out_dir: Path, seed: int) -> set[int]:
     done: set[int] = set()
     for p in shard_files(out_dir):
@@ -329,6 +349,7 @@ def generate_keyframes(
     others = [p.name for p in shard_files(out_dir) if (t := read_shard(p)[0]).seed != seed and len(t)]
     if others:
         raise FavorError("invalid-request", f"{out_dir} holds keyframes of another seed ({', '.join(others)})")
+    _repair_parts(out_dir)
     summary = KeyframeRunSummary(seed, count, jobs)
     failures_path = out_dir / FAILURES_FILE
     done, failed = _done_samples(out_dir, seed), _logged_failures(failures_path, seed)
