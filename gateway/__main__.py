@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import uvicorn
 
-from gateway.http import CoalescingHttpToolsProtocol
 from gateway.settings import GatewaySettings
 
 
@@ -15,7 +14,6 @@ def main() -> None:
         factory=True,
         host=s.host,
         port=s.port,
-        http=CoalescingHttpToolsProtocol,  # one send per response (gateway/http.py)
         workers=s.workers,
         proxy_headers=False,
         access_log=False,

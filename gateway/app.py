@@ -13,7 +13,6 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
-import redis.asyncio as aioredis
 from fastapi import Depends, FastAPI, Request, Response, Security
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
@@ -21,13 +20,11 @@ from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import APIKeyHeader
 from pydantic_core import to_json
 from redis.exceptions import RedisError
-from starlette.middleware import Middleware
-from starlette.routing import Match, Route
-from starlette.types import Scope
 
 import favor
 from favor.errors import FavorError, invalid_request
 from favor.queue import QueueConfig
+from favor.queue.connection import RedisSettings, async_client, explain
 from favor.queue.store import motion_slice
 from favor.schemas.api import JobAccepted, JobStatus, Problem, RearrangeRequest
 from favor.schemas.validate import parse_json, request_from_obj
@@ -36,7 +33,7 @@ from gateway.metrics import GatewayMetrics
 from gateway.problems import HeaderedProblem
 from gateway.security import API_KEY_HEADER, RateLimiter, client_id
 from gateway.settings import GatewaySettings
-from gateway.store import TERMINAL, AsyncJobStore, OverRateLimit, is_terminal
+from gateway.store import PAYLOAD_TIMEOUT_S, TERMINAL, AsyncJobStore, OverRateLimit, is_terminal
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 EVENT_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
@@ -96,17 +93,17 @@ Caller = Annotated[str, Depends(caller)]
 
 
 def _who(request: Request) -> str:
-    """:func:`identify`, called from a hot route's body: FastAPI's dependency solving costs more
-    than the route's own work (it inspects each parameter's annotation on every request), so the
-    job routes take the request and read their headers themselves; :func:`_documented` puts the
-    headers and the key requirement back into the OpenAPI document."""
+    """:func:`identify`, called from a job route's body: the job routes take the request and read
+    their headers themselves (each counts the request in its own Redis script, so the order of
+    the checks is the route's); :func:`_documented` puts the headers and the key requirement into
+    the OpenAPI document."""
     who = client_id(request, request.app.state.settings)
     request.app.state.limiter.refuse_known(who)
     return who
 
 
 def _documented(*headers: str, **extra: Any) -> dict[str, Any]:
-    """``openapi_extra`` of a hot route: its optional headers and the API key scheme."""
+    """``openapi_extra`` of a job route: its optional headers and the API key scheme."""
     params = [
         {
             "in": "header",
@@ -133,21 +130,32 @@ def _prefer_wait(header: str | None, limit_s: float) -> float:
     return 0.0
 
 
-def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | None = None) -> FastAPI:
+def create_app(
+    settings: GatewaySettings | None = None, queue: QueueConfig | None = None, redis: RedisSettings | None = None
+) -> FastAPI:
     settings = settings or GatewaySettings()
     queue = queue or QueueConfig()
-    # redis-py for health and metrics; the store's lean connections (built from its settings) for
-    # the requests, blocking event reads on connections of their own
-    client = aioredis.from_url(settings.redis_url, health_check_interval=30, socket_timeout=5)
-    store = AsyncJobStore(client, queue)
+    redis = redis or RedisSettings()
+    # two redis-py pools: short commands with a short timeout; the waits (SSE, Prefer: wait) and
+    # capture uploads on connections whose timeout outlasts them (gateway/store.py)
+    client = async_client(
+        settings.redis_url, redis, health_check_interval=30, socket_timeout=5, socket_connect_timeout=5
+    )
+    blocking = async_client(
+        settings.redis_url,
+        redis,
+        health_check_interval=30,
+        socket_timeout=max(settings.sse_keepalive_s + 5, PAYLOAD_TIMEOUT_S),
+        socket_connect_timeout=5,
+    )
+    store = AsyncJobStore(client, queue, blocking)
     metrics = GatewayMetrics(settings.stages)
     limiter = RateLimiter(store, settings)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         yield
-        store.close()
-        await client.aclose()
+        await store.close()
 
     app = FastAPI(
         title="FAVORITE as a service",
@@ -367,7 +375,8 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
         try:
             await client.ping()
         except (RedisError, OSError) as e:
-            raise FavorError("not-ready", f"Redis is not reachable: {e}", 503) from e
+            problem = explain(e)  # a TLS or login failure says which setting to fix
+            raise FavorError("not-ready", f"Redis is not reachable: {problem.detail if problem else e}", 503) from e
         return JSONResponse({"status": "ready"})
 
     @app.get("/metrics", response_class=PlainTextResponse)
@@ -400,73 +409,7 @@ def create_app(settings: GatewaySettings | None = None, queue: QueueConfig | Non
     from gateway import captures  # the capture routes (their own module; it imports this one)
 
     captures.install(app)
-    # the job routes are dispatched by _HotRoutes, innermost of the middlewares, ahead of the
-    # exception middleware and the router; their FastAPI twins stay in the route list for the
-    # OpenAPI document (reached only by a request with another method: the same 405 as before)
-    hot = [
-        ("/rearrange", "POST", rearrange),
-        ("/jobs/{job_id}", "GET", job_status),
-        ("/jobs/{job_id}/events", "GET", job_events),
-        ("/jobs/{job_id}/motion", "GET", job_motion),
-    ]
-    routes = [_PlainRoute(path, method, fn) for path, method, fn in hot]
-    app.user_middleware.append(Middleware(_HotRoutes, routes=routes, handlers=app.exception_handlers))
     return app
-
-
-class _HotRoutes:
-    """The job routes, served right under the user middlewares (metrics, CORS): the exception
-    middleware, FastAPI's exit stack, the router and Starlette's per-route wrappers are ~5 more
-    async layers per request (and per response message) that these routes need nothing of.  A
-    request for one of them (path and method, matched as the router matches them) is answered
-    here; its exceptions go to the app's exception handlers, looked up by class as the exception
-    middleware looks them up (an exception without one goes on, to the server error middleware);
-    anything else goes on to the rest of the stack."""
-
-    def __init__(self, app: Any, routes: list[_PlainRoute], handlers: dict[Any, Any]) -> None:
-        self.app, self.routes, self.handlers = app, routes, handlers
-
-    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        if scope["type"] == "http":
-            for route in self.routes:
-                match, child = route.matches(scope)
-                if match is Match.FULL:
-                    scope.update(child)
-                    request = Request(scope, receive, send)
-                    try:
-                        response = await route.fn(request, **scope["path_params"])
-                    except Exception as exc:
-                        handler = next((self.handlers[c] for c in type(exc).__mro__ if c in self.handlers), None)
-                        if handler is None:
-                            raise
-                        response = await handler(request, exc)
-                    await response(scope, receive, send)
-                    return
-        await self.app(scope, receive, send)
-
-
-class _PlainRoute(Route):
-    """A hot route, matched as Starlette matches a route and served by :class:`_HotRoutes`
-    instead of FastAPI's route: the routes read their headers themselves and build their
-    responses, so FastAPI's per-request machinery (dependency solving, two exit stacks, response
-    handling) is pure cost, ~100 µs of CPU per request here.  One method, as the FastAPI route
-    (Starlette would add HEAD to GET); ``scope["route"]`` is set as FastAPI does, so the request
-    metrics keep the route's path."""
-
-    def __init__(self, path: str, method: str, fn: Any) -> None:
-        async def endpoint(request: Request) -> Response:
-            response: Response = await fn(request, **request.path_params)
-            return response
-
-        super().__init__(path, endpoint, methods=[method], name=fn.__name__, include_in_schema=False)
-        self.methods = {method}
-        self.fn = fn
-
-    def matches(self, scope: Scope) -> tuple[Match, Scope]:
-        match, child = super().matches(scope)
-        if match != Match.NONE:
-            child["route"] = self
-        return match, child
 
 
 class _Observe:

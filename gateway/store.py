@@ -2,8 +2,11 @@
 
 The routes' reads count the request against the caller's rate limit in the same script
 (:class:`favor.queue.store.RateArgs`): one round trip per request for the count and the work.
-The per-request commands go over lean connections (:mod:`favor.queue.resp`: one shared
-connection, and one lent per blocking read); metrics and health use the redis-py client.
+Everything goes through redis-py's asyncio client: ``client`` (a short socket timeout) for the
+per-request commands, metrics and health, ``blocking`` (a timeout longer than the longest
+blocking read, and than a capture upload) for the event reads that wait and the large writes, so
+a short timeout never cuts a wait and a wait never holds up a small command (each command takes
+a pooled connection of its own).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pydantic_core import from_json
 from redis.exceptions import NoScriptError, ResponseError
 
 from favor.queue import CreateResult, Keys, QueueConfig, scripts
-from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script, stream_entries
+from favor.queue.connection import Lua, stream_entries
 from favor.queue.store import (
     NO_RATE,
     RateArgs,
@@ -51,19 +54,30 @@ def is_terminal(event_data: bytes | str) -> bool:
 
 
 class AsyncJobStore:
-    def __init__(self, client: aioredis.Redis, cfg: QueueConfig) -> None:
+    def __init__(self, client: aioredis.Redis, cfg: QueueConfig, blocking: aioredis.Redis | None = None) -> None:
+        """``blocking``: the client for waits and uploads (its socket timeout must outlast them);
+        default ``client`` (whose timeout then must)."""
         # redis-py's reply types are unions over decode modes; replies are parsed at this boundary
         self.r: Any = client
+        self.blocking: Any = blocking if blocking is not None else client
         self.cfg = cfg
         self.keys = Keys(cfg.prefix)
-        self.lean = AsyncLeanConnection(client)
-        self.blocking = AsyncLeanPool(client)
-        self._create, self._result = Script(scripts.CREATE), Script(scripts.RESULT)
-        self._status, self._events, self._hit = Script(scripts.STATUS), Script(scripts.EVENTS), Script(scripts.HIT)
+        self._create, self._result = Lua(scripts.CREATE), Lua(scripts.RESULT)
+        self._status, self._events, self._hit = Lua(scripts.STATUS), Lua(scripts.EVENTS), Lua(scripts.HIT)
 
-    def close(self) -> None:
-        self.lean.close()
-        self.blocking.close()
+    @property
+    def lean(self) -> AsyncJobStore:
+        """The store itself, for callers of the former lean connection's ``call`` (gateway/exports.py)."""
+        return self
+
+    async def call(self, *args: Any) -> Any:
+        """One Redis command on the shared client (its reply as redis-py parses it)."""
+        return await self.r.execute_command(*args)
+
+    async def close(self) -> None:
+        await self.r.aclose()
+        if self.blocking is not self.r:
+            await self.blocking.aclose()
 
     async def create(
         self,
@@ -80,26 +94,17 @@ class AsyncJobStore:
         k, a = create_args(
             self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
         )
-        if payload is None:
-            outcome, jid = await self.lean.script(self._create, k, a)
-        else:
-            # megabytes: on a connection of its own, so the shared one's small commands do not
-            # queue behind the upload (and its timeout, sized for them, does not cut it)
-            outcome, jid = await self._lent_script(self._create, k, a, PAYLOAD_TIMEOUT_S)
+        # megabytes of payload go through the client whose timeout is sized for them
+        outcome, jid = await self._create.run_async(self.r if payload is None else self.blocking, k, a)
         if outcome == b"limited":
             raise OverRateLimit(rate or NO_RATE)
         return CreateResult(outcome.decode(), jid.decode())
 
-    async def _lent_script(self, script: Script, keys: list[Any], args: list[Any], timeout: float) -> Any:
-        try:
-            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
-        except NoScriptError:
-            await self.blocking.call("SCRIPT", "LOAD", script.source, timeout=timeout)
-            return await self.blocking.call(*script.command(keys, args), timeout=timeout)
-
     async def status(self, job_id: str, rate: RateArgs | None = None) -> JobStatus | None:
         rate = rate or NO_RATE
-        reply = await self.lean.script(self._status, [self.keys.job(job_id), rate.key], [rate.limit])
+        reply = await self._status.run_async(
+            self.r, [self.keys.job(job_id), rate.key or self.keys.unused(job_id)], [rate.limit]
+        )
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         flat = reply[1]
@@ -111,7 +116,7 @@ class AsyncJobStore:
         """The job's status and, when it succeeded, its last stage's output and that output's
         motion span (see :func:`favor.queue.store.encode_output`), in one round trip."""
         rate = rate or NO_RATE
-        reply = await self.lean.script(self._result, *self._result_args(job_id, rate))
+        reply = await self._result.run_async(self.r, *self._result_args(job_id, rate))
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         return self._parse_result(reply)
@@ -122,7 +127,7 @@ class AsyncJobStore:
         """:meth:`result` and the job's pipeline (``rearrange`` for a record that names none), in
         the same one round trip (the record the RESULT script reads holds it)."""
         rate = rate or NO_RATE
-        reply = await self.lean.script(self._result, *self._result_args(job_id, rate))
+        reply = await self._result.run_async(self.r, *self._result_args(job_id, rate))
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
         st, blob, span = self._parse_result(reply)
@@ -132,7 +137,8 @@ class AsyncJobStore:
         return st, name.decode() if name else "rearrange", blob, span
 
     def _result_args(self, job_id: str, rate: RateArgs) -> tuple[list[Any], list[Any]]:
-        return [self.keys.job(job_id), rate.key], [self.keys.output(job_id, ""), rate.limit]
+        rate_key = rate.key or self.keys.unused(job_id)
+        return [self.keys.job(job_id), rate_key], [self.keys.output(job_id, ""), rate.limit]
 
     @staticmethod
     def _parse_result(reply: list[Any]) -> tuple[JobStatus | None, bytes | None, str | None]:
@@ -150,8 +156,10 @@ class AsyncJobStore:
         """Whether the job exists and its stored events after ``after`` (up to 100), counting the
         request, in one round trip."""
         rate = rate or NO_RATE
-        reply = await self.lean.script(
-            self._events, [self.keys.job(job_id), self.keys.events(job_id), rate.key], [after, 100, rate.limit]
+        reply = await self._events.run_async(
+            self.r,
+            [self.keys.job(job_id), self.keys.events(job_id), rate.key or self.keys.unused(job_id)],
+            [after, 100, rate.limit],
         )
         if reply[0] == b"limited":
             raise OverRateLimit(rate)
@@ -159,18 +167,14 @@ class AsyncJobStore:
         return bool(reply[1]), [(i.decode(), d.decode()) for i, d in zip(flat[::2], flat[1::2], strict=True)]
 
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
-        blob: bytes | None = await self.lean.call("GET", self.keys.output(job_id, stage))
+        blob: bytes | None = await self.r.get(self.keys.output(job_id, stage))
         return blob
 
     async def _xread(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[bytes, dict[bytes, bytes]]]:
         key = self.keys.events(job_id)
         if block_ms is None:
-            return stream_entries(await self.lean.call("XREAD", "COUNT", 100, "STREAMS", key, after))
-        # a connection of its own: a blocking read would hold up every command behind it
-        got = await self.blocking.call(
-            "XREAD", "COUNT", 100, "BLOCK", block_ms, "STREAMS", key, after, timeout=block_ms / 1000 + 5
-        )
-        return stream_entries(got)
+            return stream_entries(await self.r.xread({key: after}, count=100))
+        return stream_entries(await self.blocking.xread({key: after}, count=100, block=block_ms))
 
     async def read_events(self, job_id: str, after: str, block_ms: int | None) -> list[tuple[str, str]]:
         return [(i.decode(), f[b"data"].decode()) for i, f in await self._xread(job_id, after, block_ms)]
@@ -180,64 +184,36 @@ class AsyncJobStore:
     ) -> tuple[JobStatus | None, bytes | None, str | None]:
         """:meth:`result` once the job has ended (or is gone), or after ``timeout_s`` as it is then.
 
-        Each wait is a blocking read of the job's "ended" stream (:meth:`Keys.ended`, written by the
-        script that ends the job; the read returns at once when it has ended already) with the
-        RESULT script sent right behind it on the same connection: Redis runs it as soon as the
-        read returns, so the gateway is woken once, at the end, with the result in hand (no round
-        trip after the wake, and no wake-up per event).  The wait is cut into reads of at most
-        ``block_s``; the result after each says whether the job ended meanwhile without the entry
-        (by workers older than it, during a rolling upgrade) or expired.
-
-        The request's own RESULT (``rate`` counts it) goes ahead of the first read in the same
-        write, so a request that waits costs one round trip in all.  Its reply comes back before
-        the read blocks: when it already settles the request (over the rate limit, no such job,
-        the job ended) the rest is not waited for (the connection is dropped, which ends the read).
+        The request is counted (``rate``) by a first :meth:`result`, which answers at once when the
+        job has ended or is gone.  Then each wait is a blocking read of the job's "ended" stream
+        (:meth:`Keys.ended`, written by the script that ends the job; the read returns at once when
+        it has ended already) with the RESULT script pipelined right behind it on the same
+        connection: Redis runs it as soon as the read returns, so the gateway is woken once, at the
+        end, with the result in hand.  The wait is cut into reads of at most ``block_s``; the
+        result after each says whether the job ended meanwhile without the entry (by workers older
+        than it, during a rolling upgrade) or expired.
         """
         deadline = time.monotonic() + timeout_s
+        got = await self.result(job_id, rate)
+        if got[0] is None or got[0].status in TERMINAL:
+            return got
         key = self.keys.ended(job_id)
-        result = self._result.command(*self._result_args(job_id, NO_RATE))
-        ahead = self._result.command(*self._result_args(job_id, rate)) if rate is not None else None
-        got: tuple[JobStatus | None, bytes | None, str | None] = (None, None, None)
-
-        def settled(reply: Any) -> bool:
-            nonlocal got
-            if isinstance(reply, ResponseError) or reply[0] == b"limited":
-                return True  # NOSCRIPT (a restarted Redis), an error or over the limit: judged below
-            got = self._parse_result(reply)
-            return got[0] is None or got[0].status in TERMINAL
-
+        keys, args = self._result_args(job_id, NO_RATE)
         while (left := deadline - time.monotonic()) > 0:
             block_ms = max(1, int(min(left, block_s) * 1000))
-            read = ("XREAD", "COUNT", 1, "BLOCK", block_ms, "STREAMS", key, "0-0")
-            if ahead is None:
-                _, reply = await self.blocking.pipeline(read, result, timeout=block_ms / 1000 + 5)
-            else:
-                first, _, reply = await self.blocking.pipeline(
-                    ahead, read, result, timeout=block_ms / 1000 + 5, enough=settled
-                )
-                ahead = None
-                if not isinstance(first, ResponseError) and first[0] == b"limited":
-                    raise OverRateLimit(rate or NO_RATE)
-                if isinstance(first, NoScriptError):  # a restarted Redis: count and load it, and go on
-                    got = await self.result(job_id, rate)
-                    if got[0] is None or got[0].status in TERMINAL:
-                        return got
-                    continue
-                if isinstance(first, ResponseError):
-                    raise first
-                if reply is None:  # settled by the first reply
-                    return got
+            pipe = self.blocking.pipeline(transaction=False)
+            pipe.xread({key: "0-0"}, count=1, block=block_ms)
+            self._result.queue(pipe, keys, args)
+            _, reply = await pipe.execute(raise_on_error=False)
             if isinstance(reply, NoScriptError):  # a restarted Redis: load it, and ask again
                 got = await self.result(job_id)
-            elif isinstance(reply, ResponseError):
+            elif isinstance(reply, BaseException):
                 raise reply
             else:
                 got = self._parse_result(reply)
             if got[0] is None or got[0].status in TERMINAL:
                 return got
-        if ahead is not None:  # no time to wait at all: the request is counted all the same
-            return await self.result(job_id, rate)
-        return await self.result(job_id) if got[0] is None else got
+        return got
 
     async def stream_stats(self, stage: str) -> tuple[int, int]:
         try:
@@ -250,7 +226,7 @@ class AsyncJobStore:
 
     async def hit_rate(self, key: str) -> int:
         """Count one request in the rate counter ``key`` (for routes without a counting script)."""
-        return int(await self.lean.script(self._hit, [key], []))
+        return int(await self._hit.run_async(self.r, [key], []))
 
 
 __all__ = ["AsyncJobStore", "OverRateLimit", "fingerprint", "is_terminal"]

@@ -1,4 +1,5 @@
-"""A worker's HTTP side door: ``/healthz``, ``/readyz`` (Redis reachable) and ``/metrics``."""
+"""A worker's HTTP side door: ``/healthz``, ``/readyz`` (Redis reachable, and the worker's optional
+capabilities, :mod:`services.capabilities`) and ``/metrics``."""
 
 from __future__ import annotations
 
@@ -11,9 +12,15 @@ from prometheus_client import CollectorRegistry, generate_latest
 
 
 def serve_health(
-    host: str, port: int, alive: Callable[[], bool], ready: Callable[[], bool], registry: CollectorRegistry
+    host: str,
+    port: int,
+    alive: Callable[[], bool],
+    ready: Callable[[], bool],
+    registry: CollectorRegistry,
+    capabilities: dict[str, dict[str, object]] | None = None,
 ) -> ThreadingHTTPServer:
-    """Start the server in a daemon thread; ``port=0`` picks a free one (see ``server_port``)."""
+    """Start the server in a daemon thread; ``port=0`` picks a free one (see ``server_port``).
+    ``capabilities`` (name -> {available, detail}) is part of every ``/readyz`` answer."""
 
     class Handler(BaseHTTPRequestHandler):
         def do_GET(self) -> None:
@@ -21,13 +28,16 @@ def serve_health(
                 self._json(200 if alive() else 503, {"status": "ok" if alive() else "stopping"})
             elif self.path == "/readyz":
                 ok = ready()
-                self._json(200 if ok else 503, {"status": "ready" if ok else "redis unreachable"})
+                body: dict[str, object] = {"status": "ready" if ok else "redis unreachable"}
+                if capabilities is not None:
+                    body["capabilities"] = capabilities
+                self._json(200 if ok else 503, body)
             elif self.path == "/metrics":
                 self._send(200, generate_latest(registry), "text/plain; version=0.0.4; charset=utf-8")
             else:
                 self._json(404, {"status": "not found"})
 
-        def _json(self, code: int, body: dict[str, str]) -> None:
+        def _json(self, code: int, body: dict[str, object]) -> None:
             self._send(code, json.dumps(body).encode(), "application/json")
 
         def _send(self, code: int, data: bytes, ctype: str) -> None:

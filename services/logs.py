@@ -7,7 +7,7 @@ import logging
 import sys
 import time
 
-_EXTRA = ("job_id", "stage", "attempt", "consumer")
+_EXTRA = ("job_id", "stage", "attempt", "consumer", "capabilities", "problem")
 
 
 class JsonFormatter(logging.Formatter):

@@ -23,8 +23,11 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode
 
 from favor import pipeline
+from favor.errors import FavorError
 from favor.queue import Keys, QueueConfig, StageWorker
+from favor.queue.connection import RedisSettings, check, sync_client
 from favor.queue.worker import Handler, Outcome
+from services.capabilities import CAPABILITIES, STAGE_CAPABILITIES, missing_required, probe
 from services.health import serve_health
 from services.logs import setup_logging
 
@@ -62,10 +65,42 @@ class WorkerSettings(BaseSettings):
         "(their registration wins; tests plug fake stages in this way, never implicitly)",
     )
 
-    @field_validator("stage_modules", mode="before")
+    require: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="optional capabilities that must be present (renderer, embeddings, detector, body_model): "
+        "a missing one stops the worker at start (exit 78) instead of running without it",
+    )
+
+    @field_validator("stage_modules", "require", mode="before")
     @classmethod
     def _csv(cls, v: object) -> object:
         return [s.strip() for s in v.split(",") if s.strip()] if isinstance(v, str) else v
+
+    @field_validator("require")
+    @classmethod
+    def _known(cls, v: list[str]) -> list[str]:
+        unknown = [c for c in v if c not in CAPABILITIES]
+        if unknown:
+            raise ValueError(f"unknown capabilities {', '.join(unknown)}; known: {', '.join(CAPABILITIES)}")
+        return v
+
+
+def check_capabilities(stage: str, required: list[str]) -> dict[str, dict[str, object]]:
+    """Probe the stage's optional capabilities, log them, and exit 78 when a required one is
+    missing; their report for ``/readyz``."""
+    found = probe(STAGE_CAPABILITIES.get(stage, ()))
+    report = {name: c.as_dict() for name, c in found.items()}
+    have = ", ".join(f"{n} {'yes' if c.available else 'NO'} ({c.detail})" for n, c in found.items()) or "none"
+    log.info("capabilities: %s", have, extra={"stage": stage, "capabilities": report})
+    missing = missing_required(found, required)
+    if missing:
+        log.error(
+            "required capabilities missing, so this worker does not start: %s",
+            "; ".join(f"{c.name}: {c.detail}" for c in missing),
+            extra={"stage": stage},
+        )
+        sys.exit(EX_CONFIG)
+    return report
 
 
 def load_stage(stage: str, extra_modules: list[str]) -> pipeline.StageFn:
@@ -156,10 +191,9 @@ def main(
         started = time.monotonic()
         warm(fn)
         log.info("warmed up in %.1f s", time.monotonic() - started, extra={"stage": stage})
+    capabilities = check_capabilities(stage, settings.require)
     queue = QueueConfig()
-    client = redis.Redis.from_url(
-        settings.redis_url, health_check_interval=30, socket_keepalive=True, socket_timeout=queue.block_ms / 1000 + 5
-    )  # longer than a blocking read
+    client = connect(settings.redis_url, RedisSettings(), queue, stage)
     metrics = _Metrics(stage)
     keys = Keys(queue.prefix)
 
@@ -192,7 +226,7 @@ def main(
             return False
 
     server = serve_health(
-        settings.health_host, settings.health_port, lambda: not worker.stopping, ready, metrics.registry
+        settings.health_host, settings.health_port, lambda: not worker.stopping, ready, metrics.registry, capabilities
     )
     log.info(
         "serving stream %s as %s (health on port %d)",
@@ -204,6 +238,28 @@ def main(
     serve(worker)
     server.shutdown()
     log.info("stopped", extra={"stage": stage})
+
+
+def connect(url: str, conn: RedisSettings, queue: QueueConfig, stage: str) -> redis.Redis:
+    """The worker's redis-py client (its socket timeout outlasts a blocking read), checked once:
+    a TLS or login failure that only a setting can fix stops the worker (exit 78) with the
+    setting to fix; Redis not up yet is ridden out by :func:`serve`."""
+    try:
+        client = sync_client(
+            url,
+            conn,
+            health_check_interval=30,
+            socket_keepalive=True,
+            socket_connect_timeout=5,
+            socket_timeout=queue.block_ms / 1000 + 5,
+        )
+        check(client)
+    except FavorError as e:
+        log.error("cannot use Redis: %s", e.detail, extra={"stage": stage, "problem": e.type})
+        sys.exit(EX_CONFIG)
+    except redis.RedisError as e:
+        log.warning("redis not reachable yet (%s); the worker keeps trying", e, extra={"stage": stage})
+    return client
 
 
 def serve(worker: StageWorker) -> None:

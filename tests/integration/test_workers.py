@@ -57,6 +57,24 @@ def test_invalid_settings_fail_at_start_with_the_valid_choices() -> None:
     assert "log_level" in proc.stderr and "DEBUG|INFO|WARNING|ERROR" in proc.stderr
 
 
+def test_a_required_capability_that_is_missing_stops_the_worker_with_78_and_says_why() -> None:
+    env = {**os.environ, "FAVOR_GROUNDING_HEALTH_PORT": "0", "FAVOR_REDIS_URL": REDIS_URL}
+    env["FAVOR_GROUNDING_REQUIRE"] = "renderer,detector"
+    env.pop("FAVOR_DETECT_OWLVIT_MODEL", None)  # no OWL-ViT model: the detector is missing
+    env.pop("FAVOR_GROUNDING_STAGE_MODULES", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.grounding.app"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == EX_CONFIG, proc.stderr[-2000:]
+    assert '"msg": "capabilities: renderer ' in proc.stderr  # logged at start, each with its detail
+    assert "required capabilities missing" in proc.stderr and "detector: OWL-ViT" in proc.stderr
+    env["FAVOR_GROUNDING_REQUIRE"] = "telepathy"
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.grounding.app"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode != 0 and "unknown capabilities telepathy" in proc.stderr
+
+
 def test_sigterm_lets_the_running_stage_finish_then_exits_0() -> None:
     prefix = f"w{uuid.uuid4().hex[:8]}"
     r = redis.Redis.from_url(REDIS_URL)
@@ -79,6 +97,10 @@ def test_sigterm_lets_the_running_stage_finish_then_exits_0() -> None:
         url = f"http://127.0.0.1:{health}"
         wait_for(lambda: _ok(f"{url}/readyz"), 90, "worker health")  # a cold start imports torch
         assert "favor_worker_entries" in httpx.get(f"{url}/metrics").text
+        # the grounding's optional pieces, as probed at start
+        caps = httpx.get(f"{url}/readyz").json()["capabilities"]
+        assert set(caps) == {"renderer", "embeddings", "detector"}
+        assert all(isinstance(c["available"], bool) and c["detail"] for c in caps.values())
         job = store.create(body("slow=1.5 put the bottle on the table"), ["grounding"]).job_id
         wait_for(lambda: store.status(job).stages["grounding"].status == "running", 20, "stage to start")
         t0 = time.monotonic()

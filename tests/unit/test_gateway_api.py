@@ -295,8 +295,8 @@ def test_health_ready_metrics_docs(queue: QueueConfig) -> None:
 
 
 def test_job_routes_keep_their_methods_metrics_and_documented_parameters(queue: QueueConfig) -> None:
-    """The job routes are dispatched by plain Starlette routes (their FastAPI twins only document
-    them): other methods, HEAD included, still answer a 405 problem with ``Allow``, the metrics
+    """The job routes are plain FastAPI routes: other methods, HEAD included, answer a 405 problem
+    with ``Allow``, the metrics
     carry the route's template, and the document keeps their headers and path parameter."""
 
     async def go() -> None:

@@ -297,56 +297,55 @@ def test_the_ended_entry_is_written_once_by_whatever_ends_the_job(r: redis.Redis
 
 
 class _Spy:
-    """The worker's lean connection, recording what it sends (first word of each command)."""
+    """The worker's redis-py client, recording its round trips (the first word of each command;
+    a pipeline's commands together)."""
 
-    def __init__(self, lean: Any) -> None:
-        self.lean, self.sent = lean, []
+    def __init__(self, client: Any) -> None:
+        self.client, self.sent = client, []
 
-    def _name(self, cmd: tuple[Any, ...] | bytes) -> str:
-        if isinstance(cmd, bytes):  # packed once by the worker: read back off the wire format
-            import hiredis
+    @staticmethod
+    def _name(args: tuple[Any, ...]) -> str:
+        return str(args[0]) if args[0] != "EVALSHA" else f"EVALSHA {args[1]}"
 
-            reader = hiredis.Reader()
-            reader.feed(cmd)
-            cmd = tuple(part.decode() for part in reader.gets())
-        return str(cmd[0]) if cmd[0] != "EVALSHA" else f"EVALSHA {cmd[1]}"
-
-    def call(self, *args: Any) -> Any:
+    def execute_command(self, *args: Any, **options: Any) -> Any:
         self.sent.append([self._name(args)])
-        return self.lean.call(*args)
+        return self.client.execute_command(*args, **options)
 
-    def script(self, script: Any, keys: list[Any], args: list[Any]) -> Any:
-        self.sent.append([self._name(script.command(keys, args))])
-        return self.lean.script(script, keys, args)
+    def pipeline(self, transaction: bool = True) -> Any:
+        pipe = self.client.pipeline(transaction=transaction)
+        execute = pipe.execute
 
-    def pipeline(self, *cmds: tuple[Any, ...] | bytes, leave: int = 0) -> Any:
-        self.sent.append([self._name(c) for c in cmds])
-        return self.lean.pipeline(*cmds, leave=leave)
+        def recorded(raise_on_error: bool = True) -> Any:
+            self.sent.append([self._name(args) for args, _ in pipe.command_stack])
+            return execute(raise_on_error=raise_on_error)
+
+        pipe.execute = recorded
+        return pipe
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.lean, name)
+        # redis-py's command methods call self.execute_command: bound to the spy, they are recorded
+        attr = getattr(type(self.client), name, None)
+        if callable(attr):
+            return attr.__get__(self)
+        return getattr(self.client, name)
 
 
 def test_a_new_entry_is_begun_by_the_round_trip_that_delivers_it(r: redis.Redis, cfg: QueueConfig) -> None:
     from favor.queue import scripts
-    from favor.queue.resp import Script
+    from favor.queue.connection import Lua
 
+    cfg = cfg.model_copy(update={"reclaim_interval_s": 60.0})  # no idle scan due in the step watched
     store = JobStore(r, cfg)
     ws = workers(r, cfg)
     g = ws["grounding"]
-    g.step()  # idle: loads the scripts
-    spy = _Spy(g._lean)
-    g._lean = spy  # type: ignore[assignment]
+    g.step()  # idle: loads the scripts, scans for idle entries once
+    spy = _Spy(g.r)
+    g.r = spy
     job = store.create(REQUEST, STAGES).job_id
     assert g.step()
-    delivered, commit = Script(scripts.BEGIN_DELIVERED).sha, Script(scripts.COMMIT).sha
-    # two round trips for the stage: the read with BEGIN_DELIVERED behind it, then COMMIT, with
-    # the next read (and its BEGIN_DELIVERED) sent behind it in the same write
-    assert spy.sent == [
-        ["XREADGROUP", f"EVALSHA {delivered}"],
-        [f"EVALSHA {commit}", "XREADGROUP", f"EVALSHA {delivered}"],
-    ]
-    assert g._lean.outstanding == 2  # the read sent ahead waits in Redis; the next step reads it
+    delivered, commit = Lua(scripts.BEGIN_DELIVERED).sha, Lua(scripts.COMMIT).sha
+    # two round trips for the stage: the read with BEGIN_DELIVERED pipelined behind it, then COMMIT
+    assert spy.sent == [["XREADGROUP", f"EVALSHA {delivered}"], [f"EVALSHA {commit}"]]
     st = store.status(job)
     assert st.stages["grounding"].status == "succeeded" and st.stages["grounding"].attempts == 1
     # started_at is Redis's clock in the record's format
@@ -402,36 +401,21 @@ def test_a_flushed_script_cache_or_a_malformed_entry_on_delivery(r: redis.Redis,
     assert r.xpending(g.stream, g.group)["pending"] == 0
 
 
-def test_the_read_sent_ahead_with_a_commit_is_finished_on_stop_and_dropped_on_a_failed_commit(
-    r: redis.Redis, cfg: QueueConfig
-) -> None:
-    cfg = cfg.model_copy(update={"reclaim_interval_s": 60.0})  # no scan due: every commit reads ahead
+def test_a_script_cache_flushed_mid_stage_is_reloaded_by_the_commit(r: redis.Redis, cfg: QueueConfig) -> None:
     store = JobStore(r, cfg)
-    g = workers(r, cfg)["grounding"]
     outcomes: list[str] = []
-    g.on_outcome = lambda o: outcomes.append(o.result)
-    first = store.create(REQUEST, ["grounding"]).job_id
-    assert g.step() and g._lean.outstanding == 2
-    # a job created now is delivered to the read waiting in Redis and begun there, at once
-    second = store.create(REQUEST, ["grounding"]).job_id
-    wait_until = time.monotonic() + 5
-    while store.status(second).stages["grounding"].status != "running" and time.monotonic() < wait_until:
-        time.sleep(0.01)
-    assert store.status(second).stages["grounding"].attempts == 1
-    # a restarted Redis: the commit sent with the next read fails NOSCRIPT; the read is dropped
-    # with the connection, the commit loaded and sent again
-    r.script_flush()
-    assert g.step() and g._lean.outstanding == 0
-    third = store.create(REQUEST, ["grounding"]).job_id
-    assert g.step() and g._lean.outstanding == 2  # read, begun, run; the next read sent ahead again
-    # stopping with a read sent ahead: what it delivers is run, then the loop ends, nothing pending
-    fourth = store.create(REQUEST, ["grounding"]).job_id
-    g.stop()
-    assert g.run() == 1
-    jobs = (first, second, third, fourth)
-    assert [store.status(j).status for j in jobs] == ["succeeded"] * 4
-    assert [store.status(j).stages["grounding"].attempts for j in jobs] == [1, 1, 1, 1]
-    assert outcomes == ["committed"] * 4 and g._lean.outstanding == 0
+
+    def flushing(job_id: str, request: Any, previous: dict[str, Any]) -> dict[str, Any]:
+        r.script_flush()  # Redis restarted while the stage ran: COMMIT meets NOSCRIPT
+        return {"ok": 1}
+
+    g = StageWorker("grounding", flushing, r, "grounding-1", cfg, on_outcome=lambda o: outcomes.append(o.result))
+    g.ensure_group()
+    jobs = [store.create(REQUEST, ["grounding"]).job_id for _ in range(2)]
+    assert g.run(max_entries=2) == 2
+    assert outcomes == ["committed"] * 2
+    assert [store.status(j).stages["grounding"].attempts for j in jobs] == [1, 1]
+    assert all(store.status(j).status == "succeeded" for j in jobs)
     assert r.xpending(g.stream, g.group)["pending"] == 0
 
 
@@ -442,13 +426,13 @@ def test_trimming_keeps_pending_and_undelivered_entries(r: redis.Redis, cfg: Que
     ids = [r.xadd(w.stream, {"job_id": f"j{i}"}).decode() for i in range(10)]
     got = r.xreadgroup(w.group, "c", {w.stream: ">"}, count=6)[0][1]
     r.xack(w.stream, w.group, ids[0], ids[1], ids[3], ids[4], ids[5])  # ids[2] stays pending
-    w._trim(keys=[w.stream])
+    w._trim(r, [w.stream], [])
     left = [i.decode() for i, _ in r.xrange(w.stream)]
     assert left == ids[2:]
     assert len(got) == 6
     assert r.xpending(w.stream, w.group)["pending"] == 1
     r.xack(w.stream, w.group, ids[2])
-    w._trim(keys=[w.stream])
+    w._trim(r, [w.stream], [])
     assert [i.decode() for i, _ in r.xrange(w.stream)] == ids[5:]  # last delivered kept, undelivered kept
     assert store.lag("grounding") == (4, 0)
 
@@ -598,144 +582,52 @@ def test_encode_output_spans_only_motion_documents() -> None:
     assert span == "" and motion_slice(blob, span) is None
 
 
-# -- the lean connections of the hot path (favor.queue.resp) ------------------------------------
+# -- scripts by SHA over redis-py (favor.queue.connection.Lua) ----------------------------------
 
 
-def _unused_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def test_lean_connection_runs_commands_and_scripts_and_raises_redis_py_errors(r: redis.Redis, cfg: QueueConfig) -> None:
-    from favor.queue.resp import LeanConnection, Script
-
-    lean = LeanConnection(r)
-    key = f"{cfg.prefix}:lean"
-    assert lean.call("SET", key, b"v\x00\xff") == b"OK" and r.get(key) == b"v\x00\xff"  # same db as `r`
-    # a script this server has never seen: NOSCRIPT, loaded, run
-    script = Script(f"-- {uuid.uuid4().hex}\nreturn {{redis.call('INCR', KEYS[1]), ARGV[1], false}}")
-    assert lean.script(script, [f"{key}:n"], ["a"]) == [1, b"a", None]
-    assert lean.script(script, [f"{key}:n"], ["b"]) == [2, b"b", None]
-    with pytest.raises(redis.ResponseError, match="WRONGTYPE"):
-        lean.call("LPUSH", key, "x")
-    assert lean.call("GET", key) == b"v\x00\xff"  # the connection survives an error reply
-    # a blocking read longer than the timeout: TimeoutError, and the next call reconnects
-    short = LeanConnection(r, timeout=0.2)
-    with pytest.raises(redis.TimeoutError):
-        short.call("BLPOP", f"{key}:nothing", 2)
-    assert short.call("PING") == b"PONG"
-    dead = LeanConnection(redis.Redis(port=_unused_port()))
-    with pytest.raises(redis.ConnectionError):
-        dead.call("PING")
-
-
-def test_async_lean_connection_keeps_replies_in_order_and_recovers_from_a_timeout(
-    r: redis.Redis, cfg: QueueConfig
-) -> None:
+def test_lua_loads_a_script_on_noscript_on_clients_and_pipelines(r: redis.Redis, cfg: QueueConfig) -> None:
     import asyncio
 
-    from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script
-
-    key = f"{cfg.prefix}:alean"
-
-    async def go() -> None:
-        lean, pool = AsyncLeanConnection(r, timeout=0.5), AsyncLeanPool(r)
-        try:
-            # concurrent callers share one connection; each gets its own reply
-            got = await asyncio.gather(*(lean.call("ECHO", f"m{i}") for i in range(50)))
-            assert got == [f"m{i}".encode() for i in range(50)]
-            script = Script(f"-- {uuid.uuid4().hex}\nreturn redis.call('INCRBY', KEYS[1], ARGV[1])")
-            assert await lean.script(script, [key], [5]) == 5
-            # a blocking read on a lent connection does not hold up the shared one
-            blocked = asyncio.ensure_future(pool.call("BLPOP", f"{key}:list", 5, timeout=10))
-            await asyncio.sleep(0.05)
-            assert await lean.call("RPUSH", f"{key}:list", "item") == 1
-            assert await blocked == [f"{key}:list".encode(), b"item"]
-            # a reply later than the timeout fails that command and every one behind it ...
-            slow = asyncio.gather(lean.call("BLPOP", f"{key}:none", 2), lean.call("PING"), return_exceptions=True)
-            assert all(isinstance(e, redis.TimeoutError) for e in await slow)
-            assert await lean.call("PING") == b"PONG"  # ... and the next command reconnects
-            with pytest.raises(redis.ResponseError):
-                await lean.call("NOSUCHCOMMAND")
-        finally:
-            lean.close()
-            pool.close()
-        dead = AsyncLeanConnection(redis.Redis(port=_unused_port()))
-        with pytest.raises(redis.ConnectionError):
-            await dead.call("PING")
-
-    asyncio.run(go())
-
-
-def test_async_lean_pipeline_runs_commands_behind_a_blocking_one_when_it_returns(
-    r: redis.Redis, cfg: QueueConfig
-) -> None:
-    import asyncio
-
-    from favor.queue.resp import AsyncLeanConnection, AsyncLeanPool, Script
-
-    key = f"{cfg.prefix}:pipe"
-
-    async def go() -> None:
-        lean, pool = AsyncLeanConnection(r, timeout=2), AsyncLeanPool(r)
-        try:
-            # error replies come back in their place; the commands around them still run
-            script = Script(f"-- {uuid.uuid4().hex}\nreturn 7")  # never loaded: NOSCRIPT
-            got = await lean.pipeline(("SET", key, "a"), ("NOSUCHCOMMAND",), script.command([], []), ("GET", key))
-            assert got[0] == b"OK" and got[3] == b"a"
-            assert type(got[1]) is redis.ResponseError and isinstance(got[2], redis.exceptions.NoScriptError)
-            # the GET queued behind a blocking read runs when the read returns: it sees what woke it
-            waiting = asyncio.ensure_future(
-                pool.pipeline(("BLPOP", f"{key}:list", 5), ("GET", f"{key}:seen"), timeout=10)
-            )
-            await asyncio.sleep(0.1)
-            assert not waiting.done()
-            await lean.pipeline(("SET", f"{key}:seen", "yes"), ("RPUSH", f"{key}:list", "x"))
-            assert await waiting == [[f"{key}:list".encode(), b"x"], b"yes"]
-            # a timeout fails the whole pipeline; the lent connection is not reused
-            with pytest.raises(redis.TimeoutError):
-                await pool.pipeline(("BLPOP", f"{key}:none", 2), ("PING",), timeout=0.3)
-            assert await pool.pipeline(("PING",), timeout=1) == [b"PONG"]
-            # `enough` judges the first reply as it comes: when it settles the call, the blocking
-            # command behind it is not waited for, and it ends on the server (its connection is
-            # dropped), so it takes nothing that is pushed later
-            t0 = time.monotonic()
-            got = await pool.pipeline(
-                ("GET", f"{key}:seen"),
-                ("BLPOP", f"{key}:later", 5),
-                ("PING",),
-                timeout=10,
-                enough=lambda r: r == b"yes",
-            )
-            assert got == [b"yes", None, None] and time.monotonic() - t0 < 2
-            await asyncio.sleep(0.2)
-            await lean.call("RPUSH", f"{key}:later", "x")
-            await asyncio.sleep(0.2)
-            assert await lean.call("LLEN", f"{key}:later") == 1
-            # and when it does not, every reply is awaited as without it
-            waiting = asyncio.ensure_future(
-                pool.pipeline(("GET", f"{key}:seen"), ("BLPOP", f"{key}:later", 5), timeout=10, enough=lambda r: False)
-            )
-            assert await waiting == [b"yes", [f"{key}:later".encode(), b"x"]]
-        finally:
-            lean.close()
-            pool.close()
-
-    asyncio.run(go())
-
-
-def test_lean_connections_refuse_a_tls_client_instead_of_speaking_plain_tcp_to_it() -> None:
     import redis.asyncio
+    from redis.exceptions import NoScriptError
 
-    from favor.queue.resp import AsyncLeanConnection, LeanConnection
+    from favor.queue.connection import Lua
 
-    with pytest.raises(ValueError, match="TLS"):
-        LeanConnection(redis.Redis.from_url("rediss://127.0.0.1:6380/0"))
-    with pytest.raises(ValueError, match="TLS"):
-        AsyncLeanConnection(redis.asyncio.Redis.from_url("rediss://127.0.0.1:6380/0"))
+    key = f"{cfg.prefix}:lua"
+    # a script this server has never seen: NOSCRIPT, loaded, run; binary arguments survive
+    script = Lua(f"-- {uuid.uuid4().hex}\nreturn {{redis.call('INCR', KEYS[1]), ARGV[1], false}}")
+    assert script(r, [key], [b"a\x00\xff"]) == [1, b"a\x00\xff", None]
+    assert script(r, [key], ["b"]) == [2, b"b", None]
+    # queued on a pipeline: NOSCRIPT comes back in its place (the caller loads it), the rest runs
+    fresh = Lua(f"-- {uuid.uuid4().hex}\nreturn 7")
+    pipe = r.pipeline(transaction=False)
+    pipe.get(key)
+    fresh.queue(pipe, [], [])
+    got = pipe.execute(raise_on_error=False)
+    assert got[0] == b"2" and isinstance(got[1], NoScriptError)
+    fresh.load(r)
+    pipe = r.pipeline(transaction=False)
+    fresh.queue(pipe, [], [])
+    assert pipe.execute() == [7]
+    # an error inside the script is the script's, not a NOSCRIPT retry
+    bad = Lua(f"-- {uuid.uuid4().hex}\nreturn redis.call('LPUSH', KEYS[1], 'x')")
+    with pytest.raises(redis.ResponseError, match="WRONGTYPE"):
+        bad(r, [key], [])
+
+    async def go() -> None:
+        client = redis.asyncio.Redis.from_url(_url(r))
+        try:
+            r.script_flush()
+            assert await script.run_async(client, [key], ["c"]) == [3, b"c", None]
+        finally:
+            await client.aclose()
+
+    asyncio.run(go())
+
+
+def _url(r: redis.Redis) -> str:
+    kw = r.get_connection_kwargs()
+    return f"redis://{kw.get('host', '127.0.0.1')}:{kw.get('port', 6379)}/{kw.get('db', 0)}"
 
 
 def test_a_job_stores_its_pipeline_and_a_worker_refuses_another_pipelines_job(r: redis.Redis, cfg: QueueConfig) -> None:

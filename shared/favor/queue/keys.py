@@ -56,6 +56,12 @@ class Keys:
         """A stream holding one entry once the job has ended (written by the script that ends it)."""
         return f"{self.job(job_id)}:ended"
 
+    def unused(self, job_id: str) -> str:
+        """The key a script is given in the place of an optional key the call has none of (no
+        Idempotency-Key, no rate limit, no payload): a name under the prefix (an ACL user limited
+        to ``<prefix>:*`` may pass it, as it may not pass ``""``) that nothing writes."""
+        return f"{self.job(job_id)}:-"
+
     def idempotency(self, scope: str, key: str) -> str:
         return f"{self.prefix}:idem:{scope}:{key}"
 

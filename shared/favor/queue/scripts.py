@@ -17,9 +17,15 @@ its one "ended" entry (``Keys.ended``), so a client waiting for the end
 from __future__ import annotations
 
 _RATE = r"""
--- the caller's fixed-window counter (KEY '' when rate limiting is off): true when over the limit
+-- an optional key left out: the job's "unused" key (Keys.unused: KEYS[1] .. ':-', under the
+-- prefix, so an ACL user limited to it may pass it; never written), or '' (older callers)
+local function absent(key)
+  return key == '' or key == KEYS[1] .. ':-'
+end
+
+-- the caller's fixed-window counter (absent when rate limiting is off): true when over the limit
 local function over_rate(key, limit)
-  if key == '' then return false end
+  if absent(key) then return false end
   local n = redis.call('INCR', key)
   if n == 1 then redis.call('EXPIRE', key, 120) end
   return n > tonumber(limit)
@@ -137,8 +143,8 @@ end
 """
 )
 
-# KEYS: job, request, first stream, events, idempotency key ('' when none), rate key ('' when off),
-#       payload key ('' when the job has none)
+# KEYS: job, request, first stream, events, idempotency key, rate key, payload key (each the
+#       job's unused key, Keys.unused, when it has none / rate limiting is off)
 # ARGV: job_id, created_at, stages csv, request json, fingerprint, ttl, events maxlen, rate limit,
 #       pipeline name, payload bytes ('' when none)
 # -> {'created'|'existing'|'conflict', job id} | {'limited', ''}
@@ -149,7 +155,7 @@ CREATE = (
     + r"""
 if over_rate(KEYS[6], ARGV[8]) then return {'limited', ''} end
 local ttl = tonumber(ARGV[6])
-if KEYS[5] ~= '' then
+if not absent(KEYS[5]) then
   local held = redis.call('GET', KEYS[5])
   if held then
     local sep = string.find(held, ' ', 1, true)
@@ -165,7 +171,7 @@ put(KEYS[1], m, 'job_id', ARGV[1], 'status', 'queued', 'stage', first, 'stages',
     'created_at', ARGV[2], 'fingerprint', ARGV[5], 'pipeline', ARGV[9])
 redis.call('EXPIRE', KEYS[1], ttl)
 redis.call('SET', KEYS[2], ARGV[4], 'EX', ttl)
-if KEYS[7] ~= '' then redis.call('SET', KEYS[7], ARGV[10], 'EX', ttl) end
+if not absent(KEYS[7]) then redis.call('SET', KEYS[7], ARGV[10], 'EX', ttl) end
 redis.call('XADD', KEYS[3], '*', 'job_id', ARGV[1])
 emit(m, KEYS[4], ARGV[7])
 redis.call('EXPIRE', KEYS[4], ttl)
@@ -346,7 +352,7 @@ return 'failed'
 """
 )
 
-# KEYS: job, rate key ('' when off); ARGV: output key prefix of the job
+# KEYS: job, rate key (the job's unused key when off); ARGV: output key prefix of the job
 # ('<prefix>:job:<id>:out:'), rate limit
 # -> {'ok', flat job hash, the last stage's output or false} | {'limited'}
 # (GET /jobs/{id}/motion in one round trip: the rate count, the record and the result it points
@@ -376,7 +382,7 @@ if n == 1 then redis.call('EXPIRE', KEYS[1], 120) end
 return n
 """
 
-# KEYS: job, rate key ('' when off); ARGV: rate limit -> {'ok', flat job hash} | {'limited'}
+# KEYS: job, rate key (the job's unused key when off); ARGV: rate limit -> {'ok', flat job hash} | {'limited'}
 STATUS = (
     _RATE
     + r"""
@@ -385,7 +391,7 @@ return {'ok', redis.call('HGETALL', KEYS[1])}
 """
 )
 
-# KEYS: job, events, rate key ('' when off); ARGV: after (an event id, '0-0' for all), count,
+# KEYS: job, events, rate key (the job's unused key when off); ARGV: after (an event id, '0-0' for all), count,
 # rate limit -> {'ok', job exists (1|0), id, data, id, data, ...} | {'limited'}
 # (The start of GET /jobs/{id}/events: the rate count and the stored events after ``after``; the
 # record is looked at only when there are none.)

@@ -196,14 +196,15 @@ def create_args(
     if not stages:
         raise ValueError("a job needs at least one stage")
     rate = rate or NO_RATE
+    unused = keys.unused(job_id)
     k = [
         keys.job(job_id),
         keys.request(job_id),
         keys.stream(stages[0]),
         keys.events(job_id),
-        idempotency or "",
-        rate.key,
-        keys.payload(job_id) if payload is not None else "",
+        idempotency or unused,
+        rate.key or unused,
+        keys.payload(job_id) if payload is not None else unused,
     ]
     a = [
         job_id,

@@ -8,7 +8,7 @@ The loop, one entry at a time so replicas share a stream fairly:
    lease from any consumer (the cursor is kept between scans, so a long
    pending list is walked, not rescanned from the start);
 3. otherwise XREADGROUP ``>`` for new entries, blocking ``block_ms``, with the
-   BEGIN_DELIVERED script queued behind it on the same connection, so the
+   BEGIN_DELIVERED script pipelined behind it on the same connection, so the
    wake-up that delivers an entry also brings its go-ahead and inputs: a new
    entry costs two round trips (that one and COMMIT), a pending or reclaimed
    one three (the read, BEGIN, COMMIT).
@@ -19,9 +19,8 @@ owns it), so the lease need not outlast the longest stage.
 A stage attempt is fenced by its attempt number: a replica whose entry was
 reclaimed meanwhile cannot commit over the new owner.
 
-The per-entry commands (the reads, BEGIN, COMMIT, FAIL) go over a lean connection
-(:mod:`favor.queue.resp`: a fraction of redis-py's Python cost per command); the rare ones
-(groups, claims, trimming, hand-back, the heartbeat thread's) over the redis-py client.
+Every command goes through the redis-py client (its pool serves the loop and the heartbeat
+thread); scripts are called by SHA1 and loaded on ``NOSCRIPT`` (:class:`favor.queue.connection.Lua`).
 """
 
 from __future__ import annotations
@@ -42,8 +41,8 @@ from redis.exceptions import NoScriptError
 from favor.errors import FavorError
 from favor.queue import scripts
 from favor.queue.config import QueueConfig
+from favor.queue.connection import Lua, stream_entries
 from favor.queue.keys import Keys
-from favor.queue.resp import LeanConnection, Script, pack, stream_entries
 from favor.queue.store import bucket_label, dead_letter_problem, encode_output, now_iso
 
 log = logging.getLogger("favor.queue.worker")
@@ -106,38 +105,27 @@ class StageWorker:
         # own pending entries exist only after a restart, a reclaim or a failed attempt: the
         # check costs a round trip, so it is skipped while none can be there
         self._check_own = True
-        # the loop's own connection; its timeout outlasts a blocking read
-        timeout = max(client.connection_pool.connection_kwargs.get("socket_timeout") or 0, self.cfg.block_ms / 1000 + 5)
-        self._lean = LeanConnection(client, timeout=timeout)
-        self._begin, self._commit, self._fail = Script(scripts.BEGIN), Script(scripts.COMMIT), Script(scripts.FAIL)
-        self._begin_delivered = Script(scripts.BEGIN_DELIVERED)
-        self._heartbeat = client.register_script(scripts.HEARTBEAT)
-        self._trim = client.register_script(scripts.TRIM)
-        self._autoclaim = client.register_script(scripts.AUTOCLAIM)
+        # the client's socket timeout must outlast a blocking read (services.runtime sets it so)
+        self._begin, self._commit, self._fail = Lua(scripts.BEGIN), Lua(scripts.COMMIT), Lua(scripts.FAIL)
+        self._begin_delivered = Lua(scripts.BEGIN_DELIVERED)
+        self._heartbeat, self._trim = Lua(scripts.HEARTBEAT), Lua(scripts.TRIM)
+        self._autoclaim = Lua(scripts.AUTOCLAIM)
         self._dead_problem = json.dumps(dead_letter_problem(stage, self.cfg.max_deliveries))
         self._beat = _Heartbeat(self)
         self.busy = False
-        # the same two commands every time: packed once
-        read = (
-            "XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "BLOCK", self.cfg.block_ms,
-            "STREAMS", self.stream, ">",
-        )  # fmt: skip
-        begin = self._begin_delivered.command(
-            [self.stream, self.keys.dead_letter],
-            [
-                self.stage,
-                self.group,
-                self.consumer,
-                self.cfg.max_deliveries,
-                self._dead_problem,
-                self.cfg.job_ttl_s,
-                self.cfg.events_maxlen,
-                self.cfg.dead_letter_maxlen,
-                self.keys.job_prefix,
-            ],
-        )
-        self._read_and_begin = (pack(read), pack(begin))
-        self._ahead_ok = True  # cleared by run() for its last entry (it reads no further)
+        # the same BEGIN_DELIVERED arguments every time
+        self._delivered_keys = [self.stream, self.keys.dead_letter]
+        self._delivered_args = [
+            self.stage,
+            self.group,
+            self.consumer,
+            self.cfg.max_deliveries,
+            self._dead_problem,
+            self.cfg.job_ttl_s,
+            self.cfg.events_maxlen,
+            self.cfg.dead_letter_maxlen,
+            self.keys.job_prefix,
+        ]
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -165,10 +153,7 @@ class StageWorker:
         handled = 0
         idle_since = time.monotonic()
         try:
-            # a read sent ahead with the last commit is finished even when stopping: an entry it
-            # delivered has been begun, and is run, as one delivered to a read in progress is
-            while not self._stop.is_set() or self._lean.outstanding:
-                self._ahead_ok = max_entries is None or handled + 1 < max_entries
+            while not self._stop.is_set():
                 if self.step():
                     handled += 1
                     idle_since = time.monotonic()
@@ -177,27 +162,21 @@ class StageWorker:
                 elif idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
                     break
         finally:
-            self._ahead_ok = True
-            if self._lean.outstanding:  # left by an error: end the read on the server first
-                self._lean.close()
             self.hand_back()
             if self._stop.is_set():
                 self._beat.close()
-                self._lean.close()
         return handled
 
     def step(self) -> bool:
         """Handle at most one entry; ``True`` when one was handled."""
-        entry = None
-        if not self._lean.outstanding:  # else the last commit sent the next read ahead
-            self._maybe_trim()
-            entry = self._own_pending() if self._check_own else None
-            if entry is None:
-                self._check_own = False
-            if entry is None and self._reclaim_due():
-                self._last_reclaim = time.monotonic()
-                if self._reclaim_one():
-                    entry = self._own_pending()
+        self._maybe_trim()
+        entry = self._own_pending() if self._check_own else None
+        if entry is None:
+            self._check_own = False
+        if entry is None and self._reclaim_due():
+            self._last_reclaim = time.monotonic()
+            if self._reclaim_one():
+                entry = self._own_pending()
         if entry is None:
             taken = self._read_new()
             if taken is None:
@@ -234,7 +213,7 @@ class StageWorker:
     # -- reading --------------------------------------------------------------------------------
 
     def _own_pending(self) -> tuple[str, dict[bytes, bytes] | None] | None:
-        got = self._lean.call("XREADGROUP", "GROUP", self.group, self.consumer, "COUNT", 1, "STREAMS", self.stream, "0")
+        got = self.r.xreadgroup(self.group, self.consumer, {self.stream: "0"}, count=1)
         for entry_id, fields in stream_entries(got):
             return _s(entry_id), fields
         return None
@@ -246,24 +225,24 @@ class StageWorker:
         (entry id, fields) when it came but was not (for :meth:`handle`); the outcome of a
         malformed one; ``None`` when none came.
 
-        BEGIN_DELIVERED rides behind the blocking XREADGROUP on the same connection, so Redis
+        BEGIN_DELIVERED is pipelined behind the blocking XREADGROUP on the same connection, so Redis
         begins the entry as the read returns: the wake-up that delivers it brings the go-ahead and
         the inputs (two round trips per stage, not three).  Only called with nothing of this
         consumer's pending, so the entry begun is the one delivered; if it is not, the delivered
         one is taken from the pending list next; if the script was not loaded, it is loaded and
         the delivered entry goes through BEGIN.
         """
-        if self._lean.outstanding:
-            got, begun = self._lean.finish()  # sent ahead with the last commit
-        elif self._stop.is_set():
+        if self._stop.is_set():
             return None
-        else:
-            got, begun = self._lean.pipeline(*self._read_and_begin)
+        pipe = self.r.pipeline(transaction=False)
+        pipe.xreadgroup(self.group, self.consumer, {self.stream: ">"}, count=1, block=self.cfg.block_ms)
+        self._begin_delivered.queue(pipe, self._delivered_keys, self._delivered_args)
+        got, begun = pipe.execute(raise_on_error=False)
         if isinstance(got, redis.ResponseError):
             raise got  # NOGROUP after a flush, LOADING: the run loop's caller handles them
         delivered = [(_s(i), f) for i, f in stream_entries(got)]
         if isinstance(begun, NoScriptError):
-            self._lean.call("SCRIPT", "LOAD", self._begin_delivered.source)
+            self._begin_delivered.load(self.r)
             return delivered[0] if delivered else None
         if isinstance(begun, redis.ResponseError):
             raise begun
@@ -281,7 +260,7 @@ class StageWorker:
     def _reclaim_one(self) -> bool:
         """XAUTOCLAIM one idle entry; the cursor carries over between calls."""
         reply = self._autoclaim(
-            keys=[self.stream], args=[self.group, self.consumer, int(self.cfg.lease_s * 1000), self._claim_cursor]
+            self.r, [self.stream], [self.group, self.consumer, int(self.cfg.lease_s * 1000), self._claim_cursor]
         )
         cursor, claimed = reply[0], reply[1]
         self._claim_cursor = _s(cursor)
@@ -296,23 +275,12 @@ class StageWorker:
     def _trim_due(self) -> bool:
         return time.monotonic() - self._last_trim >= self.cfg.trim_interval_s
 
-    def _read_ahead(self) -> bool:
-        """Whether the commit can take the next read with it: what :meth:`step` would do next is
-        that read (not stopping, nothing of this consumer's to look at, no reclaim or trim due)."""
-        return (
-            self._ahead_ok
-            and not self._stop.is_set()
-            and not self._check_own
-            and not self._reclaim_due()
-            and not self._trim_due()
-        )
-
     def _maybe_trim(self) -> None:
         if not self._trim_due():
             return
         self._last_trim = time.monotonic()
         with contextlib.suppress(redis.ResponseError):
-            self._trim(keys=[self.stream])
+            self._trim(self.r, [self.stream], [])
 
     # -- one entry ------------------------------------------------------------------------------
 
@@ -322,8 +290,8 @@ class StageWorker:
             self.r.xack(self.stream, self.group, entry_id)
             return self._report(Outcome(entry_id, None, "malformed"))
         job_id = _s(fields[b"job_id"])
-        reply: list[Any] = self._lean.script(
-            self._begin,
+        reply: list[Any] = self._begin(
+            self.r,
             [
                 self.keys.job(job_id),
                 self.stream,
@@ -379,8 +347,8 @@ class StageWorker:
         except FavorError as e:
             problem = e.problem(instance=f"/jobs/{job_id}")
             problem.setdefault("stage", self.stage)
-            self._lean.script(
-                self._fail,
+            self._fail(
+                self.r,
                 [self.keys.job(job_id), self.stream, self.keys.events(job_id), self.keys.ended(job_id)],
                 [
                     self.stage,
@@ -408,7 +376,8 @@ class StageWorker:
             self._beat.release()
             self.busy = False
         seconds = time.monotonic() - started
-        kind, nxt = self._commit_and_read(
+        kind, nxt = self._commit(
+            self.r,
             [
                 self.keys.job(job_id),
                 self.keys.output(job_id, self.stage),
@@ -435,25 +404,6 @@ class StageWorker:
         kind = _s(kind)
         log.info("stage %s in %.3f s%s", kind, seconds, f", next {_s(nxt)}" if _s(nxt) else "", extra=extra)
         return self._report(Outcome(entry_id, job_id, "committed" if kind == "ok" else kind, attempt, seconds))
-
-    def _commit_and_read(self, keys: list[Any], args: list[Any]) -> Any:
-        """COMMIT, with the next read (and BEGIN_DELIVERED) sent behind it in the same write when
-        that read is what comes next (:meth:`_read_ahead`): the commit's reply is read now, the
-        read's by the next :meth:`step`.  The entry is acknowledged by then (or, fenced, no longer
-        this consumer's), so the read finds nothing of this consumer's pending, as without it;
-        what it saves is a send and a wake-up of Redis per stage.  A COMMIT that fails (NOSCRIPT
-        after a restart of Redis, any error) drops the connection, which ends the read sent
-        behind it; an entry it delivered meanwhile waits in the pending list, looked at next."""
-        if not self._read_ahead():
-            return self._lean.script(self._commit, keys, args)
-        (reply,) = self._lean.pipeline(self._commit.command(keys, args), *self._read_and_begin, leave=2)
-        if isinstance(reply, redis.ResponseError):
-            self._lean.close()
-            self._check_own = True
-            if not isinstance(reply, NoScriptError):
-                raise reply
-            return self._lean.script(self._commit, keys, args)
-        return reply
 
     def _inputs(self, job_id: str, stages: list[str], raw: list[bytes | None]) -> tuple[Any, dict[str, Any]]:
         """The stored request and the outputs of the stages before this one, as BEGIN read them
@@ -539,7 +489,7 @@ class _Heartbeat:
                 self._wake.wait(period if entry is None else due)
                 continue
             try:
-                owned = w._heartbeat(keys=[w.stream], args=[w.group, w.consumer, entry])
+                owned = w._heartbeat(w.r, [w.stream], [w.group, w.consumer, entry])
             except redis.RedisError as e:
                 owned = True  # keep trying: the lease is three beats long
                 log.warning("heartbeat failed: %s", e)
