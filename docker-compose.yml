@@ -15,6 +15,12 @@ x-worker: &worker
 
 x-queue-env: &queue-env
   FAVOR_REDIS_URL: ${FAVOR_REDIS_URL:-redis://redis:6379/0}
+  # a TLS Redis (rediss:// URL) and/or an ACL user (favor.queue.connection.RedisSettings); empty: unset
+  FAVOR_REDIS_CA_FILE: ${FAVOR_REDIS_CA_FILE:-}
+  FAVOR_REDIS_CERT_FILE: ${FAVOR_REDIS_CERT_FILE:-}
+  FAVOR_REDIS_KEY_FILE: ${FAVOR_REDIS_KEY_FILE:-}
+  FAVOR_REDIS_USERNAME: ${FAVOR_REDIS_USERNAME:-}
+  FAVOR_REDIS_PASSWORD: ${FAVOR_REDIS_PASSWORD:-}
   FAVOR_QUEUE_MAX_DELIVERIES: ${FAVOR_QUEUE_MAX_DELIVERIES:-3}
   FAVOR_QUEUE_LEASE_S: ${FAVOR_QUEUE_LEASE_S:-30}
   FAVOR_QUEUE_JOB_TTL_S: ${FAVOR_QUEUE_JOB_TTL_S:-604800}
@@ -33,7 +39,7 @@ services:
       retries: 10
 
   gateway:
-    build: {context: ., dockerfile: gateway/Dockerfile}
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: gateway}}
     command: ["python", "-m", "gateway"]
     restart: unless-stopped
     depends_on:
@@ -57,7 +63,7 @@ services:
 
   grounding:
     <<: *worker
-    build: {context: ., dockerfile: services/grounding/Dockerfile}
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: grounding}}
     command: ["python", "-m", "services.grounding.app"]
     environment:
       <<: *queue-env
@@ -72,7 +78,7 @@ services:
 
   keyframe:
     <<: *worker
-    build: {context: ., dockerfile: services/keyframe/Dockerfile}
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: keyframe}}
     command: ["python", "-m", "services.keyframe.app"]
     environment:
       <<: *queue-env
@@ -87,7 +93,7 @@ services:
 
   inbetween:
     <<: *worker
-    build: {context: ., dockerfile: services/inbetween/Dockerfile}
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: inbetween}}
     command: ["python", "-m", "services.inbetween.app"]
     environment:
       <<: *queue-env
@@ -103,7 +109,7 @@ services:
   # the ingest pipeline's one stage (POST /captures): capture file in, fitted sequence out
   ingest:
     <<: *worker
-    build: {context: ., dockerfile: services/ingest/Dockerfile}
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: ingest}}
     command: ["python", "-m", "services.ingest.app"]
     environment:
       <<: *queue-env

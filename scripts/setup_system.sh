@@ -7,7 +7,8 @@
 # missing, and runs `apt-get update` once, only when something is missing.
 set -euo pipefail
 
-PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 libglu1-mesa redis-server docker-compose chromium)
+# the dev target of deploy/install.toml (every image's runtime libraries plus the local tools)
+read -r -a PACKAGES <<< "$("${PYTHON:-python3}" "$(dirname "$0")/install.py" apt dev)"
 
 missing=()
 for pkg in "${PACKAGES[@]}"; do

@@ -5,6 +5,9 @@ metadata:
 data:
   FAVOR_REDIS_URL: redis://redis:6379/0
   FAVOR_REDIS_ADDRESS: redis:6379          # KEDA's redis-streams trigger wants host:port
+  # A managed Redis over TLS: FAVOR_REDIS_URL rediss://host:port/0, and FAVOR_REDIS_CA_FILE (and
+  # FAVOR_REDIS_CERT_FILE / FAVOR_REDIS_KEY_FILE for mutual TLS) pointing at a mounted Secret;
+  # an ACL user: FAVOR_REDIS_USERNAME here, FAVOR_REDIS_PASSWORD in favor-secrets (docs/services.md)
   FAVOR_QUEUE_MAX_DELIVERIES: "3"
   FAVOR_QUEUE_LEASE_S: "30"
   FAVOR_QUEUE_JOB_TTL_S: "604800"

@@ -52,6 +52,7 @@ def test_compose_structure() -> None:
         if name != "redis":
             assert svc["depends_on"]["redis"]["condition"] == "service_healthy", name
             assert (ROOT / svc["build"]["dockerfile"]).is_file(), name
+            assert svc["build"]["args"]["SERVICE"] == name, name
             assert svc["environment"]["FAVOR_REDIS_URL"].endswith("redis://redis:6379/0}")
     for name in WORKERS:
         assert services[name]["command"] == ["python", "-m", f"services.{name}.app"]
@@ -59,17 +60,20 @@ def test_compose_structure() -> None:
     assert services["gateway"]["ports"][0].startswith("127.0.0.1:")
 
 
-@pytest.mark.parametrize("service", ["gateway", *WORKERS])
-def test_dockerfile_is_slim_non_root_with_healthcheck_and_own_extras(service: str) -> None:
-    path = ROOT / ("gateway" if service == "gateway" else f"services/{service}") / "Dockerfile"
-    text = path.read_text()
+def test_one_dockerfile_is_slim_non_root_with_healthcheck_and_builds_each_service_from_the_definition() -> None:
+    text = (ROOT / "Dockerfile").read_text()
     froms = [line.split()[1] for line in text.splitlines() if line.startswith("FROM ")]
     assert froms and all(f.startswith("python:3.11-slim") for f in froms)
     users = [line.split()[1] for line in text.splitlines() if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0")
-    assert "HEALTHCHECK" in text
-    extras = "gateway" if service == "gateway" else WORKERS[service]
-    assert f'".[{extras}]"' in text
+    assert "HEALTHCHECK" in text and "ARG SERVICE" in text
+    # the packages come from the install definition make setup uses, for the build's SERVICE
+    assert 'scripts/install.py pip "$SERVICE"' in text and 'scripts/install.py apt "$SERVICE"' in text
+    assert not list(ROOT.glob("services/*/Dockerfile")) and not (ROOT / "gateway" / "Dockerfile").exists()
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
+    for name in ["gateway", *WORKERS]:
+        build = services[name]["build"]
+        assert build["dockerfile"] == "Dockerfile" and build["args"]["SERVICE"] == name, name
 
 
 def kustomize(overlay: Path) -> list[dict[str, Any]]:
