@@ -401,6 +401,13 @@ def test_a_flushed_script_cache_or_a_malformed_entry_on_delivery(r: redis.Redis,
     assert r.xpending(g.stream, g.group)["pending"] == 0
 
 
+def test_a_client_whose_timeout_would_cut_a_blocking_read_is_refused(cfg: QueueConfig) -> None:
+    short = redis.Redis(socket_timeout=cfg.block_ms / 1000 / 2)
+    with pytest.raises(ValueError, match="socket_timeout"):
+        StageWorker("grounding", echo("grounding"), short, "grounding-1", cfg)
+    StageWorker("grounding", echo("grounding"), redis.Redis(socket_timeout=cfg.block_ms / 1000 + 1), "g-2", cfg)
+
+
 def test_a_script_cache_flushed_mid_stage_is_reloaded_by_the_commit(r: redis.Redis, cfg: QueueConfig) -> None:
     store = JobStore(r, cfg)
     outcomes: list[str] = []

@@ -106,6 +106,12 @@ class StageWorker:
         # check costs a round trip, so it is skipped while none can be there
         self._check_own = True
         # the client's socket timeout must outlast a blocking read (services.runtime sets it so)
+        timeout = client.connection_pool.connection_kwargs.get("socket_timeout")
+        if timeout is not None and timeout <= self.cfg.block_ms / 1000:
+            raise ValueError(
+                f"the Redis client's socket_timeout ({timeout} s) must be longer than a blocking read "
+                f"(FAVOR_QUEUE_BLOCK_MS={self.cfg.block_ms})"
+            )
         self._begin, self._commit, self._fail = Lua(scripts.BEGIN), Lua(scripts.COMMIT), Lua(scripts.FAIL)
         self._begin_delivered = Lua(scripts.BEGIN_DELIVERED)
         self._heartbeat, self._trim = Lua(scripts.HEARTBEAT), Lua(scripts.TRIM)
