@@ -19,7 +19,7 @@ help: ## list the targets
 
 setup: setup-system $(STAMP) setup-web ## install Debian packages, the pinned virtual environment (.venv) and the node tools
 
-setup-web: ## npm ci (package-lock.json: gltf-validator, three) and three.js copied into gateway/static/vendor
+setup-web: ## npm ci (package-lock.json: gltf-validator, three, esbuild) and the viewer bundled into gateway/static/vendor
 	@bash scripts/setup_web.sh
 
 setup-system: ## Debian packages only (EGL/OSMesa, redis-server); idempotent

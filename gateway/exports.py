@@ -10,24 +10,36 @@ Routes (installed by :func:`install`):
   (:func:`wants_glb`, called by that route).
 - ``POST /exports/glb``: a ``favor.motion/v1`` body (a file dropped on the viewer) as GLB.
 - ``GET /viewer``: the three.js page of ``gateway/static/`` (``/viewer?job={id}``), its files under
-  ``/viewer/static/`` (three.js is copied there by ``make setup``; nothing comes from a CDN).
+  ``/viewer/static/``.  The page loads one file, ``vendor/viewer.bundle.js`` (viewer.js, three and
+  its add-ons minified by esbuild at ``make setup``; nothing comes from a CDN): a 0.17 MB gzip
+  download instead of a 2.2 MB module graph of ~6 requests, each competing on this process's event
+  loop with the job's GLB conversion.  The page names its files with a content version
+  (``?v=``), so they are cached for a year (``immutable``); other static files are revalidated
+  (ETag).
 
-Exports run off the event loop; the last few are kept (a finished job's motion never changes).
+Exports run off the event loop; the last few are kept (a finished job's motion never changes), and
+one conversion per job and format serves every request that arrives while it runs.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
+import mimetypes
+import stat
 import threading
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+import anyio
 from fastapi import FastAPI, Request, Response
 from fastapi.responses import FileResponse
-from starlette.staticfiles import StaticFiles
+from starlette.datastructures import Headers, QueryParams
+from starlette.staticfiles import NotModifiedResponse, StaticFiles
+from starlette.types import Scope
 
 from favor.errors import FavorError
 from favor.export import MEDIA_TYPES, WITH_SCENE
@@ -35,7 +47,10 @@ from favor.schemas.scene import Scene
 from gateway.security import client_id
 
 STATIC = Path(__file__).resolve().parent / "static"
+BUNDLE = "vendor/viewer.bundle.js"  # scripts/setup_web.sh builds it (and BUNDLE + ".gz")
+VERSIONED = (BUNDLE, "viewer.css")  # the files viewer.html names with ?v=
 CACHE_SIZE = 8
+YEAR_S = 365 * 24 * 3600
 MAX_DROPPED_BYTES = 64 * 1024 * 1024
 _TRUE = {"1", "true", "yes"}
 _FALSE = {"0", "false", "no", ""}
@@ -93,6 +108,7 @@ class _Exports:
         self.store = store
         self._cache: OrderedDict[tuple[str, str, bool], bytes] = OrderedDict()
         self._lock = threading.Lock()
+        self._running: dict[tuple[str, str, bool], asyncio.Future[bytes]] = {}
 
     async def job_request(self, job_id: str) -> tuple[Scene | None, str]:
         """The job's scene and instruction from its stored request (None, "" when gone)."""
@@ -107,11 +123,8 @@ class _Exports:
     ) -> bytes:
         from favor.export.formats import export_motion, motion_from_bytes
 
-        if key is not None:
-            with self._lock:
-                if key in self._cache:
-                    self._cache.move_to_end(key)
-                    return self._cache[key]
+        if key is not None and (cached := self.cached(key)) is not None:
+            return cached
         motion = motion_from_bytes(motion_json)
         data = export_motion(motion, key[1] if key else "glb", scene, include_static=bool(key and key[2]),
                              instruction=instruction)  # fmt: skip
@@ -122,15 +135,97 @@ class _Exports:
                     self._cache.popitem(last=False)
         return data
 
-    async def respond(
-        self, job_id: str, fmt: str, motion_json: bytes, static: bool, headers: dict[str, str]
-    ) -> Response:
+    def cached(self, key: tuple[str, str, bool]) -> bytes | None:
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        return None
+
+    async def _make(self, key: tuple[str, str, bool], motion_json: bytes) -> bytes:
+        job_id, _, static = key
         scene, instruction = await self.job_request(job_id)
         if static and scene is None:
             raise FavorError("job-expired", f"the scene of job {job_id} is no longer stored", 410)
-        data = await asyncio.to_thread(self.convert, (job_id, fmt, static), motion_json, scene, instruction)
+        return await asyncio.to_thread(self.convert, key, motion_json, scene, instruction)
+
+    async def export(self, job_id: str, fmt: str, motion_json: bytes, static: bool) -> bytes:
+        """The job's motion as ``fmt``: from the cache, from a conversion already running, or made."""
+        key = (job_id, fmt, static)
+        if (cached := self.cached(key)) is not None:
+            return cached
+        running = self._running.get(key)
+        if running is None:
+            running = asyncio.ensure_future(self._make(key, motion_json))
+            self._running[key] = running
+            running.add_done_callback(lambda _: self._running.pop(key, None))
+        # shielded: a client that goes away does not cancel the conversion the others wait for
+        return await asyncio.shield(running)
+
+    async def respond(
+        self, job_id: str, fmt: str, motion_json: bytes, static: bool, headers: dict[str, str]
+    ) -> Response:
+        data = await self.export(job_id, fmt, motion_json, static)
         disposition = {"Content-Disposition": f'inline; filename="{job_id}.{fmt}"'}
         return Response(data, media_type=MEDIA_TYPES[fmt], headers={**headers, **disposition})
+
+
+def _takes_gzip(accept_encoding: str) -> bool:
+    q = _q_values(accept_encoding)
+    return q.get("gzip", q.get("*", 0.0)) > 0
+
+
+class _Static(StaticFiles):
+    """The viewer's files: a ``.gz`` copy beside a file is sent to clients that accept gzip
+    (``Content-Encoding: gzip``; the bundle's is made at set-up); ``?v=`` (the page's versioned
+    names) is cached for a year, anything else revalidated with its ETag."""
+
+    async def get_response(self, path: str, scope: Scope) -> Response:
+        headers = Headers(scope=scope)
+        response: Response | None = None
+        if scope["method"] in ("GET", "HEAD") and _takes_gzip(headers.get("accept-encoding", "")):
+            try:
+                full, found = await anyio.to_thread.run_sync(self.lookup_path, path + ".gz")
+            except (OSError, ValueError):
+                found = None
+            if found is not None and stat.S_ISREG(found.st_mode):
+                media = mimetypes.guess_type(path)[0] or "application/octet-stream"  # the file's, not gzip's
+                response = FileResponse(full, stat_result=found, media_type=media)
+                response.headers["Content-Encoding"] = "gzip"
+                if self.is_not_modified(response.headers, headers):
+                    response = NotModifiedResponse(response.headers)
+        if response is None:
+            response = await super().get_response(path, scope)
+        response.headers["Vary"] = "Accept-Encoding"
+        versioned = "v" in QueryParams(scope.get("query_string", b""))
+        response.headers["Cache-Control"] = f"public, max-age={YEAR_S}, immutable" if versioned else "no-cache"
+        return response
+
+
+class _Page:
+    """viewer.html with its files' content versions in their URLs (re-read when a file changes)."""
+
+    def __init__(self) -> None:
+        self._seen: tuple[tuple[int, int], ...] = ()
+        self._html = ""
+
+    def html(self) -> str:
+        files = [STATIC / "viewer.html", *(STATIC / name for name in VERSIONED)]
+        try:
+            stats = tuple((f.stat().st_mtime_ns, f.stat().st_size) for f in files)
+        except FileNotFoundError as e:
+            raise FavorError(
+                "viewer-not-built",
+                f"the viewer's {Path(e.filename).name} is missing: run make setup-web (scripts/setup_web.sh)",
+                503,
+            ) from e
+        if stats != self._seen:
+            html = files[0].read_text(encoding="utf-8")
+            for name, f in zip(VERSIONED, files[1:], strict=True):
+                version = hashlib.sha256(f.read_bytes()).hexdigest()[:12]
+                html = html.replace(f'/viewer/static/{name}"', f'/viewer/static/{name}?v={version}"')
+            self._html, self._seen = html, stats
+        return self._html
 
 
 def install(app: FastAPI, job_motion: MotionRoute) -> None:
@@ -171,11 +266,14 @@ def install(app: FastAPI, job_motion: MotionRoute) -> None:
         data = await asyncio.to_thread(exports.convert, None, body, None, "")
         return Response(data, media_type=MEDIA_TYPES["glb"])
 
+    page = _Page()
+
     @app.get("/viewer", include_in_schema=False)
     async def viewer() -> Response:
-        return FileResponse(STATIC / "viewer.html", media_type="text/html")
+        html = await asyncio.to_thread(page.html)
+        return Response(html, media_type="text/html", headers={"Cache-Control": "no-cache"})
 
-    app.mount("/viewer/static", StaticFiles(directory=STATIC, check_dir=False), name="viewer-static")
+    app.mount("/viewer/static", _Static(directory=STATIC, check_dir=False), name="viewer-static")
 
 
 async def negotiated_glb(request: Request, job_id: str, motion_json: bytes, headers: dict[str, str] | None) -> Response:

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Node tools of the AR export, from package-lock.json: the Khronos glTF-Validator (the export
-# tests run it) and three.js, whose module build and the two add-ons the viewer imports are
-# copied into gateway/static/vendor/ (git-ignored): the viewer loads nothing from a CDN.
-# Idempotent: `npm ci` only when node_modules is older than the lock file.
+# tests run it), three.js and esbuild.  esbuild bundles the viewer (gateway/static/viewer.js with
+# three and the two add-ons it imports) into one minified ES module, gateway/static/vendor/
+# viewer.bundle.js (git-ignored), with a gzip copy the gateway sends to browsers that take gzip:
+# one 0.17 MB download instead of a 2.2 MB module graph, and nothing from a CDN.
+# Idempotent: `npm ci` only when node_modules is older than the lock file; the bundle is rebuilt
+# every time (0.3 s), so an edited viewer.js is picked up by re-running `make setup-web`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,12 +18,13 @@ if [ ! -f node_modules/.package-lock.json ] || [ package-lock.json -nt node_modu
 fi
 
 vendor=gateway/static/vendor
-three=node_modules/three
-mkdir -p "$vendor/three/addons/loaders" "$vendor/three/addons/controls" "$vendor/three/addons/utils"
-cp "$three/build/three.module.js" "$three/build/three.core.js" "$vendor/three/"
-cp "$three/examples/jsm/loaders/GLTFLoader.js" "$vendor/three/addons/loaders/"
-cp "$three/examples/jsm/controls/OrbitControls.js" "$vendor/three/addons/controls/"
-cp "$three/examples/jsm/utils/BufferGeometryUtils.js" "$three/examples/jsm/utils/SkeletonUtils.js" "$vendor/three/addons/utils/"
-cp "$three/LICENSE" "$vendor/three/"
+rm -rf "$vendor/three"  # the unbundled module copies of earlier set-ups
+mkdir -p "$vendor"
+node_modules/.bin/esbuild gateway/static/viewer.js --bundle --format=esm --minify --target=es2022 \
+    --sourcemap=linked --log-level=warning --outfile="$vendor/viewer.bundle.js"
+gzip -9 -n -k -f "$vendor/viewer.bundle.js"
+cp node_modules/three/LICENSE "$vendor/three.LICENSE"
 version() { node -p "JSON.parse(require('fs').readFileSync('node_modules/$1/package.json')).version"; }
-echo "setup-web: gltf-validator $(version gltf-validator), three $(version three) in $vendor"
+size() { node -p "(require('fs').statSync('$1').size / 1e6).toFixed(2)"; }
+echo "setup-web: gltf-validator $(version gltf-validator), three $(version three), esbuild $(version esbuild);" \
+    "$vendor/viewer.bundle.js $(size "$vendor/viewer.bundle.js") MB ($(size "$vendor/viewer.bundle.js.gz") MB gzip)"

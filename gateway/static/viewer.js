@@ -4,14 +4,18 @@
 //   time(), project(name) / projectCenter(name) / projectPoint(x, y, z) (CSS pixels on the canvas),
 //   viewProjection() (column-major projection x view of the camera),
 //   firstFrameMs (page start to the first rendered frame of the motion), timings (ms since page
-//   start: module = viewer.js running, received = the GLB's bytes, parsed = GLTFLoader done).
+//   start: module = viewer.js running (three.js evaluated), renderer = the WebGL context made,
+//   received = the GLB's bytes, parsed = GLTFLoader done).
+// The page loads it bundled with three.js (scripts/setup_web.sh: esbuild -> vendor/viewer.bundle.js).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 
+const started = performance.now();
 const $ = (id) => document.getElementById(id);
 const canvas = $("view");
 const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+const rendererMs = performance.now();
 renderer.setPixelRatio(1);
 renderer.setSize(canvas.clientWidth, canvas.clientHeight, false);
 const scene = new THREE.Scene();
@@ -31,7 +35,7 @@ let mixer = null, action = null, clip = null, root = null, playing = false, last
 let markers = [], resolveReady, rejectReady;
 const ready = new Promise((res, rej) => { resolveReady = res; rejectReady = rej; });
 ready.catch(() => {});
-const viewer = { ready, duration: 0, markers, firstFrameMs: null, timings: { module: performance.now() } };
+const viewer = { ready, duration: 0, markers, firstFrameMs: null, timings: { module: started, renderer: rendererMs } };
 window.favorViewer = viewer;
 
 function render() { renderer.render(scene, camera); }
