@@ -36,8 +36,6 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 STATIC = ROOT / "gateway" / "static"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-# the browser test's: software WebGL (no GPU on the test machines)
-CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox", "--mute-audio"]
 VIEWPORT: Any = {"width": 1400, "height": 800}
 TARGET_MS = 1000.0
 # the page's clock: ms since navigation start of the HTML, the bundle, viewer.js running (three.js
@@ -199,6 +197,7 @@ def main() -> None:
 
     from tests.integration.export_jobs import REDIS_URL, drop_queue, new_queue, request_body, run_stages
     from tests.integration.stack import free_port
+    from tests.integration.test_viewer_browser import CHROMIUM_ARGS  # software WebGL and compositing
 
     try:
         redis.Redis.from_url(REDIS_URL).ping()

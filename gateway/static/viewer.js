@@ -29,7 +29,8 @@ scene.add(grid);
 const camera = new THREE.PerspectiveCamera(40, canvas.clientWidth / canvas.clientHeight, 0.05, 100);
 camera.position.set(3, 2, 3);
 const controls = new OrbitControls(camera, canvas);
-controls.addEventListener("change", () => render());
+let quiet = false; // framing a new motion moves the camera: one render follows, not one per move
+controls.addEventListener("change", () => { if (!quiet) render(); });
 
 let mixer = null, action = null, clip = null, root = null, playing = false, last = null;
 let markers = [], resolveReady, rejectReady;
@@ -42,14 +43,14 @@ function render() { renderer.render(scene, camera); }
 
 function status(text) { $("status").textContent = text; }
 
-function setTime(t) {
+function setTime(t, draw = true) {
   if (!mixer) return;
   const clamped = Math.min(Math.max(t, 0), clip.duration);
   action.time = clamped;
   mixer.setTime(clamped);
   $("scrub").value = String(clamped);
   $("clock").textContent = `${clamped.toFixed(2)} / ${clip.duration.toFixed(2)} s`;
-  render();
+  if (draw) render();
 }
 
 function tick(now) {
@@ -98,7 +99,9 @@ function frame(object) {
   camera.far = size * 20;
   camera.updateProjectionMatrix();
   controls.target.copy(centre);
+  quiet = true;
   controls.update();
+  quiet = false;
   grid.position.y = box.min.y;
 }
 
@@ -149,9 +152,9 @@ function load(buffer, label) {
     $("scrub").disabled = false;
     $("play").disabled = false;
     showInfo(gltf);
-    setTime(0);
+    setTime(0, false);
     frame(root);
-    render();
+    render(); // the first frame of the motion: its shaders are compiled here
     viewer.firstFrameMs = performance.now();
     status(`${label}: ${clip.duration.toFixed(2)} s, ${markers.length} events`);
     setPlaying(!new URLSearchParams(location.search).has("paused"));
@@ -235,10 +238,10 @@ stage.addEventListener("drop", async (e) => {
 });
 
 requestAnimationFrame(tick);
-render();
 const params = new URLSearchParams(location.search);
 const job = params.get("job");
 const src = params.get("src");
+if (!job && !src) render(); // the empty stage; a motion on its way draws its own first frame
 if (job) {
   if (!/^[0-9a-f]{32}$/.test(job)) { status(`not a job id: ${job}`); rejectReady(new Error("bad job id")); }
   else fetchGlb(`/jobs/${job}/motion.glb?scene=true`, `job ${job}`, { early: job });

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import io
 import json
+import re
 from typing import Any
 
 import httpx
@@ -13,6 +15,7 @@ import pytest
 
 from favor.queue import QueueConfig
 from gateway.app import create_app
+from gateway.exports import STATIC
 from gateway.settings import GatewaySettings
 from tests.integration.export_jobs import INSTRUCTION, REDIS_URL, drop_queue, new_queue, request_body, run_stages
 from tests.unit.export_case import can_motion
@@ -107,12 +110,80 @@ def test_a_dropped_motion_and_the_viewer_page(queue: QueueConfig) -> None:
             assert resp.status_code == 200 and resp.headers["content-type"] == GLB
             assert len(Glb.load(resp.content).gltf.nodes) == 55 + 2 + len(motion.objects)
             page = await c.get("/viewer?job=" + "0" * 32)
-            assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
-            assert "/viewer/static/viewer.js" in page.text and "https://" not in page.text
-            js = await c.get("/viewer/static/viewer.js")
-            assert js.status_code == 200 and "favorViewer" in js.text
-            three = await c.get("/viewer/static/vendor/three/three.module.js")
-            assert three.status_code == 200, "three.js is not vendored: run make setup (scripts/setup_web.sh)"
+            assert page.status_code == 200 and page.headers["content-type"].startswith("text/html"), page.text
+            assert page.headers["cache-control"] == "no-cache" and "https://" not in page.text
+            # one module, named with its content's version (the page's only script file)
+            found = re.search(
+                r'<script type="module" src="(/viewer/static/vendor/viewer\.bundle\.js\?v=(\w+))"', page.text
+            )
+            assert found, "the page does not load the versioned bundle"
+            assert re.findall(r'src="([^"]+)"', page.text) == [found[1]]
+            bundle = (STATIC / "vendor" / "viewer.bundle.js").read_bytes()
+            assert found[2] == hashlib.sha256(bundle).hexdigest()[:12]
+            assert (STATIC / "vendor" / "viewer.bundle.js").stat().st_mtime >= (STATIC / "viewer.js").stat().st_mtime, (
+                "the bundle is older than viewer.js: run make setup-web (scripts/setup_web.sh)"
+            )
+            # gzip for a browser, the same bytes once decoded; a year of caching under ?v=
+            gz = await c.get(found[1], headers={"Accept-Encoding": "gzip, deflate"})
+            assert gz.status_code == 200 and gz.headers["content-encoding"] == "gzip"
+            assert gz.headers["content-type"].startswith("text/javascript") and gz.headers["vary"] == "Accept-Encoding"
+            assert "immutable" in gz.headers["cache-control"] and gz.content == bundle and b"favorViewer" in bundle
+            assert int(gz.headers["content-length"]) < len(bundle) / 3
+            plain = await c.get(found[1], headers={"Accept-Encoding": "identity"})
+            assert "content-encoding" not in plain.headers and plain.content == bundle
+            no_gzip = await c.get(found[1], headers={"Accept-Encoding": "gzip;q=0, br"})
+            assert "content-encoding" not in no_gzip.headers
+            again = await c.get(found[1], headers={"Accept-Encoding": "gzip", "If-None-Match": gz.headers["etag"]})
+            assert again.status_code == 304 and again.content == b""
+            # the source file (unversioned): revalidated, not cached for long
+            js = await c.get("/viewer/static/viewer.js", headers={"Accept-Encoding": "gzip"})
+            assert js.status_code == 200 and "favorViewer" in js.text and js.headers["cache-control"] == "no-cache"
             assert (await c.get("/viewer/static/../exports.py")).status_code == 404
+            assert (
+                await c.get("/viewer/static/vendor/nope.js", headers={"Accept-Encoding": "gzip"})
+            ).status_code == 404
+
+    asyncio.run(go())
+
+
+def test_requests_that_arrive_together_share_one_conversion(queue: QueueConfig) -> None:
+    app = create_app(GatewaySettings(redis_url=REDIS_URL, rate_limit_per_minute=0), queue)
+    exports = app.state.exports
+    calls: list[tuple[str, str, bool] | None] = []
+    convert = exports.convert
+
+    def counted(key: tuple[str, str, bool] | None, *args: Any) -> bytes:
+        calls.append(key)
+        return convert(key, *args)
+
+    exports.convert = counted
+
+    async def go() -> None:
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://gw") as c:
+            jid = (await c.post("/rearrange", json=request_body())).json()["job_id"]
+            await asyncio.to_thread(run_stages, queue)
+            url = f"/jobs/{jid}/motion.glb?scene=true"
+            answers = await asyncio.gather(*(c.get(url) for _ in range(4)))
+            assert [a.status_code for a in answers] == [200] * 4
+            assert len({a.content for a in answers}) == 1
+            assert calls == [(jid, "glb", True)]
+            assert (await c.get(url)).content == answers[0].content and len(calls) == 1  # the cache
+            assert (await c.get(f"/jobs/{jid}/motion.glb")).status_code == 200 and len(calls) == 2
+
+    asyncio.run(go())
+
+
+def test_the_viewer_page_without_its_bundle_says_how_to_build_it(
+    queue: QueueConfig, tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for name in ("viewer.html", "viewer.css"):
+        (tmp_path / name).write_bytes((STATIC / name).read_bytes())
+    monkeypatch.setattr("gateway.exports.STATIC", tmp_path)
+
+    async def go() -> None:
+        async with client(queue) as c:
+            page = await c.get("/viewer")
+            assert page.status_code == 503 and page.json()["type"].endswith("/viewer-not-built")
+            assert "make setup-web" in page.json()["detail"]
 
     asyncio.run(go())

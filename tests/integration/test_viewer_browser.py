@@ -24,6 +24,7 @@ from PIL import Image
 from favor.body import SMPLX_JOINT_NAMES, BodyParams
 from favor.export.rig import Z_UP_TO_Y_UP, motion_body
 from gateway.app import create_app
+from gateway.exports import STATIC
 from gateway.settings import GatewaySettings
 from tests.integration.export_jobs import REDIS_URL, drop_queue, new_queue, request_body, run_stages
 from tests.integration.stack import free_port, wait_for
@@ -31,8 +32,16 @@ from tests.unit.export_case import can_motion
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-# software WebGL: no GPU on the test machines
-CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox", "--mute-audio"]
+# software WebGL (no GPU on the test machines) and software compositing, as Chromium runs on a
+# desktop without a GPU: compositing the page with SwiftShader too keeps the GPU process busy while
+# the page makes its WebGL context (2.9 s instead of 4.6 s to the first frame at a load of ~15)
+CHROMIUM_ARGS = [
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-gpu-compositing",
+    "--no-sandbox",
+    "--mute-audio",
+]
 VIEWPORT: Any = {"width": 1400, "height": 800}
 
 
@@ -75,6 +84,10 @@ def _project(view_projection: list[float], size: tuple[float, float], point: np.
 def test_viewer_plays_the_job_in_chromium(gateway: tuple[str, str]) -> None:
     if CHROMIUM is None:
         pytest.skip("chromium is not installed (scripts/setup_system.sh installs Debian's chromium)")
+    bundle, source = STATIC / "vendor" / "viewer.bundle.js", STATIC / "viewer.js"
+    assert bundle.exists() and bundle.stat().st_mtime >= source.stat().st_mtime, (
+        "the viewer bundle is missing or older than viewer.js: run make setup-web (scripts/setup_web.sh)"
+    )
     from playwright.sync_api import sync_playwright
 
     base, job_id = gateway
@@ -135,5 +148,5 @@ def test_viewer_plays_the_job_in_chromium(gateway: tuple[str, str]) -> None:
     t = info["timings"]
     print(
         f"viewer: first frame {info['first']:.0f} ms after navigation start (viewer.js ran at {t['module']:.0f}, "
-        f"GLB in at {t['received']:.0f}, parsed at {t['parsed']:.0f})"
+        f"WebGL renderer at {t['renderer']:.0f}, GLB in at {t['received']:.0f}, parsed at {t['parsed']:.0f})"
     )
