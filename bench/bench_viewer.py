@@ -6,15 +6,17 @@ A gateway (uvicorn, its own process, on the Redis of the integration tests) with
 (the example can motion, as in tests/integration/test_viewer_browser.py), and a plain threaded file
 server (``http.server``, its own process) serving the same page files and the same GLB bytes as a
 file: the baseline, what serving costs when it is nothing but file reads.  Headless Chromium
-(Debian's, software WebGL, the browser test's flags) opens ``/viewer?job={id}`` ``--loads`` times
-on each, alternating, every load in a new browser context (an empty HTTP cache), and reads the
-page's own clock (``favorViewer.timings`` and the Resource Timing entries, ms since navigation
-start).  The gateway's first load is reported apart (``"gateway-first"``): its GLB is converted
-then, the later loads find it in the gateway's cache.  A last line loads the page again in a
-context that has it cached (``"gateway-repeat"``: the bundle from the HTTP cache).
+(Debian's; software WebGL and compositing, the browser test's flags) opens ``/viewer?job={id}``
+``--loads`` times on each, alternating, every load in a new browser context (an empty HTTP cache),
+after one untimed load that starts Chromium's processes, and reads the page's own clock
+(``favorViewer.timings`` and the Resource Timing entries, ms since navigation start).  The
+gateway's first load is reported apart (``"gateway-first"``): its GLB is converted then; the later
+loads find it in the gateway's cache.  A last line loads the page again in a context that has it
+cached (``"gateway-repeat"``: the bundle from the HTTP cache).
 
-One JSON line per server: medians of the first frame and of its parts, the load average of the
-machine while it ran, and the target (``first_frame_ms <= 1000``); then the gateway/baseline ratio.
+One JSON line per server: medians of the first frame and of its parts, the CPU time Chromium's
+processes and the server spent on a load, the load average of the machine while it ran and the
+target (``first_frame_ms <= 1000``); then the gateway/baseline ratio of the first frame.
 Skips (exit 0, one line saying why) without chromium or Redis.
 """
 

@@ -158,9 +158,14 @@ class _Exports:
         if running is None:
             running = asyncio.ensure_future(self._make(key, motion_json))
             self._running[key] = running
-            running.add_done_callback(lambda _: self._running.pop(key, None))
+            running.add_done_callback(lambda done: self._finished(key, done))
         # shielded: a client that goes away does not cancel the conversion the others wait for
         return await asyncio.shield(running)
+
+    def _finished(self, key: tuple[str, str, bool], done: asyncio.Future[bytes]) -> None:
+        self._running.pop(key, None)
+        if not done.cancelled():
+            done.exception()  # retrieved: every waiter may have gone (the next request tries again)
 
     async def respond(
         self, job_id: str, fmt: str, motion_json: bytes, static: bool, headers: dict[str, str]
@@ -196,6 +201,8 @@ class _Static(StaticFiles):
                     response = NotModifiedResponse(response.headers)
         if response is None:
             response = await super().get_response(path, scope)
+            if path.endswith(".gz"):  # asked for by name: the gzip file itself, not what it holds
+                response.headers["Content-Type"] = "application/gzip"
         response.headers["Vary"] = "Accept-Encoding"
         versioned = "v" in QueryParams(scope.get("query_string", b""))
         response.headers["Cache-Control"] = f"public, max-age={YEAR_S}, immutable" if versioned else "no-cache"

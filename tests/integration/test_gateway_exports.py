@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gzip
 import hashlib
 import io
 import json
@@ -135,6 +136,9 @@ def test_a_dropped_motion_and_the_viewer_page(queue: QueueConfig) -> None:
             assert "content-encoding" not in no_gzip.headers
             again = await c.get(found[1], headers={"Accept-Encoding": "gzip", "If-None-Match": gz.headers["etag"]})
             assert again.status_code == 304 and again.content == b""
+            raw = await c.get("/viewer/static/vendor/viewer.bundle.js.gz", headers={"Accept-Encoding": "gzip"})
+            assert raw.headers["content-type"] == "application/gzip" and "content-encoding" not in raw.headers
+            assert gzip.decompress(raw.content) == bundle
             # the source file (unversioned): revalidated, not cached for long
             js = await c.get("/viewer/static/viewer.js", headers={"Accept-Encoding": "gzip"})
             assert js.status_code == 200 and "favorViewer" in js.text and js.headers["cache-control"] == "no-cache"
