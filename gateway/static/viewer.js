@@ -175,9 +175,16 @@ async function fetchGlb(url, label, init = {}) {
   const { early: wanted, ...options } = init;
   const early = window.favorEarly;
   window.favorEarly = null;
-  const resp = early && wanted === early.job
-    ? await early.answer
-    : await fetch(url, { ...options, headers: { ...(own ? headers() : {}), ...(options.headers || {}) } });
+  let resp, body = null;
+  try {
+    if (early && wanted === early.job) ({ resp, body } = await early.answer);
+    else resp = await fetch(url, { ...options, headers: { ...(own ? headers() : {}), ...(options.headers || {}) } });
+    if (resp.ok && body === null) body = await resp.arrayBuffer();
+  } catch (err) {
+    status(`${label}: ${err.message || err}`);
+    rejectReady(err);
+    return;
+  }
   if (!resp.ok) {
     let detail = resp.statusText;
     try { detail = (await resp.json()).detail || detail; } catch { /* not a problem document */ }
@@ -185,7 +192,7 @@ async function fetchGlb(url, label, init = {}) {
     rejectReady(new Error(detail));
     return;
   }
-  load(await resp.arrayBuffer(), label);
+  load(body, label);
 }
 
 // the page's own helpers for tests and scripts ---------------------------------------------
