@@ -4,14 +4,18 @@
 //   time(), project(name) / projectCenter(name) / projectPoint(x, y, z) (CSS pixels on the canvas),
 //   viewProjection() (column-major projection x view of the camera),
 //   firstFrameMs (page start to the first rendered frame of the motion), timings (ms since page
-//   start: module = viewer.js running, received = the GLB's bytes, parsed = GLTFLoader done).
+//   start: module = viewer.js running (three.js evaluated), renderer = the WebGL context made,
+//   received = the GLB's bytes, parsed = GLTFLoader done).
+// The page loads it bundled with three.js (scripts/setup_web.sh: esbuild -> vendor/viewer.bundle.js).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 
+const started = performance.now();
 const $ = (id) => document.getElementById(id);
 const canvas = $("view");
 const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+const rendererMs = performance.now();
 renderer.setPixelRatio(1);
 renderer.setSize(canvas.clientWidth, canvas.clientHeight, false);
 const scene = new THREE.Scene();
@@ -25,27 +29,28 @@ scene.add(grid);
 const camera = new THREE.PerspectiveCamera(40, canvas.clientWidth / canvas.clientHeight, 0.05, 100);
 camera.position.set(3, 2, 3);
 const controls = new OrbitControls(camera, canvas);
-controls.addEventListener("change", () => render());
+let quiet = false; // framing a new motion moves the camera: one render follows, not one per move
+controls.addEventListener("change", () => { if (!quiet) render(); });
 
 let mixer = null, action = null, clip = null, root = null, playing = false, last = null;
 let markers = [], resolveReady, rejectReady;
 const ready = new Promise((res, rej) => { resolveReady = res; rejectReady = rej; });
 ready.catch(() => {});
-const viewer = { ready, duration: 0, markers, firstFrameMs: null, timings: { module: performance.now() } };
+const viewer = { ready, duration: 0, markers, firstFrameMs: null, timings: { module: started, renderer: rendererMs } };
 window.favorViewer = viewer;
 
 function render() { renderer.render(scene, camera); }
 
 function status(text) { $("status").textContent = text; }
 
-function setTime(t) {
+function setTime(t, draw = true) {
   if (!mixer) return;
   const clamped = Math.min(Math.max(t, 0), clip.duration);
   action.time = clamped;
   mixer.setTime(clamped);
   $("scrub").value = String(clamped);
   $("clock").textContent = `${clamped.toFixed(2)} / ${clip.duration.toFixed(2)} s`;
-  render();
+  if (draw) render();
 }
 
 function tick(now) {
@@ -94,7 +99,9 @@ function frame(object) {
   camera.far = size * 20;
   camera.updateProjectionMatrix();
   controls.target.copy(centre);
+  quiet = true;
   controls.update();
+  quiet = false;
   grid.position.y = box.min.y;
 }
 
@@ -145,9 +152,9 @@ function load(buffer, label) {
     $("scrub").disabled = false;
     $("play").disabled = false;
     showInfo(gltf);
-    setTime(0);
+    setTime(0, false);
     frame(root);
-    render();
+    render(); // the first frame of the motion: its shaders are compiled here
     viewer.firstFrameMs = performance.now();
     status(`${label}: ${clip.duration.toFixed(2)} s, ${markers.length} events`);
     setPlaying(!new URLSearchParams(location.search).has("paused"));
@@ -168,9 +175,16 @@ async function fetchGlb(url, label, init = {}) {
   const { early: wanted, ...options } = init;
   const early = window.favorEarly;
   window.favorEarly = null;
-  const resp = early && wanted === early.job
-    ? await early.answer
-    : await fetch(url, { ...options, headers: { ...(own ? headers() : {}), ...(options.headers || {}) } });
+  let resp, body = null;
+  try {
+    if (early && wanted === early.job) ({ resp, body } = await early.answer);
+    else resp = await fetch(url, { ...options, headers: { ...(own ? headers() : {}), ...(options.headers || {}) } });
+    if (resp.ok && body === null) body = await resp.arrayBuffer();
+  } catch (err) {
+    status(`${label}: ${err.message || err}`);
+    rejectReady(err);
+    return;
+  }
   if (!resp.ok) {
     let detail = resp.statusText;
     try { detail = (await resp.json()).detail || detail; } catch { /* not a problem document */ }
@@ -178,7 +192,7 @@ async function fetchGlb(url, label, init = {}) {
     rejectReady(new Error(detail));
     return;
   }
-  load(await resp.arrayBuffer(), label);
+  load(body, label);
 }
 
 // the page's own helpers for tests and scripts ---------------------------------------------
@@ -231,10 +245,10 @@ stage.addEventListener("drop", async (e) => {
 });
 
 requestAnimationFrame(tick);
-render();
 const params = new URLSearchParams(location.search);
 const job = params.get("job");
 const src = params.get("src");
+if (!job && !src) render(); // the empty stage; a motion on its way draws its own first frame
 if (job) {
   if (!/^[0-9a-f]{32}$/.test(job)) { status(`not a job id: ${job}`); rejectReady(new Error("bad job id")); }
   else fetchGlb(`/jobs/${job}/motion.glb?scene=true`, `job ${job}`, { early: job });
