@@ -2,7 +2,11 @@
 
 Prints one JSON line per case: p50/p95 over repeated instructions on the
 reference 6-object scene (examples/kitchen_counter.json, 6 views at 512 px),
-with the parser-only path as the baseline measured side by side.
+with the parser-only path as the baseline measured side by side; then the same
+two paths on a Grounding II scene (examples/kitchen_bowls.json, 12 objects) with
+the second version's phrasing (objects picked out by place, "between",
+multi-word colours, pushing).  Compare a branch with ``main`` by running both
+on the same machine, one after the other.
 """
 
 from __future__ import annotations
@@ -24,11 +28,19 @@ INSTRUCTIONS = [
 ]
 
 
-def measure(scene, visual: str, repeats: int = 8) -> dict:
-    ground_detailed(scene, INSTRUCTIONS[0], GroundingOptions(visual=visual))  # warm: GL context, MuJoCo
+SECOND = [
+    "pick up the black bowl at the back and place it on the plate",
+    "put the bowl between the plate and the ramekin on the stove",
+    "put the yellow and white mug in the tray",
+    "push the plate to the front of the stove",
+]
+
+
+def measure(scene, visual: str, repeats: int = 8, instructions: list[str] = INSTRUCTIONS) -> dict:
+    ground_detailed(scene, instructions[0], GroundingOptions(visual=visual))  # warm: GL context, MuJoCo
     times, parts = [], {"render": [], "lift": []}
     for _ in range(repeats):
-        for text in INSTRUCTIONS:
+        for text in instructions:
             t0 = time.perf_counter()
             res = ground_detailed(scene, text, GroundingOptions(visual=visual))
             times.append((time.perf_counter() - t0) * 1e3)
@@ -63,6 +75,22 @@ def main() -> None:
             }
         )
     )
+    second = ROOT / "examples" / "kitchen_bowls.json"
+    if second.exists():
+        scene2 = load_scene(second)
+        base2 = measure(scene2, "off", instructions=SECOND)
+        full2 = measure(scene2, "on", instructions=SECOND)
+        print(json.dumps({"bench": "grounding", "case": "kitchen_bowls parser+placement (baseline)", **base2}))
+        print(
+            json.dumps(
+                {
+                    "bench": "grounding",
+                    "case": "kitchen_bowls label path: parser+placement+render+detect+lift",
+                    **full2,
+                    "ratio_vs_baseline": round(full2["p50_ms"] / base2["p50_ms"], 2),
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

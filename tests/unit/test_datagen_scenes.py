@@ -15,7 +15,7 @@ from favor.datagen.settle import settle_scene
 from favor.dataset.index import relations_from_instruction
 from favor.errors import FavorError
 from favor.grounding.solids import World
-from favor.schemas.motion import RELATIONS
+from favor.schemas.motion import SINGLE_REFERENCE_RELATIONS as RELATIONS
 from favor.schemas.scene import Scene
 
 pytestmark = pytest.mark.unit

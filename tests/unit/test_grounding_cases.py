@@ -35,6 +35,19 @@ def test_case_set_covers_every_kind_of_instruction() -> None:
     }
 
 
+SECOND_VERSION_KINDS = {"by-place", "attributes", "best-match", "parts", "between", "coreference", "push"}
+
+
+def test_case_set_covers_every_kind_of_the_second_version() -> None:
+    cases = load_cases(CASES)["cases"]
+    assert len(cases) >= 200
+    kinds = [c.get("kind", "first-version") for c in cases]
+    assert set(kinds) >= SECOND_VERSION_KINDS
+    assert all(kinds.count(k) >= 8 for k in SECOND_VERSION_KINDS)
+    assert any("part" in s for c in cases for s in c["expect"].get("steps", []))
+    assert any("references" in s for c in cases for s in c["expect"].get("steps", []))
+
+
 @pytest.mark.timeout(300)
 def test_every_case_passes() -> None:
     report = run_cases(CASES)
@@ -42,6 +55,8 @@ def test_every_case_passes() -> None:
     assert report["accuracy"] == 1.0
     assert report["total"] == len(load_cases(CASES)["cases"])
     assert set(report["latency_ms"]) == {"p50", "p95", "max"}
+    assert SECOND_VERSION_KINDS | {"first-version"} == set(report["by_kind"])
+    assert all(k["accuracy"] == 1.0 for k in report["by_kind"].values())
 
 
 def test_a_wrong_expectation_is_reported(tmp_path: Path) -> None:

@@ -138,10 +138,10 @@ def test_something_resting_on_the_object_blocks_moving_it() -> None:
     assert e.value.type == "placement-infeasible"
 
 
-def _deep_counter(apple_xy: list[float]):  # type: ignore[no-untyped-def]
+def _deep_counter(apple_xy: list[float], size: tuple[float, float] = (1.4, 1.6)):  # type: ignore[no-untyped-def]
     def edit(d: dict) -> None:
-        d["objects"][0]["shape"]["size"] = [1.4, 1.6, 0.9]  # 1.6 m deep: y from -0.35 to 1.25
-        d["objects"][0]["position"] = [0.0, 0.45, 0.0]
+        d["objects"][0]["shape"]["size"] = [size[0], size[1], 0.9]  # front edge at y = -0.35
+        d["objects"][0]["position"] = [0.0, size[1] / 2 - 0.35, 0.0]
         apple = next(o for o in d["objects"] if o["id"] == "apple")
         apple["position"] = [*apple_xy, 0.9]
 
@@ -149,8 +149,10 @@ def _deep_counter(apple_xy: list[float]):  # type: ignore[no-untyped-def]
 
 
 def test_objects_out_of_reach_from_every_side_are_unreachable() -> None:
-    with pytest.raises(FavorError) as e:  # the middle of a 1.4 x 1.6 m counter: ~0.9 m from every side
-        ground_detailed(_deep_counter([0.0, 0.45]), "put the apple on the plate")
+    # the middle of a 2.2 x 2.2 m counter: 1.1 m from every side, 1.3 m from the closest standing spot;
+    # the keyframes' ReachModel reaches ~0.95 m at counter height (bending 60 degrees)
+    with pytest.raises(FavorError) as e:
+        ground_detailed(_deep_counter([0.0, 0.75], (2.2, 2.2)), "put the apple on the plate")
     assert e.value.type == "unreachable"
 
 

@@ -118,7 +118,7 @@ def test_a_repeated_mention_reuses_the_variable() -> None:
         ("pick up the mug", "invalid-instruction"),
         ("put it on the plate", "invalid-instruction"),
         ("put the mug under the table", "placement-infeasible"),
-        ("put the milk between the bowl and the plate", "placement-infeasible"),
+        ("put the milk between the bowl", "invalid-instruction"),  # "between" names two objects
         ("word " * 200, "invalid-instruction"),
     ],
 )

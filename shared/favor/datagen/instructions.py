@@ -36,7 +36,8 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
         "place the {obj} on the {region} part of the {support}",
     ),
 }
-"""Phrasings per relation; every relation of :data:`favor.schemas.motion.RELATIONS` has some."""
+"""Phrasings per relation; every relation of :data:`favor.schemas.motion.SINGLE_REFERENCE_RELATIONS` has some
+(the generator makes no "between" tasks)."""
 REGION_WORDS = {"left": "left", "right": "right", "front": "front", "back": "back", "center": "middle"}
 VERBS = {"put": ("put", "place", "set"), "place": ("place", "put", "set"), "move": ("move", "put"),
          "set": ("set", "put"), "drop": ("drop", "put")}  # fmt: skip

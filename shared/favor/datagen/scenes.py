@@ -24,7 +24,7 @@ from shapely.geometry.base import BaseGeometry
 
 from favor.errors import FavorError
 from favor.geometry.assets import SPECS
-from favor.schemas.motion import RELATIONS
+from favor.schemas.motion import SINGLE_REFERENCE_RELATIONS as RELATIONS  # the generator makes one-reference tasks
 from favor.schemas.scene import Scene
 
 MOVABLE = (

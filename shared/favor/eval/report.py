@@ -166,12 +166,19 @@ def write_grounding_report(report: Mapping[str, Any], out_dir: Path) -> Path:
     (out_dir / "plots").mkdir(parents=True, exist_ok=True)
     tags = dict(sorted(report.get("by_tag", {}).items()))
     _bars(out_dir / "plots" / "by_tag.png", list(tags), [t["accuracy"] for t in tags.values()], "accuracy per tag")
+    kinds = dict(sorted(report.get("by_kind", {}).items()))
+    if kinds:
+        _bars(
+            out_dir / "plots" / "by_kind.png", list(kinds), [k["accuracy"] for k in kinds.values()], "accuracy per kind"
+        )
     latency = report.get("latency_ms", {})
     body = [
         f"<p>{report.get('passed', 0)} of {report.get('total', 0)} cases grounded as expected "
         f"(accuracy {report.get('accuracy', 0):.3f}); latency per case p50 {_cell(latency.get('p50'))} ms, "
         f"p95 {_cell(latency.get('p95'))} ms, max {_cell(latency.get('max'))} ms.</p>",
-        "<div class='plots'><img src='plots/by_tag.png' alt='accuracy per tag'></div>",
+        "<div class='plots'><img src='plots/by_tag.png' alt='accuracy per tag'>"
+        + ("<img src='plots/by_kind.png' alt='accuracy per kind'>" if kinds else "")
+        + "</div>",
         "<h2>Failures</h2>",
     ]
     failures = report.get("failures", [])

@@ -23,6 +23,23 @@ Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
+class AssetPart:
+    """A named part of an asset (scale 1, object frame): a box that supports ``in`` or ``on``.
+
+    The scene contract's ``parts`` (:class:`favor.schemas.scene.ObjectPart`) in library form; names
+    say where the part is in the asset's own frame, seen from its front (local -y): the left
+    compartment is at -x, the top shelf highest.
+    """
+
+    name: str
+    relation: str
+    center: Vec3
+    """Bottom centre of the box, metres."""
+    size: Vec3
+    """x, y, z extents of the box, metres."""
+
+
+@dataclass(frozen=True)
 class AssetSpec:
     """What the library knows about one asset (object frame, scale 1)."""
 
@@ -41,6 +58,8 @@ class AssetSpec:
     """Where it usually rests."""
     cavity_xy: tuple[float, float] = (0.0, 0.0)
     """For containers: an x, y (metres) over the floor of the (first) compartment."""
+    parts: tuple[AssetPart, ...] = ()
+    """Named compartments and shelves (what "the left compartment", "the top shelf" name)."""
 
 
 def _a(name: str, size: Vec3, color: Vec3, synonyms: str = "", **flags: object) -> AssetSpec:
@@ -48,6 +67,28 @@ def _a(name: str, size: Vec3, color: Vec3, synonyms: str = "", **flags: object) 
 
 
 _FURNITURE = {"graspable": False, "typical_support": ("table", "counter", "floor")}
+
+
+def _compartments(sx: float, sy: float, wall_h: float, wall: float, divider: float) -> tuple[AssetPart, ...]:
+    """Two compartments either side of a divider along y at x = 0 (the caddy)."""
+    w = sx / 2 - wall - divider / 2
+    x = divider / 2 + w / 2
+    return tuple(
+        AssetPart(f"{side} compartment", "in", (sign * x, 0.0, 0.0), (w, sy - 2 * wall, wall_h))
+        for side, sign in (("left", -1.0), ("right", 1.0))
+    )
+
+
+def _shelves(sx: float, sy: float, boards: tuple[float, ...], above: float) -> tuple[AssetPart, ...]:
+    """One ``on`` part per board: from the board's bottom to the next board's bottom (``above`` over the top one)."""
+    names = ("bottom shelf", "middle shelf", "top shelf") if len(boards) == 3 else ("bottom shelf", "top shelf")
+    parts = []
+    for k, z0 in enumerate(boards):
+        z1 = boards[k + 1] if k + 1 < len(boards) else z0 + above
+        parts.append(AssetPart(names[k], "on", (0.0, 0.0, z0), (sx, sy, z1 - z0)))
+    return tuple(parts)
+
+
 SPECS: dict[str, AssetSpec] = {
     s.name: s
     for s in [
@@ -96,9 +137,24 @@ SPECS: dict[str, AssetSpec] = {
             "utensil caddy, cutlery caddy, organizer, tool caddy",
             is_container=True,
             cavity_xy=(0.075, 0.0),
+            parts=_compartments(0.30, 0.18, 0.10, 0.006, 0.008),
         ),
-        _a("rack", (0.40, 0.25, 0.30), (0.55, 0.4, 0.25), "wine rack, dish rack, bottle rack, stand", **_FURNITURE),
-        _a("shelf", (0.60, 0.25, 0.50), (0.6, 0.45, 0.3), "bookshelf, shelves, shelving, bookcase", **_FURNITURE),
+        _a(
+            "rack",
+            (0.40, 0.25, 0.30),
+            (0.55, 0.4, 0.25),
+            "wine rack, dish rack, bottle rack, stand",
+            parts=_shelves(0.40 - 0.03, 0.25 - 0.03, (0.0, 0.144, 0.288), 0.3),
+            **_FURNITURE,
+        ),
+        _a(
+            "shelf",
+            (0.60, 0.25, 0.50),
+            (0.6, 0.45, 0.3),
+            "bookshelf, shelves, shelving, bookcase",
+            parts=_shelves(0.60 - 0.036, 0.25 - 0.008, (0.0, 0.241, 0.482), 0.35),
+            **_FURNITURE,
+        ),
         _a("vase", (0.12, 0.12, 0.25), (0.3, 0.45, 0.7), "flower vase"),
         _a("lamp", (0.18, 0.18, 0.40), (0.9, 0.85, 0.6), "desk lamp, table lamp, light"),
         _a("apple", (0.08, 0.08, 0.085), (0.75, 0.1, 0.1), "red apple, green apple"),

@@ -136,7 +136,22 @@ class _Executor:
             self.phrases.setdefault(i, phrase)
         return ids
 
-    def place(self, obj: str, relation: str, reference: str | None, region: str | None) -> None:
+    def unplace(self, obj: str) -> None:
+        """Undo ``obj``'s last step (the planner redoes it after moving what it stood on)."""
+        k = max(i for i, s in enumerate(self.steps) if s.object == obj)
+        step = self.steps.pop(k)
+        self.details.pop(k)
+        self.world.move(obj, step.start_pose.position, step.start_pose.rotation)
+
+    def place(
+        self,
+        obj: str,
+        relation: str,
+        reference: str | None,
+        region: str | None,
+        second: str | None = None,
+        part: str | None = None,
+    ) -> None:
         solid = self.world[obj]
         if solid.obj.static or not _graspable(solid.obj):
             raise FavorError(
@@ -146,7 +161,7 @@ class _Executor:
                 422,
                 "Static object",
             )
-        if reference == obj:
+        if obj in (reference, second):
             raise FavorError(
                 "placement-infeasible", f"'{obj}' cannot be placed relative to itself", 422, "Placement infeasible"
             )
@@ -158,7 +173,7 @@ class _Executor:
                 "Unreachable",
             )
         start = Pose(position=list(solid.obj.position), rotation=list(solid.obj.rotation))
-        p = self.solver.solve(obj, relation, reference, region)
+        p = self.solver.solve(obj, relation, reference, region, second=second, part=part)
         self.world.move(obj, p.position, p.rotation)
         self.steps.append(
             GroundingStep(
@@ -166,6 +181,8 @@ class _Executor:
                 relation=p.relation,
                 reference=p.reference,
                 region=p.region,
+                references=[p.reference, p.second] if p.second and p.reference else None,
+                part=p.part,
                 start_pose=start,
                 target_pose=Pose(position=p.position, rotation=p.rotation),
             )

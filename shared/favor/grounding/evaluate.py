@@ -10,8 +10,11 @@ A case file (JSON or YAML)::
                 "expect": {"problem": "object-not-found"}}]}
 
 A case passes when the steps match in order (``object`` and ``relation`` always;
-``reference`` and ``region`` when the case names them; ``region`` may be a list
-of acceptable regions) or when grounding fails with the expected problem type.
+``reference``, ``region``, ``references`` (both of ``between``) and ``part`` when the case
+names them; ``region`` may be a list of acceptable regions) or when grounding fails with the
+expected problem type.  A case's ``kind`` (what it exercises: ``by-place``, ``attributes``,
+``best-match``, ``parts``, ``between``, ``coreference``, ``push``; ``first-version`` when absent)
+gives the report's ``by_kind`` accuracies.
 Every produced step is also re-checked against its relation's definition
 (:func:`favor.grounding.physics.verify_step`); a step that violates it fails the case.
 """
@@ -59,6 +62,10 @@ def _step_matches(want: dict[str, Any], got: dict[str, Any]) -> bool:
         return False
     if "reference" in want and want["reference"] != got["reference"]:
         return False
+    if "references" in want and want["references"] != got.get("references"):
+        return False
+    if "part" in want and want["part"] != got.get("part"):
+        return False
     if "region" in want:
         allowed = want["region"] if isinstance(want["region"], list) else [want["region"]]
         if _region(got["region"]) not in [_region(a) for a in allowed]:
@@ -84,15 +91,27 @@ def run_case(case: dict[str, Any], scene: Scene, options: GroundingOptions | Non
         }
     ms = (time.perf_counter() - t) * 1e3
     steps = [s.model_dump(mode="json") for s in result.grounding.steps]
-    got_small = [{k: s[k] for k in ("object", "relation", "reference", "region")} for s in steps]
+    got_small: list[dict[str, Any]] = [
+        {k: s[k] for k in ("object", "relation", "reference", "region", "references", "part") if k in s} for s in steps
+    ]
     violations: list[str] = []
     moved_later: set[str] = set()
     for k in range(len(steps) - 1, -1, -1):
         s = steps[k]
-        if s["object"] not in moved_later and (s["reference"] is None or s["reference"] not in moved_later):
+        refs = s.get("references") or [s["reference"]]
+        if s["object"] not in moved_later and not any(r is not None and r in moved_later for r in refs):
+            second = refs[1] if len(refs) > 1 else None
             violations += [
                 f"step {k + 1}: {v}"
-                for v in verify_step(result.world, s["object"], s["relation"], s["reference"], s["region"])
+                for v in verify_step(
+                    result.world,
+                    s["object"],
+                    s["relation"],
+                    s["reference"],
+                    s["region"],
+                    second=second,
+                    part=s.get("part"),
+                )
             ]
         moved_later.add(s["object"])
     ok = (
@@ -115,7 +134,7 @@ def run_cases(path: str | Path, options: GroundingOptions | None = None) -> dict
     doc = load_cases(path)
     scenes_dir = (path.parent / doc.get("scenes_dir", ".")).resolve()
     scenes: dict[str, Scene] = {}
-    results, by_tag = [], {}  # type: ignore[var-annotated]
+    results, by_tag, by_kind = [], {}, {}  # type: ignore[var-annotated]
     for case in doc["cases"]:
         name = case["scene"]
         if name not in scenes:
@@ -129,6 +148,9 @@ def run_cases(path: str | Path, options: GroundingOptions | None = None) -> dict
             t = by_tag.setdefault(tag, {"total": 0, "passed": 0})
             t["total"] += 1
             t["passed"] += int(r["passed"])
+        t = by_kind.setdefault(case.get("kind", "first-version"), {"total": 0, "passed": 0})
+        t["total"] += 1
+        t["passed"] += int(r["passed"])
     ms = np.array([r["ms"] for r in results]) if results else np.zeros(1)
     passed = sum(r["passed"] for r in results)
     return {
@@ -136,6 +158,7 @@ def run_cases(path: str | Path, options: GroundingOptions | None = None) -> dict
         "total": len(results),
         "passed": passed,
         "accuracy": passed / len(results) if results else 0.0,
+        "by_kind": {k: {**v, "accuracy": v["passed"] / v["total"]} for k, v in sorted(by_kind.items())},
         "by_tag": {k: {**v, "accuracy": v["passed"] / v["total"]} for k, v in sorted(by_tag.items())},
         "latency_ms": {
             "p50": float(np.percentile(ms, 50)),

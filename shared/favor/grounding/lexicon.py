@@ -128,7 +128,8 @@ VERBS = _phrases(
     put, hand, have, keep, lay, lay down, leave, lift, make, move, move over, moving, park, pass, pick, pick up,
     pick up and place, pick up and put, place, placing, pop, position, push, put, put down, putting, rearrange,
     relocate, reposition, rest, return, set, set down, set up, shift, slide, stack, stand, stash, stick, store,
-    take, take and put, throw, toss, transfer
+    take, take and put, throw, toss, transfer, drag, nudge, shove, scoot, pull, roll, glide, push over, slide
+    over, move over to
 """
 )
 """Verb phrases that start a command; the longest match is removed."""
@@ -304,6 +305,9 @@ HYPERNYMS: dict[str, frozenset[str]] = {
     "dishware": _words("bowl cup mug plate saucer"),
     "tableware": _words("bowl cup fork knife mug plate spoon"),
     "cutlery": _words("fork knife spoon"),
+    "utensil": _words("fork knife ladle spatula spoon whisk"),
+    "silverware": _words("fork knife spoon"),
+    "flatware": _words("fork knife spoon"),
     "container": _words("basket beaker bin bottle bowl box caddy can carton cup flask glass jar mug pot tray vase"),
     "glassware": _words("beaker bottle flask glass jar vase"),
     "vessel": _words("beaker bottle bowl flask glass jar vase"),
@@ -370,7 +374,9 @@ RELATION_PHRASES = _pairs(
     of=right_of, on the right of=right_of, on the surface of=on, on the top of=on, on the top side of=on, on the
     upper side of=on, on to=on, on top of=on, on=on, onto the=on, onto=on, over on=on, over to=to, right
     behind=behind, right beside=next_to, right by=next_to, right in front of=in_front_of, right next to=next_to,
-    right of=right_of, to the back of=behind, to the left hand side of=left_of, to the left of=left_of, to the
+    right of=right_of, to the back of=behind, to the front of=in_front_of, to the front side of=in_front_of,
+    at the front of=in_front_of, in the front side of=in_front_of, to the near side of=in_front_of, to the far
+    side of=behind, to the left hand side of=left_of, to the left of=left_of, to the
     left side of=left_of, to the rear of=behind, to the right hand side of=right_of, to the right of=right_of,
     to the right side of=right_of, to=to, at=to, together with=next_to, toward=to, towards=to, under=under,
     underneath=under, up against=next_to, up on=on, up onto=on, upon=on, within=in
@@ -380,8 +386,6 @@ RELATION_PHRASES = _pairs(
 DIRECTIONAL_RELATIONS = {"left_of": "left", "right_of": "right", "in_front_of": "front", "behind": "back"}
 UNSUPPORTED_RELATIONS = {
     "under": "nothing can be placed under another object: every placement rests on a top surface",
-    "between": "'between' is not one of the supported relations (on, in, next to, left of, right of, "
-    "in front of, behind, at a region)",
 }
 LOCATIVE_QUALIFIERS = _pairs(
     """

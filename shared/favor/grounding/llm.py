@@ -49,7 +49,12 @@ class GroundingSettings(BaseSettings):
         description="render + detect + lift the matched objects to confirm them (auto = when a GL context exists)",
     )
     clearance_m: float = Field(0.005, ge=0.0, le=0.05, description="minimum gap to every other object")
-    reach_m: float = Field(0.75, gt=0.2, le=1.5, description="horizontal reach from the shoulder")
+    reach_m: float | None = Field(
+        None,
+        gt=0.2,
+        le=1.5,
+        description="arm length from the shoulder for the reach check; default: the keyframes' ReachModel (0.65 m)",
+    )
     mock_script: Path | None = Field(None, description="JSON {instruction: program} for the mock backend")
 
     @field_validator("llm")

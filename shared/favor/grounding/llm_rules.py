@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from favor.errors import FavorError
 from favor.grounding import lexicon as lx
 from favor.grounding.llm import LLM, GroundingSettings, register_llm
-from favor.grounding.phrase import NounPhrase, match_at, match_pair_at, parse_np, parse_region
+from favor.grounding.phrase import NounPhrase, match_at, match_pair_at, parse_np, parse_region, split_pair
 from favor.grounding.program import quote
 from favor.schemas.scene import Scene
 
@@ -44,6 +44,10 @@ class Destination:
     relation: str
     ref: NounPhrase | None = None
     region: str | None = None
+    second: NounPhrase | None = None
+    """The second reference of ``between``."""
+    part: str | None = None
+    """A named part of the reference ("back compartment", "top shelf")."""
 
 
 @dataclass
@@ -51,6 +55,12 @@ class Clause:
     objects: list[NounPhrase]
     dest: Destination | None
     verb: tuple[str, ...] | None = None
+    pick_reading: list[NounPhrase] | None = None
+    """For a pick-up verb: the whole clause read as the object ("pick up the bowl on the box"), used when
+    the next clause puts "it" somewhere."""
+
+
+PICK_UP_VERBS = frozenset({"pick", "grab", "lift", "take", "get", "hold", "seize", "collect", "fetch"})
 
 
 def _invalid(detail: str) -> FavorError:
@@ -92,7 +102,7 @@ def _strip_linking(toks: list[str]) -> list[str]:
     while changed and toks:
         changed = False
         for s in lx.LINKING_SUFFIXES:
-            if len(s) < len(toks) and tuple(toks[-len(s) :]) == s:
+            if len(s) < len(toks) and tuple(toks[-len(s) :]) == s and toks[-len(s) - 1] not in lx.DETERMINERS:
                 toks = toks[: -len(s)]
                 changed = True
                 break
@@ -105,7 +115,14 @@ def _strip_linking(toks: list[str]) -> list[str]:
 def _objects(toks: list[str]) -> list[NounPhrase] | None:
     """One noun phrase or a coordination of them ("both the mug and the apple")."""
     toks = _strip_linking(toks)
-    if toks[:1] == ["both"] and "and" in toks:
+    if not toks:
+        return None
+    if any(t in ("between", "among", "amongst") for t in toks):
+        whole = parse_np(toks)
+        if whole is not None and whole.between is not None:
+            return [whole]  # "the bowl between the plate and the ramekin" is one object
+    both = toks[:1] == ["both"] and "and" in toks
+    if both:
         toks = toks[1:]
     parts: list[list[str]] = [[]]
     for t in toks:
@@ -114,12 +131,84 @@ def _objects(toks: list[str]) -> list[NounPhrase] | None:
                 parts.append([])
         else:
             parts[-1].append(t)
+    parts = _merge_attributes([p for p in parts if p])
+    if both and len(parts) < 2:
+        return None
     nps = [parse_np(p) for p in parts if p]
     if not nps or any(n is None for n in nps):
         return None
     if len(nps) > 1 and any(n.post for n in nps[:-1] if n is not None):
         return None  # "the mug on the plate and the apple …": the "on" is a destination, split the clause
     return [n for n in nps if n is not None]
+
+
+def _attribute_only(tokens: list[str]) -> bool:
+    """ "yellow", "the yellow", "light blue": attributes with no noun (the first half of "yellow and white mug")."""
+    words = [t for t in tokens if t not in lx.DETERMINERS]
+    return bool(words) and all(
+        t in lx.COLOR_WORDS or t in lx.COLOR_CANON or t in lx.COLOR_SHADES or t in lx.MATERIALS for t in words
+    )
+
+
+def _merge_attributes(parts: list[list[str]]) -> list[list[str]]:
+    """Join "the yellow" + "white mug" into "the yellow and white mug": one object with two colours.
+
+    A part with no noun joins the next when that has no article of its own; "the red" + "the blue
+    mug" is the red mug and the blue mug.  A colour that is also a noun ("the orange") stays an
+    object unless the next part starts with a colour ("the orange and white mug").
+    """
+    out: list[list[str]] = []
+    k = 0
+    while k < len(parts):
+        cur = parts[k]
+        while _attribute_only(cur) and k + 1 < len(parts) and parts[k + 1][0] not in lx.DETERMINERS:
+            if _noun_colour(cur) and not _attribute_word(parts[k + 1][0]):
+                break
+            k += 1
+            cur = [*cur, "and", *parts[k]]
+        if _attribute_only(cur) and not _noun_colour(cur) and k + 1 < len(parts) and not _attribute_only(parts[k + 1]):
+            cur = [*cur, parts[k + 1][-1]]  # "the red and the blue mug": the red mug and the blue mug
+        out.append(cur)
+        k += 1
+    return out
+
+
+def _attribute_word(t: str) -> bool:
+    return t in lx.COLOR_WORDS or t in lx.COLOR_CANON or t in lx.COLOR_SHADES or t in lx.MATERIALS
+
+
+def _noun_colour(tokens: list[str]) -> bool:
+    """ "the orange", "lime": a colour word alone that also names a thing."""
+    words = [t for t in tokens if t not in lx.DETERMINERS]
+    return len(words) == 1 and words[0] in lx.COLOR_NOUNS
+
+
+def _part_destination(relation: str, ref_toks: list[str]) -> Destination | None:
+    """ "in the back compartment of the caddy", "on the top shelf", "in the caddy's left compartment"."""
+    from favor.grounding.parts import PART_KINDS, VERTICAL_WORDS
+
+    toks = [t for t in ref_toks]
+    owner: list[str] | None = None
+    if "of" in toks:
+        j = toks.index("of")
+        head, owner = toks[:j], toks[j + 1 :]
+    else:
+        head = toks
+    words = [t for t in head if t not in lx.DETERMINERS]
+    if not words or lx.lemma(words[-1]) not in PART_KINDS or parse_np(head) is None:
+        return None
+    position = set(lx.SPATIAL_WORDS) | set(VERTICAL_WORDS) | set(lx.ORDINALS) | {"one"}
+    lead = [w for w in words[:-1] if w not in position and w not in lx.STOPWORDS]
+    if owner is None and not any(w in position for w in words[:-1]):
+        return None  # "the shelf", "the wall shelf": the object itself
+    if owner is None and lead and not any(w in lx.COLOR_WORDS or w in lx.MATERIALS for w in lead):
+        owner = ["the", *lead]  # "the caddy's left compartment" → owner "the caddy"
+        words = [w for w in words if w not in lead]
+    part = " ".join(words)
+    owner_np = parse_np(owner) if owner else parse_np(["the", words[-1]])
+    if owner_np is None or owner_np.quantity != "one" or owner_np.self_ref:
+        return None
+    return Destination("in" if relation in ("in", "to") else relation, owner_np, None, part=part)
 
 
 def _region_tail(ref: list[str]) -> tuple[str, list[str]] | None:
@@ -153,6 +242,13 @@ def _relation_dest(relation: str, ref_toks: list[str]) -> Destination | None:
         return None
     if relation in lx.UNSUPPORTED_RELATIONS:
         return Destination(relation)
+    if relation == "between":
+        pair = split_pair(ref_toks, depth=0)
+        if pair is None or any(p.self_ref or p.qualifiers for p in pair):
+            return None
+        return Destination("between", pair[0], second=pair[1])
+    if relation in ("on", "in", "to") and (part := _part_destination(relation, ref_toks)) is not None:
+        return part
     if relation in ("on", "in", "to") and (tail := _region_tail(ref_toks)):
         sup = parse_np(tail[1])
         if sup is not None and sup.head:
@@ -179,13 +275,24 @@ def parse_segment(toks: list[str]) -> Clause | None:
     if verb and verb[0] in ("hand", "bring", "give", "pass", "get", "fetch") and toks[0] in lx.SELF_WORDS:
         objs = _objects(toks[1:]) if len(toks) > 1 else None
         return Clause(objs, Destination("at", None, "front"), verb) if objs else None  # "bring me the mug"
+    first: Clause | None = None
     for i in range(1, len(toks)):
         dest = _destination(toks, i)
         if dest is None:
             continue
         objs = _objects(toks[:i])
         if objs:
-            return Clause(objs, dest, verb)
+            pick = _objects(toks) if verb and verb[0] in PICK_UP_VERBS else None
+            clause = Clause(objs, dest, verb, pick)
+            if first is None and (dest.ref is None or not dest.ref.post):
+                return clause
+            if first is not None and dest.ref is not None and not dest.ref.post:
+                return clause
+            first = first or clause
+            # "put the bowl in the middle of the table on the stove": the place describes the bowl
+            # when the rest also reads as object + destination
+    if first is not None:
+        return first
     objs = _objects(toks)
     if objs and (verb is None or verb[0] in lx.PICK_VERBS):
         return Clause(objs, None, verb)  # "pick up the mug" — the next clause says where it goes
@@ -218,9 +325,19 @@ def _segment(chunk: list[str], final: bool) -> list[Clause] | None:
             bounds = [-1, *chosen, len(chunk)]
             parts = [chunk[a + 1 : b] for a, b in itertools.pairwise(bounds)]
             clauses = [parse_segment(p) for p in parts]
-            if all(c is not None for c in clauses) and _consistent(clauses, final):  # type: ignore[arg-type]
-                return clauses  # type: ignore[return-value]
+            if all(c is not None for c in clauses):
+                _pick_up_readings(clauses)  # type: ignore[arg-type]
+                if _consistent(clauses, final):  # type: ignore[arg-type]
+                    return clauses  # type: ignore[return-value]
     return None
+
+
+def _pick_up_readings(clauses: list[Clause]) -> None:
+    """ "pick up the bowl on the cookie box and put it on the plate": the first clause only picks up."""
+    for k, c in enumerate(clauses[:-1]):
+        nxt = clauses[k + 1]
+        if c.pick_reading and c.dest is not None and nxt.dest is not None and any(o.pronoun for o in nxt.objects):
+            c.objects, c.dest, c.pick_reading = c.pick_reading, None, None
 
 
 def _consistent(clauses: list[Clause], final: bool = True) -> bool:
@@ -257,6 +374,7 @@ def parse_instruction(text: str) -> list[Clause]:
             f"'{text.strip()[:80]}' asks for no rearrangement: say what to move and where, "
             "e.g. 'put the mug on the plate'"
         )
+    _pick_up_readings(clauses)
     if not _consistent(clauses):
         raise _invalid("the instruction says what to pick up but not where to put it")
     for c in clauses:
@@ -288,10 +406,12 @@ class _Emitter:
     names: set[str] = field(default_factory=set)
     last_objects: list[str] = field(default_factory=list)
     last_moved: list[str] = field(default_factory=list)
+    stacked: dict[str, str] = field(default_factory=dict)
+    """var → the var an earlier clause put it on / in ("stack the left bowl on the right bowl")."""
 
     def _name(self, np: NounPhrase) -> str:
         base = re.sub(r"[^a-z0-9_]", "", (np.head or "obj").replace(" ", "_")) or "obj"
-        if base[0].isdigit() or base in ("locate", "locate_all", "place", "on", "inside", "at", "behind"):
+        if base[0].isdigit() or base in ("locate", "locate_all", "place", "on", "inside", "at", "behind", "between"):
             base = "obj_" + base
         name, k = base, 2
         while name in self.names:
@@ -304,6 +424,10 @@ class _Emitter:
             # an object pronoun points at what the previous clause handled ("pick up X and put it …");
             # a reference pronoun at the object moved last ("… and the spoon next to it")
             recent = self.last_moved if reference else self.last_objects
+            if np.quantity != "one" and not reference:
+                # "stack the left bowl on the right bowl and place them in the tray": them = the stack
+                bases = [self.stacked[v] for v in recent if v in self.stacked]
+                recent = [*recent, *(b for b in bases if b not in recent)]
             candidates = [v for v in recent if v not in exclude_vars] or [
                 v for _, v in self.mentions if v not in exclude_vars
             ][-1:]
@@ -356,7 +480,7 @@ def to_program(clauses: list[Clause]) -> str:
         obj_vars: list[str] = []
         for np in clause.objects:
             v = em.var(np, [])
-            obj_vars.extend(v.split(","))
+            obj_vars.extend(x for x in v.split(",") if x not in obj_vars)
         em.last_objects = obj_vars
         if clause.dest is None:
             continue
@@ -364,20 +488,35 @@ def to_program(clauses: list[Clause]) -> str:
         ref_var = em.var(d.ref, obj_vars, reference=True) if d.ref is not None else None
         if ref_var and "," in ref_var:
             raise _invalid("a relation needs exactly one reference object")
+        second_var = em.var(d.second, [*obj_vars, ref_var or ""], reference=True) if d.second is not None else None
+        if second_var and "," in second_var:
+            raise _invalid("'between' needs exactly two reference objects")
+        if second_var is not None and second_var == ref_var:
+            raise FavorError(
+                "placement-infeasible", "'between' needs two different objects", 422, "Placement infeasible"
+            )
+        # a stacked object moves with its base: "... and place them in the tray" moves the base only
+        movers = [v for v in obj_vars if not (len(obj_vars) > 1 and em.stacked.get(v) in obj_vars)]
         relation = d.relation
         if relation == "to":
             relation = "in" if d.ref is not None and d.ref.head in _CONTAINER else "on"
-        for ov in obj_vars:
-            if ref_var == ov:
+        for ov in movers:
+            if ov in (ref_var, second_var):
                 raise FavorError(
                     "placement-infeasible", "an object cannot be placed relative to itself", 422, "Placement infeasible"
                 )
             if relation == "at":
                 target = f"{ref_var}, {quote(d.region or 'center')}" if ref_var else quote(d.region or "center")
                 em.lines.append(f"place({ov}, at({target}))")
+            elif relation == "between":
+                em.lines.append(f"place({ov}, between({ref_var}, {second_var}))")
             else:
                 fn = "inside" if relation == "in" else relation
-                em.lines.append(f"place({ov}, {fn}({ref_var}))")
+                part = f", {quote(d.part)}" if d.part and relation in ("on", "in") else ""
+                em.lines.append(f"place({ov}, {fn}({ref_var}{part}))")
+            em.stacked.pop(ov, None)
+            if relation in ("on", "in") and ref_var:
+                em.stacked[ov] = ref_var
         em.last_moved = obj_vars
     return "\n".join(em.lines)
 

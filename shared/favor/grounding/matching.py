@@ -25,10 +25,17 @@ import numpy as np
 
 from favor.errors import FavorError
 from favor.grounding import lexicon as lx
+from favor.grounding.parts import PART_KINDS
 from favor.grounding.phrase import NounPhrase, parse_np
 from favor.grounding.solids import Solid, World
 
 AMBIGUITY_MARGIN = 0.1
+EXTRA_COLOUR_PENALTY = 0.2
+"""Per colour the object's words name that the phrase does not (best match instead of refusal)."""
+SUPERLATIVE_BONUS = 0.15
+"""For the candidate clearly furthest along a spatial word (3 cm ahead of the next)."""
+BETWEEN_WEIGHT = 0.8
+"""Up to this much for the candidate nearest the segment between the two references."""
 REJECT = -1e9
 RELATIVE_WEIGHT = 0.6
 EMBEDDING_THRESHOLD = 0.55
@@ -37,6 +44,15 @@ EMBEDDING_MARGIN = 0.08
 
 class Embedder(Protocol):
     def similarities(self, query: str, texts: list[str]) -> np.ndarray: ...
+
+
+def _same_colour(colours: set[str]) -> set[str]:
+    """Spellings of the same colour ("grey" ~ "gray", "gold" ~ "golden")."""
+    out: set[str] = set()
+    for group in ({"grey", "gray"}, {"gold", "golden"}, {"clear", "transparent"}):
+        if colours & group:
+            out |= group
+    return out
 
 
 def _words(text: str | None) -> list[str]:
@@ -131,6 +147,11 @@ class Profile:
         if {"clear", "transparent", "glass"} & self.all_words:
             named |= {"clear", "transparent"}
         return named or None
+
+    @cached_property
+    def named_colors(self) -> set[str]:
+        """Colour words the object's category, description or id says ("yellow and white" → both)."""
+        return {lx.COLOR_CANON.get(w, w) for w in self.all_words if w in lx.COLOR_WORDS or w in lx.COLOR_CANON}
 
     @cached_property
     def materials(self) -> set[str]:
@@ -238,7 +259,16 @@ class Matcher:
             if solid.id in exclude:
                 continue
             p = self.profile(solid.id)
+            if np_.head is None and movable and solid.obj.static:
+                continue  # "the one nearest to me" (what to move): furniture is never it
             h = head_score(np_.head, p, solid.id == main) if np_.head else 0.5
+            if (
+                h <= 0
+                and np_.head
+                and np_.head in PART_KINDS
+                and any(wp.kind == PART_KINDS[np_.head] for wp in solid.parts)
+            ):
+                h = 0.9  # "the second drawer": the object whose parts are drawers
             out[solid.id] = h if h > 0 else REJECT
         if np_.head and max(out.values(), default=REJECT) < 0.5 and np_.head not in known_nouns():
             # a noun the lexicon knows ("banana") names a thing that is not here; embeddings are for
@@ -256,6 +286,10 @@ class Matcher:
             for c in np_.colors:
                 if p.colors is not None:
                     s = s + 0.5 if c in p.colors else REJECT
+            if np_.colors:
+                # best match: "the white mug" is the white one rather than the yellow-and-white one
+                asked = set(np_.colors)
+                s -= EXTRA_COLOUR_PENALTY * len(p.named_colors - asked - _same_colour(asked))
             for m in np_.materials:
                 if p.materials:
                     s = s + 0.4 if m in p.materials else REJECT
@@ -340,9 +374,12 @@ class Matcher:
                 v = -np.linalg.norm(uv, axis=1) if word == "near" else -uv[:, 1]
             elif word in ("back", "far"):
                 v = uv[:, 1] if word == "back" else np.linalg.norm(uv, axis=1)
-            else:  # middle
-                v = -np.abs(uv[:, 0] - np.median(uv[:, 0]))
+            else:  # middle: of the candidates, and of the table they stand on
+                v = self._middle(ids, uv)
             self._add(pool, ids, v, abs_tol=0.03)
+            top2 = np.sort(v)[-2:]
+            if top2[1] - top2[0] > 0.03:  # a clear "-est" (the nearest, the leftmost): it wins over a close second
+                pool[ids[int(np.argmax(v))]] += SUPERLATIVE_BONUS
         if np_.ordinal is not None:
             order = np.argsort(uv[:, 0])
             k = order[np_.ordinal] if -len(ids) <= np_.ordinal < len(ids) else None
@@ -350,6 +387,52 @@ class Matcher:
                 pool[ids[int(k)]] += RELATIVE_WEIGHT
         for kind, sub in np_.qualifiers:
             self._qualifier(kind, sub, pool, ids)
+        if np_.between is not None:
+            self._between(np_.between, pool, ids)
+
+    def _middle(self, ids: list[str], uv: np.ndarray) -> np.ndarray:
+        """Higher for the candidate nearest the middle: of the candidates (their median point along the
+        direction they spread in) and, half as much, of the top they stand on (the table centre)."""
+        spread = np.ptp(uv, axis=0)
+        axis = int(np.argmax(spread))
+        v = -np.abs(uv[:, axis] - np.median(uv[:, axis]))
+        if len(ids) > 2:
+            v = v - 0.5 * np.abs(uv[:, 1 - axis] - np.median(uv[:, 1 - axis]))
+        centres = []
+        for i in ids:
+            sup = self.world.support_of(i)
+            table = sup if sup is not None and sup.obj.static else self.world.main_support()
+            centres.append(table.centroid)
+        table_uv = self.world.avatar.uv(np.asarray(centres))
+        return v - 0.5 * np.linalg.norm(uv - table_uv, axis=1)
+
+    def _between(self, pair: tuple[NounPhrase, NounPhrase], pool: dict[str, float], ids: list[str]) -> None:
+        """ "the bowl between the plate and the ramekin": nearest the segment between the two, inside it."""
+        refs = []
+        for sub in pair:
+            found = self.resolve(sub, False, [], False) if sub.head or sub.colors else []
+            if not found:
+                return
+            refs.append(found[0])
+        a, b = (self.world[r].centroid for r in refs)
+        d = b - a
+        length2 = float(d @ d)
+        cands = [i for i in ids if i not in refs]
+        if not cands or length2 < 1e-6:
+            return
+        pts = np.array([self.world[i].centroid for i in cands])
+        t = np.clip(((pts - a) @ d) / length2, 0.0, 1.0)
+        dist = np.linalg.norm(pts - (a + t[:, None] * d), axis=1)
+        inside = ((pts - a) @ d > 0) & ((pts - b) @ d < 0)
+        v = -dist - 0.5 * (~inside)
+        lo, hi = float(v.min()), float(v.max())
+        if hi - lo <= 0.02:
+            return
+        for i, x in zip(cands, v, strict=True):
+            pool[i] += BETWEEN_WEIGHT * (float(x) - lo) / (hi - lo)
+        for r in refs:
+            if r in pool:
+                pool[r] -= BETWEEN_WEIGHT  # neither reference is between itself and the other
 
     def _qualifier(self, kind: str, sub: NounPhrase, pool: dict[str, float], ids: list[str]) -> None:
         refs = self.resolve(sub, sub.quantity != "one", [], False) if sub.head or sub.colors else []
@@ -370,7 +453,11 @@ class Matcher:
             return
         if kind in ("next_to", "nearest", "farthest"):
             d = np.array([self.world[i].footprint.distance(ref.footprint) for i in cands])
-            self._add(pool, cands, d if kind == "farthest" else -d, abs_tol=0.02)
+            v = d if kind == "farthest" else -d
+            self._add(pool, cands, v, abs_tol=0.02)
+            top2 = np.sort(v)[-2:]
+            if len(v) > 1 and top2[1] - top2[0] > 0.02:  # clearly the nearest (farthest) one
+                pool[cands[int(np.argmax(v))]] += SUPERLATIVE_BONUS
             return
         direction = {"left_of": "left", "right_of": "right", "in_front_of": "front", "behind": "back"}.get(kind)
         if direction:

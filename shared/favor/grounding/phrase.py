@@ -138,6 +138,9 @@ _TRAILING_FILLER = frozenset({"there", "here", "please", "now", "again", "too", 
 _SELF_PHRASES = {("me",), ("you",), ("yourself",), ("us",), ("myself",), ("the", "person"), ("the", "user")}
 
 
+_DANGLING = frozenset({"at", "on", "in", "to", "of", "from", "with", "by", "near", "into", "onto", "between"})
+
+
 @dataclass
 class NounPhrase:
     """What a noun phrase asks for; words are lemmas."""
@@ -160,6 +163,8 @@ class NounPhrase:
     ordinal: int | None = None
     post: bool = False
     """Whether words follow the head ("the mug on the left", "the cup that is red")."""
+    between: tuple[NounPhrase, NounPhrase] | None = None
+    """ "the bowl between the plate and the ramekin": the two objects it stands between."""
 
     @property
     def bare(self) -> bool:
@@ -269,6 +274,11 @@ def _spatial_post(tokens: list[str]) -> tuple[str, int] | None:
     return None
 
 
+def _attribute(t: str) -> bool:
+    """A colour or material word: "yellow and white mug" coordinates attributes of one object."""
+    return t in lx.COLOR_WORDS or t in lx.COLOR_CANON or t in lx.MATERIALS
+
+
 def parse_np(tokens: list[str], depth: int = 0) -> NounPhrase | None:
     """Parse one noun phrase; ``None`` if the tokens are not one."""
     np = NounPhrase(text=" ".join(tokens))
@@ -279,6 +289,8 @@ def parse_np(tokens: list[str], depth: int = 0) -> NounPhrase | None:
         np.self_ref = True
         return np
     first = toks[0] if toks else ""
+    if toks and toks[-1] in _DANGLING:
+        return None  # "the bowl at": a preposition needs its object
     toks = _strip_front(toks, np)
     if not toks:
         return None
@@ -292,13 +304,14 @@ def parse_np(tokens: list[str], depth: int = 0) -> NounPhrase | None:
     for i in range(1, len(toks)):
         if (
             match_pair_at(toks, i, lx.LOCATIVE_QUALIFIERS)
-            or toks[i] in ("that", "which", "who", "of")
+            or toks[i] in ("that", "which", "who", "of", "between", "among", "amongst")
             or (toks[i] in ("sitting", "standing", "lying", "resting", "located", "currently", "placed"))
             or _spatial_post(toks[i:])
         ):
             q = i
             break
     pre, post = toks[:q], toks[q:]
+    pre = [t for k, t in enumerate(pre) if not (t == "and" and 0 < k < len(pre) - 1 and _attribute(pre[k - 1]))]
     if any(t in _NP_BLOCKERS for t in pre) or first in _VERB_STARTS:
         return None
     if not _parse_pre(pre, np):
@@ -381,6 +394,12 @@ def _parse_post(post: list[str], np: NounPhrase, depth: int) -> bool:
             np.spatial.append(sp[0])
             i += sp[1]
             continue
+        if depth == 0 and (pair := between_pair(rest)) is not None:
+            np.between = pair  # "the bowl between the plate and the ramekin"
+            return True
+        if (words := region_qualifier(rest)) is not None:
+            np.spatial.extend(words)  # "the bowl from the table center", "the mug at the middle of the table"
+            return True
         loc_pair = match_pair_at(rest, 0, lx.LOCATIVE_QUALIFIERS)
         if loc_pair:
             loc, kind = loc_pair
@@ -428,6 +447,75 @@ def _parse_post(post: list[str], np: NounPhrase, depth: int) -> bool:
             return False
         i += 1
     return True
+
+
+_BETWEEN_LEAD = (("in", "between"), ("right", "between"), ("between",), ("among",), ("amongst",))
+
+
+def split_pair(tokens: list[str], depth: int = 1) -> tuple[NounPhrase, NounPhrase] | None:
+    """ "the plate and the ramekin" → two noun phrases (exactly two, each naming one object)."""
+    cuts = [k for k, t in enumerate(tokens) if t == "and"]
+    for k in cuts:
+        a, b = parse_np(tokens[:k], depth), parse_np(tokens[k + 1 :], depth)
+        if (
+            a is not None
+            and b is not None
+            and a.quantity == b.quantity == "one"
+            and (a.head or a.pronoun or a.colors)
+            and (b.head or b.pronoun or b.colors)
+        ):
+            return a, b
+    return None
+
+
+def between_pair(tokens: list[str]) -> tuple[NounPhrase, NounPhrase] | None:
+    """ "[in] between X and Y" → (X, Y)."""
+    lead = match_at(tokens, 0, _BETWEEN_LEAD)
+    if lead is None:
+        return None
+    return split_pair(tokens[len(lead) :])
+
+
+_REGION_QUALIFIER_PREPS = frozenset({"on", "in", "at", "from", "off", "near", "towards", "toward", "by", "along"})
+_REGION_SPATIAL = {"left": ["left"], "right": ["right"], "front": ["front"], "back": ["back"], "center": ["middle"]}
+
+
+def region_spatial_words(region: str) -> list[str]:
+    """A region name → the spatial words that pick the object standing there ("front_left" → front, left)."""
+    out: list[str] = []
+    for part in region.replace("_edge", "").split("_"):
+        out.extend(_REGION_SPATIAL.get(part, []))
+    return out
+
+
+def region_qualifier(tokens: list[str]) -> list[str] | None:
+    """ "from the table center", "at the middle of the table", "in the left part of the counter" → spatial words.
+
+    Only for the table (or another main support / surface word) or no support at all: a region of a
+    small object ("on the left side of the plate") stays a locative qualifier.
+    """
+    if not tokens or tokens[0] not in _REGION_QUALIFIER_PREPS or len(tokens) < 3:
+        return None
+    body = tokens[1:]
+    reg = parse_region(body if body[0] in ("the", "your", "my") else ["the", *body])
+    support: list[str] | None = None
+    if reg is not None:
+        support = reg.support
+        region = reg.region
+    else:
+        k = next((k for k in range(1, len(body)) if body[k] in lx.REGION_WORDS), None)
+        if k is None:
+            return None
+        tail = parse_region(["the", *body[k:]])
+        if tail is None or tail.support is not None:
+            return None
+        region, support = tail.region, body[:k]
+    if support is not None:
+        sup = [t for t in support if t not in lx.DETERMINERS]
+        if not sup or lx.lemma(sup[-1]) not in lx.MAIN_SUPPORT_WORDS | lx.SURFACE_WORDS:
+            return None
+    words = region_spatial_words(region)
+    return words or None
 
 
 @dataclass

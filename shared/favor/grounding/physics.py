@@ -121,6 +121,38 @@ class MujocoCheck:
         return PhysicsResult(disp, tilt)
 
 
+def _verify_between(world: World, oid: str, reference: str | None, second: str | None) -> list[str]:
+    """DESIGN §3 ``between`` X and Y: on their common support, the centre within 3 cm of the segment
+    between their centres and strictly between them (footprints apart: the contact check above)."""
+    if reference is None:
+        return ["'between' has no reference"]
+    s, a = world[oid], world[reference]
+    problems: list[str] = []
+    sup = world.support_of(oid)
+    refs = [a] if second is None else [a, world[second]]
+    for r in refs:
+        chain: list[str] = []
+        cur = world.support_of(r.id)
+        while cur is not None and len(chain) < 3:
+            chain.append(cur.id)
+            cur = None if cur.obj.static else world.support_of(cur.id)
+        if sup is None or sup.id not in chain:
+            problems.append(f"not on the support of '{r.id}'")
+    if second is None:
+        return problems
+    pa, pb, c = a.centroid, world[second].centroid, s.centroid
+    d = pb - pa
+    t = float((c - pa) @ d / max(float(d @ d), 1e-12))
+    off = float(np.linalg.norm(c - (pa + t * d)))
+    if not 0.0 < t < 1.0:
+        problems.append(f"centre is not between '{reference}' and '{second}'")
+    if off > 0.03 + 1e-6:
+        problems.append(
+            f"centre is {off * 100:.1f} cm off the line between '{reference}' and '{second}' (at most 3 cm)"
+        )
+    return problems
+
+
 def _point(xy: np.ndarray):
     from shapely.geometry import Point
 
@@ -128,21 +160,68 @@ def _point(xy: np.ndarray):
 
 
 def verify_step(
-    world: World, oid: str, relation: str, reference: str | None, region: str | None, support: str | None = None
+    world: World,
+    oid: str,
+    relation: str,
+    reference: str | None,
+    region: str | None,
+    support: str | None = None,
+    *,
+    second: str | None = None,
+    part: str | None = None,
 ) -> list[str]:
-    """Contract violations of a finished step (empty when the relation holds), world after the step."""
+    """Contract violations of a finished step (empty when the relation holds), world after the step.
+
+    ``second`` is the second reference of ``between`` and ``part`` the reference's named part (the
+    step's ``references[1]`` and ``part``).  Without ``part``, ``on`` / ``in`` an object with parts may
+    rest on any of its parts' surfaces; without ``second``, ``between`` is checked only as far as one
+    reference tells (the common support, no contact).
+    """
     s = world[oid]
     problems: list[str] = []
     com = s.centroid
+    sup = world.support_of(oid)
+    holder = world.support_of(sup.id) if sup is not None else None
     for other in world:
         if other.id == oid or (relation == "in" and other.id == reference):
             continue  # inside a container its walls surround the object: the checks below judge that
+        if relation in ("on", "in") and other.id == reference and other.parts:
+            continue  # on a shelf's board, in a caddy's compartment: the part's checks below judge that
+        if holder is not None and other.id == holder.id and holder.is_container:
+            if not other.footprint.buffer(1e-6).contains(s.footprint):
+                problems.append(f"sticks out of '{other.id}' it stands in")
+            continue  # on something inside a container (a pen on a book in the tray)
         overlap_z = min(other.z_max, s.z_max) - max(other.z_min, s.z_min)
         if overlap_z > 1e-3 and other.footprint.distance(s.footprint) < 0.004:
             problems.append(f"touches or intersects '{other.id}'")
     if relation in ("on", "in"):
         ref = world[reference]  # type: ignore[index]
-        surf = ref.floor if relation == "in" else ref.top
+        area = None
+        if part is not None:
+            try:
+                wp = ref.part(part)
+            except KeyError:
+                return [*problems, f"'{reference}' has no part '{part}'"]
+            surf = ref.part_surface(part)
+            area = wp.footprint
+            if surf is not None and wp.relation == "on" and s.z_max > wp.z1 + 1e-3:
+                problems.append(f"sticks {100 * (s.z_max - wp.z1):.1f} cm above the {part}'s room")
+        elif ref.parts:
+            surfs = [x for x in (ref.part_surface(p.name) for p in ref.parts) if x is not None]
+            rooms = [
+                p.z1
+                for p in ref.parts
+                if p.relation == "on" and (x := ref.part_surface(p.name)) and abs(x[0] - s.z_min) <= 0.015
+            ]
+            if rooms and s.z_max > rooms[0] + 1e-3:
+                problems.append(f"sticks {100 * (s.z_max - rooms[0]):.1f} cm above the shelf's room")
+            if relation == "in" and ref.floor is not None:
+                surfs.append(ref.floor)
+            if relation == "on" and ref.top is not None:
+                surfs.append(ref.top)
+            surf = min(surfs, key=lambda t: abs(t[0] - s.z_min)) if surfs else None
+        else:
+            surf = ref.floor if relation == "in" else ref.top
         if surf is None:
             return [*problems, f"'{reference}' has no top"]
         if abs(s.z_min - surf[0]) > 0.015:
@@ -151,7 +230,11 @@ def verify_step(
             problems.append("centre of mass is not over the surface")
         if relation == "in" and not ref.footprint.buffer(1e-6).contains(s.footprint):
             problems.append("footprint is not within the container")
+        if area is not None and relation == "in" and not area.buffer(1e-3).contains(s.footprint):
+            problems.append(f"footprint is not within the {part}")
         return problems
+    if relation == "between":
+        return problems + _verify_between(world, oid, reference, second)
     if relation == "at":
         return problems
     ref = world[reference]  # type: ignore[index]

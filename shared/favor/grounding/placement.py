@@ -30,11 +30,16 @@ import shapely
 from shapely.geometry import Polygon
 
 from favor.errors import FavorError
+from favor.grounding.parts import is_top_part, part_surface, resolve_part
 from favor.grounding.physics import PhysicsCheck, PhysicsResult
 from favor.grounding.solids import Solid, World, convex_hull, polygons_at, yaw_quat_wxyz
+from favor.keyframes.standing import HIP_HEIGHT, SHOULDER_HEIGHT
+from favor.keyframes.standing import SHOULDER_OFFSET as KEY_SHOULDER_OFFSET
 
 STABILITY_MARGIN = 0.005
 GAP_LIMIT = {"next_to": 0.15, "left_of": 0.30, "right_of": 0.30, "in_front_of": 0.30, "behind": 0.30}
+BETWEEN_LINE_M = 0.03
+"""DESIGN §3: the centre of an object put between X and Y is within this of the line between their centres."""
 HAND_ROOM_M = 0.03
 """A hand sets the object down and lets go beside its reference: fingers wrapped round the object
 reach ~2 cm past its surface, so a gap narrower than this is taken only when no wider one fits."""
@@ -49,7 +54,6 @@ REGION_CHOICES = {
     "side": ("left", "right"),
     "edge": ("front_edge",),
 }
-SHOULDER_OFFSET = 0.18
 SHOULDER_BODY_CLEARANCE = 0.10
 """Closest a standing spot comes to floor-standing furniture (hips at the table edge)."""
 SURFACE_SUPPORT_AREA = 0.15
@@ -72,6 +76,10 @@ class Placement:
     score: float
     physics: PhysicsResult | None = None
     stand_xy: list[float] = field(default_factory=list)
+    second: str | None = None
+    """The second reference of ``between``."""
+    part: str | None = None
+    """The declared name of the reference's part the object was put in / on."""
 
 
 @dataclass
@@ -83,6 +91,10 @@ class _Candidates:
     surface: Polygon
     support: str
     region: str | None = None
+    max_height: float | None = None
+    """An ``on`` part's room: the object's height must fit under the board above (metres)."""
+    part: str | None = None
+    """The reference's part these candidates lie in."""
 
 
 def _hull_pts(poly: Polygon) -> np.ndarray:
@@ -125,13 +137,17 @@ class PlacementSolver:
         self,
         world: World,
         clearance_m: float = 0.005,
-        reach_m: float = 0.75,
+        reach_m: float | None = None,
         hand: str = "auto",
         physics: PhysicsCheck | None = None,
     ) -> None:
+        from favor.keyframes.standing import ReachModel
+
         self.world = world
         self.clearance = clearance_m
-        self.reach = reach_m
+        self.reach_model = ReachModel() if reach_m is None else ReachModel(arm=reach_m)
+        """The keyframes' reach model (``reach_m`` overrides its arm, metres)."""
+        self.reach = self.reach_model.arm
         self.hand = hand
         self.physics = physics
         self._spots, self._rights = self._standing_spots()
@@ -168,28 +184,51 @@ class PlacementSolver:
         ok[0] = True  # the start spot is always allowed
         return pts[ok], dirs[ok]
 
-    def reach_cost(self, xy: np.ndarray, radius: float, top_z: float) -> np.ndarray:
-        """Metres the avatar must walk to reach each point (``inf`` where no standing spot reaches)."""
+    def reach_cost(self, xy: np.ndarray, radius: float, top_z: float, support_z: float | None = None) -> np.ndarray:
+        """Metres the avatar must walk to reach each point (``inf`` where no standing spot reaches).
+
+        One reach model for the whole product: the keyframes' :class:`~favor.keyframes.standing.ReachModel`
+        (the shoulder swept by a forward bend at the hips, deeper over a low support, plus the arm).
+        A point at height ``top_z`` (the hand's height) is reached from a spot when, for some bend, it is
+        within the arm of the shoulder, ``radius`` (the object's near edge) counting in its favour.
+        ``support_z`` (the top the bend goes over) limits the bend; default ``top_z``.
+        """
         av = self.world.avatar
         sides = {"right": (1.0,), "left": (-1.0,)}.get(self.hand, (1.0, -1.0))
         walk = np.linalg.norm(self._spots - av.position, axis=1)
         best = np.full(len(xy), np.inf)
-        if top_z > 1.9 or top_z < 0.1:
+        if top_z > 1.9 or top_z < 0.1 or len(xy) == 0:
             return best
-        if len(xy) == 0:
+        # the reachable set of one spot in its own frame (a = ahead, b = across from the shoulder's base):
+        # the union over bends of discs of radius sqrt(arm² − dz²) + radius centred `ahead_l` in front
+        rm = self.reach_model
+        leans = np.linspace(0.0, rm.max_lean(top_z if support_z is None else support_z), 31)
+        rise = SHOULDER_HEIGHT - HIP_HEIGHT
+        ahead = (rise - rm.hip_shift) * np.sin(leans)
+        dz = HIP_HEIGHT + rise * np.cos(leans) - top_z
+        r2 = rm.arm**2 - dz**2
+        keep = r2 > 0
+        if not keep.any():
             return best
+        ahead, disc = ahead[keep], np.sqrt(r2[keep]) + radius
+        forwards = np.c_[-self._rights[:, 1], self._rights[:, 0]]
         for side in sides:
-            shoulders = self._spots + side * SHOULDER_OFFSET * self._rights
-            diff = xy[:, None, :] - shoulders[None, :, :]
-            d = np.sqrt(np.einsum("nsk,nsk->ns", diff, diff)) - radius
-            w = np.where(d <= self.reach, walk[None, :], np.inf)
+            base = self._spots + side * KEY_SHOULDER_OFFSET * self._rights
+            diff = xy[:, None, :] - base[None, :, :]
+            a = np.einsum("nsk,sk->ns", diff, forwards)
+            b2 = np.einsum("nsk,nsk->ns", diff, diff) - a * a
+            ok = np.zeros(a.shape, dtype=bool)
+            for al, dl in zip(ahead, disc, strict=True):
+                ok |= (a - al) ** 2 + b2 <= dl * dl
+            w = np.where(ok, walk[None, :], np.inf)
             best = np.minimum(best, w.min(axis=1))
         return best
 
     def reachable(self, solid: Solid) -> bool:
         """Whether a hand reaches the object's outline from some standing spot (to grasp it)."""
         r = float(np.min(np.linalg.norm(solid.local.footprint, axis=1)))
-        return bool(np.isfinite(self.reach_cost(solid.centroid[None, :], r, (solid.z_min + solid.z_max) / 2)[0]))
+        mid = (solid.z_min + solid.z_max) / 2
+        return bool(np.isfinite(self.reach_cost(solid.centroid[None, :], r, mid, solid.z_min)[0]))
 
     # --- solving ---------------------------------------------------------------------------
     def normalize(
@@ -211,14 +250,36 @@ class PlacementSolver:
             ref = self._current_table(oid).id
         return relation, ref, region
 
-    def solve(self, oid: str, relation: str, ref: str | None, region: str | None) -> Placement:
+    def solve(
+        self,
+        oid: str,
+        relation: str,
+        ref: str | None,
+        region: str | None,
+        second: str | None = None,
+        part: str | None = None,
+    ) -> Placement:
         moving = self.world[oid]
-        relation, ref, region = self.normalize(oid, relation, ref, region)
+        if part is None and relation != "between":
+            relation, ref, region = self.normalize(oid, relation, ref, region)
         if ref is None and relation != "at":
             raise infeasible(f"'{relation}' needs a reference object")
         on_it = self.world.resting_on(oid)
         if on_it:
             raise infeasible(f"'{', '.join(on_it)}' rests on '{oid}': move it first")
+        if relation == "between":
+            if second is None or ref is None:
+                raise infeasible("'between' needs two reference objects")
+            groups = self._between(moving, self.world[ref], self.world[second])
+            return self._choose(moving, relation, ref, groups, second)
+        if part is not None and ref is not None and not self.world[ref].parts and is_top_part(part):
+            part = None  # "the top shelf" of a shelf with no declared parts: its top
+        if part is not None:
+            if relation not in ("on", "in"):
+                raise infeasible(f"a part ('{part}') can only be put in or on, not {relation.replace('_', ' ')}")
+            return self._part(moving, self.world[ref], part)  # type: ignore[index]
+        if relation == "in" and ref is not None and any(wp.relation == "in" for wp in self.world[ref].parts):
+            return self._part(moving, self.world[ref], None)  # in a caddy: in the compartment that suits best
         if relation not in GAP_LIMIT:
             return self._choose(moving, relation, ref, self._candidates(moving, relation, ref, region))
         # beside X: on X's support; when X sits on a small movable thing (a plate) with no room left,
@@ -238,6 +299,87 @@ class PlacementSolver:
                 if e.type != "placement-infeasible":
                     raise
         return self._choose(moving, relation, ref, self._candidates(moving, relation, ref, region, chain[-1]))
+
+    def _part(self, moving: Solid, ref: Solid, phrase: str | None) -> Placement:
+        """In / on a named part of ``ref`` (``phrase``), or in the best of its ``in`` parts (``None``)."""
+        if phrase is None:
+            parts = [wp for wp in ref.parts if wp.relation == "in"]
+        else:
+            parts = [resolve_part(ref.parts, phrase, ref.id, self.world.avatar)]
+        groups: list[_Candidates] = []
+        for wp in parts:
+            groups += self._part_candidates(moving, ref, wp)
+        if not groups:
+            raise infeasible(f"the {parts[0].name} of '{ref.id}' has no flat surface to put things {parts[0].relation}")
+        # the footprint stays inside the part for both relations (a shelf's board, a compartment)
+        p = self._choose(moving, "in", ref.id, groups)
+        p.relation = parts[0].relation
+        return p
+
+    def _part_candidates(self, moving: Solid, ref: Solid, wp) -> list[_Candidates]:
+        """The grid over the part's surface, the part's room above it (``on`` parts)."""
+        surf = part_surface(ref.tops, wp)
+        if surf is None:
+            return []
+        z, surface = surf
+        out: list[_Candidates] = []
+        yaws = [moving.yaw] if moving.local.radial else [moving.yaw, moving.yaw + math.pi / 2]
+        room = wp.z1 - z if wp.relation == "on" else None
+        for k, yaw in enumerate(yaws):
+            step = float(np.clip(min(np.ptp(_hull_pts(surface), axis=0)) / 10, 0.01, 0.03))
+            xy = _grid(surface, step)
+            com = xy + _rot(moving.local.com[None, :2], yaw)
+            c = surface.centroid
+            radius = max(math.sqrt(surface.area / math.pi), 0.02)
+            cost = np.linalg.norm(com - [c.x, c.y], axis=1) / radius
+            out.append(_Candidates(xy, yaw, cost + 0.05 * k, z, surface, ref.id, None, room, wp.name))
+        return out
+
+    def _common_support(self, a: Solid, b: Solid) -> Solid:
+        def chain(s: Solid) -> list[Solid]:
+            out: list[Solid] = []
+            sup = self.world.support_of(s.id)
+            while sup is not None and len(out) < 3:
+                out.append(sup)
+                if sup.obj.static:
+                    break
+                sup = self.world.support_of(sup.id)
+            return out
+
+        ca, cb = chain(a), chain(b)
+        ids_b = [s.id for s in cb]
+        for s in ca:
+            if s.id in ids_b:
+                return s
+        raise infeasible(f"'{a.id}' and '{b.id}' do not stand on a common support: nothing can go between them")
+
+    def _between(self, moving: Solid, a: Solid, b: Solid) -> list[_Candidates]:
+        """Centred between ``a`` and ``b`` on their common support: points near the segment between centres."""
+        sup = self._common_support(a, b)
+        low = a if a.z_min <= b.z_min else b
+        _, z, surface = self._surface_for("next_to", low, moving.id, sup)
+        ca, cb = a.centroid, b.centroid
+        d = cb - ca
+        length = float(np.linalg.norm(d))
+        if length < 1e-3:
+            raise infeasible(f"'{a.id}' and '{b.id}' are in the same place: there is no between")
+        axis = d / length
+        normal = np.array([-axis[1], axis[0]])
+        ts = np.arange(0.02, 0.981, min(0.01 / length, 0.05))
+        offs = np.array([0.0, -0.01, 0.01, -0.02, 0.02, -BETWEEN_LINE_M + 0.002, BETWEEN_LINE_M - 0.002])
+        out: list[_Candidates] = []
+        yaws = [moving.yaw] if moving.local.radial else [moving.yaw, moving.yaw + math.pi / 2]
+        for k, yaw in enumerate(yaws):
+            fp = _rot(moving.local.footprint, yaw)
+            cen = np.asarray(convex_hull(fp).centroid.coords[0])  # the footprint's centre, origin-relative
+            centres = (ca[None, None, :] + ts[:, None, None] * d[None, None, :] + offs[None, :, None] * normal).reshape(
+                -1, 2
+            )
+            tt = np.repeat(ts, len(offs))
+            oo = np.tile(np.abs(offs), len(ts))
+            cost = np.abs(tt - 0.5) * 2 * length / max(length, 0.3) + 0.5 * oo / BETWEEN_LINE_M
+            out.append(_Candidates(centres - cen, yaw, cost + 0.05 * k, z, surface, sup.id))
+        return out
 
     def _surface_for(
         self, relation: str, ref: Solid | None, oid: str, sup: Solid | None = None
@@ -376,6 +518,11 @@ class PlacementSolver:
         cost = np.linalg.norm(uv - anchor, axis=1) / max(w, d)
         return xy[inside], cost[inside]
 
+    def _holder(self, support: str) -> Solid | None:
+        """The container ``support`` stands in (a book in the tray), if any."""
+        below = self.world.support_of(support)
+        return below if below is not None and below.is_container and below.floor is not None else None
+
     def _obstacles(self, moving: Solid, support: str, z: float, ref_for_in: str | None) -> list[Solid]:
         h = moving.local.height
         out = []
@@ -386,7 +533,9 @@ class PlacementSolver:
                 out.append(s)
         return out
 
-    def _choose(self, moving: Solid, relation: str, ref: str | None, groups: list[_Candidates]) -> Placement:
+    def _choose(
+        self, moving: Solid, relation: str, ref: str | None, groups: list[_Candidates], second: str | None = None
+    ) -> Placement:
         total = collide = unstable = contained = far = 0
         scored: list[tuple[float, _Candidates, int, float]] = []
         start_xy = moving.centroid
@@ -398,6 +547,9 @@ class PlacementSolver:
             fp = _rot(moving.local.footprint, g.yaw)
             com = _rot(moving.local.com[None, :2], g.yaw)[0]
             ok = np.ones(len(g.xy), dtype=bool)
+            if g.max_height is not None and moving.local.height > g.max_height + 1e-6:
+                contained += len(g.xy)  # taller than the room under the board above
+                continue
             stable_region = g.surface.buffer(-STABILITY_MARGIN)
             st = shapely.contains_xy(stable_region, g.xy[:, 0] + com[0], g.xy[:, 1] + com[1])
             if relation != "on":
@@ -408,6 +560,15 @@ class PlacementSolver:
             unstable += int(np.sum(ok & ~st))
             ok &= st
             obstacles = self._obstacles(moving, g.support, g.surface_z, None)
+            holder = self._holder(g.support)
+            if holder is not None and holder in obstacles:
+                # on something that stands in a container (a pen on a book in the tray): the container's
+                # walls are outside its floor, so the object only has to stay within the container
+                obstacles.remove(holder)
+                within = _erode(holder.footprint.buffer(-self.clearance), fp)
+                inside = shapely.contains_xy(within, g.xy[:, 0], g.xy[:, 1]) if within is not None else ~ok
+                contained += int(np.sum(ok & ~inside))
+                ok &= inside
             if obstacles:
                 forbidden = shapely.union_all(
                     [_minkowski_minus(o.footprint, fp).buffer(self.clearance) for o in obstacles]
@@ -416,7 +577,7 @@ class PlacementSolver:
                 collide += int(np.sum(ok & hit))
                 ok &= ~hit
             walk = np.full(len(g.xy), np.inf)
-            walk[ok] = self.reach_cost(g.xy[ok], radius, g.surface_z + moving.local.height / 2)
+            walk[ok] = self.reach_cost(g.xy[ok], radius, g.surface_z + moving.local.height / 2, g.surface_z)
             far += int(np.sum(ok & ~np.isfinite(walk)))
             ok &= np.isfinite(walk)
             travel = np.linalg.norm(g.xy - start_xy, axis=1)
@@ -427,7 +588,8 @@ class PlacementSolver:
             if total and far and far == total - collide - unstable - contained:
                 raise FavorError(
                     "unreachable",
-                    f"every free spot {what} is out of the avatar's reach ({self.reach:.2f} m from the shoulder)",
+                    f"every free spot {what} is out of the avatar's reach ({self.reach:.2f} m arm from the shoulder, "
+                    "bending forward at the hips)",
                     422,
                     "Unreachable",
                 )
@@ -442,7 +604,7 @@ class PlacementSolver:
             pos, rot = self._pose(moving, g, i)
             result = self.physics.check(self.world, moving.id, pos, rot) if self.physics else None
             if result is None or result.stable:
-                return Placement(pos, rot, relation, ref, g.region, g.support, cost, result)
+                return Placement(pos, rot, relation, ref, g.region, g.support, cost, result, second=second, part=g.part)
             last = result
         raise infeasible(
             f"'{moving.id}' does not stay where it would be put {relation.replace('_', ' ')} "

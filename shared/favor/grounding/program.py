@@ -9,9 +9,19 @@ Grammar (a tiny subset of Python, parsed with :mod:`ast`)::
     place(books, inside(tray))
     place(mug, at(table, "left"))                # a region of a support
     place(mug, at("center"))                     # a region of the object's current support
+    place(bowl, between(plate, ramekin))         # centred between two references
+    place(fork, inside(caddy, "back compartment"))   # a named part of the reference
+    place(book, on(shelf, "top shelf"))
 
 Relations: ``on``, ``inside`` (also ``in_``), ``next_to``, ``left_of``, ``right_of``,
-``in_front_of``, ``behind``, ``at``.  Regions: see :data:`favor.grounding.lexicon.REGION_NAMES`.
+``in_front_of``, ``behind``, ``at``, ``between``.  Regions: see
+:data:`favor.grounding.lexicon.REGION_NAMES`.  ``on`` and ``inside`` take an optional part phrase.
+
+The steps run in the program's order, with one planning rule (the order of steps is the planner's
+choice, the final state must satisfy every relation): when a step moves an object that an earlier
+step of the program stacked something on (``on`` / ``inside``), the stacked object is taken off
+again, the base is moved, and the stacked step is redone on the base where it now is; a group
+placement ("place them in the tray") that holds both leaves the stacked one to ride on its base.
 
 Anything else — attribute access, subscripts, imports, lambdas, comprehensions,
 arithmetic, unknown names, programs over the size limits — is refused with
@@ -44,7 +54,9 @@ RELATION_FUNCTIONS = {
     "in_front_of": "in_front_of",
     "behind": "behind",
     "at": "at",
+    "between": "between",
 }
+PART_RELATIONS = ("on", "in")
 _RESERVED = {"locate", "locate_all", "place", *RELATION_FUNCTIONS}
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,31}$")
 
@@ -71,6 +83,10 @@ class Place:
     relation: str
     reference: str | None = None
     region: str | None = None
+    second: str | None = None
+    """The second reference of ``between``."""
+    part: str | None = None
+    """The reference's part (``on`` / ``in``): "back compartment", "top shelf"."""
 
 
 Statement = Locate | Place
@@ -160,8 +176,23 @@ def _place(call: ast.Call, bound: set[str]) -> Place:
         if len(rel.args) == 2:
             return Place(obj, "at", _var(rel.args[0], bound, "the support"), _region(rel.args[1]))
         raise invalid_program(f"{_where(rel)}: at() takes a region, or a support and a region")
+    if relation == "between":
+        if len(rel.args) != 2:
+            raise invalid_program(f"{_where(rel)}: between() takes exactly two reference objects")
+        a, b = (_var(x, bound, "a reference") for x in rel.args)
+        if obj in (a, b):
+            raise invalid_program(f"{_where(rel)}: an object cannot be placed relative to itself")
+        if a == b:
+            raise invalid_program(f"{_where(rel)}: between() needs two different references")
+        return Place(obj, relation, a, second=b)
+    if relation in PART_RELATIONS and len(rel.args) == 2:
+        ref = _var(rel.args[0], bound, "the reference")
+        if ref == obj:
+            raise invalid_program(f"{_where(rel)}: an object cannot be placed relative to itself")
+        return Place(obj, relation, ref, part=_string(rel.args[1], "the part").strip())
     if len(rel.args) != 1:
-        raise invalid_program(f"{_where(rel)}: {fn}() takes exactly one reference object")
+        extra = " (and, for on / inside, a part)" if relation in PART_RELATIONS else ""
+        raise invalid_program(f"{_where(rel)}: {fn}() takes exactly one reference object{extra}")
     ref = _var(rel.args[0], bound, "the reference")
     if ref == obj:
         raise invalid_program(f"{_where(rel)}: an object cannot be placed relative to itself")
@@ -211,32 +242,66 @@ def parse_program(text: str) -> Program:
 
 
 class Executor(Protocol):
-    """What a program runs against: ``locate`` returns object ids, ``place`` performs one step."""
+    """What a program runs against: ``locate`` returns object ids, ``place`` performs one step.
+
+    ``place`` gets ``second`` (between's second reference) and ``part`` as keywords only when the
+    step has them, so a first-version executor keeps working on first-version programs.  An
+    executor that can undo a step (:meth:`unplace`, optional) gets the stacking rule of the module
+    docstring.
+    """
 
     def locate(self, var: str, phrase: str, all_matches: bool, exclude: list[str]) -> list[str]: ...
 
     def place(self, obj: str, relation: str, reference: str | None, region: str | None) -> None: ...
 
 
+def _one(env: dict[str, list[str]], var: str | None) -> str | None:
+    refs = env[var] if var else [None]
+    if len(refs) != 1:
+        raise FavorError(
+            "ambiguous-reference",
+            f"the reference '{var}' names {len(refs)} objects; a relation needs exactly one",
+            422,
+            "Ambiguous reference",
+            extra={"candidates": list(refs)},
+        )
+    return refs[0]
+
+
 def run_program(program: Program, executor: Executor) -> None:
-    """Run the checked statements in order against ``executor``."""
+    """Run the checked statements in order against ``executor`` (with the stacking rule)."""
     env: dict[str, list[str]] = {}
+    stacked: dict[str, tuple[str, str, str | None, str | None, dict[str, str]]] = {}
+    """object → (base, relation, reference, region, extra) of the step that put it on / in a base."""
+    can_undo = callable(getattr(executor, "unplace", None))
     for stmt in program.statements:
         if isinstance(stmt, Locate):
             excluded = [oid for var in stmt.exclude for oid in env[var]]
             env[stmt.var] = executor.locate(stmt.var, stmt.phrase, stmt.all, excluded)
-        else:
-            refs = env[stmt.reference] if stmt.reference else [None]
-            if len(refs) != 1:
-                raise FavorError(
-                    "ambiguous-reference",
-                    f"the reference '{stmt.reference}' names {len(refs)} objects; a relation needs exactly one",
-                    422,
-                    "Ambiguous reference",
-                    extra={"candidates": list(refs)},
-                )
-            for oid in env[stmt.obj]:
-                executor.place(oid, stmt.relation, refs[0], stmt.region)
+            continue
+        ref = _one(env, stmt.reference)
+        extra: dict[str, str] = {}
+        if stmt.second is not None:
+            second = _one(env, stmt.second)
+            if second is not None:
+                extra["second"] = second
+        if stmt.part is not None:
+            extra["part"] = stmt.part
+        group = env[stmt.obj]
+        for oid in group:
+            on = stacked.get(oid)
+            if on is not None and on[0] in group and len(group) > 1:
+                continue  # "place them in the tray": it rides on its base, which this step moves
+            riders = [o for o, s in stacked.items() if s[0] == oid] if can_undo else []
+            for rider in riders:
+                executor.unplace(rider)  # type: ignore[attr-defined]
+            executor.place(oid, stmt.relation, ref, stmt.region, **extra)
+            stacked.pop(oid, None)
+            if stmt.relation in PART_RELATIONS and ref is not None:
+                stacked[oid] = (ref, stmt.relation, ref, stmt.region, dict(extra))
+            for rider in riders:
+                _, relation, r, region, rextra = stacked[rider]
+                executor.place(rider, relation, r, region, **rextra)
 
 
 def quote(phrase: str) -> str:

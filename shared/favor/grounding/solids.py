@@ -19,6 +19,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from favor.grounding.parts import WorldPart, part_surface, world_parts
 from favor.schemas.scene import BoxShape, CylinderShape, Scene, SceneObject, SphereShape
 
 CIRCLE_SIDES = 24
@@ -234,6 +235,26 @@ class Solid:
             if big:
                 return big[0]
         return self.top
+
+    @cached_property
+    def parts(self) -> list[WorldPart]:
+        """Named parts in the world (the scene's ``parts``, else the library asset's), :mod:`.parts`."""
+        shape = self.obj.shape
+        scale = getattr(shape, "scale", 1.0)
+        s3 = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,))
+        return world_parts(self.obj, self.R, s3)
+
+    def part(self, name: str) -> WorldPart:
+        """The part declared as ``name`` (as a step reports it)."""
+        key = " ".join(name.lower().replace("_", " ").replace("-", " ").split())
+        for p in self.parts:
+            if " ".join(p.name.lower().replace("_", " ").replace("-", " ").split()) == key:
+                return p
+        raise KeyError(f"'{self.id}' has no part '{name}'")
+
+    def part_surface(self, name: str) -> tuple[float, Polygon] | None:
+        """The surface of the named part: the object's top inside the part's box."""
+        return part_surface(self.tops, self.part(name))
 
     @cached_property
     def volume(self) -> float:

@@ -15,8 +15,10 @@ from favor.schemas.common import Betas, FiniteFloat, Pose, QuatWXYZ, StrictModel
 
 MOTION_SCHEMA = "favor.motion/v1"
 
-RELATIONS = ("on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at")
-Relation = Literal["on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at"]
+RELATIONS = ("on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at", "between")
+Relation = Literal["on", "in", "next_to", "left_of", "right_of", "in_front_of", "behind", "at", "between"]
+SINGLE_REFERENCE_RELATIONS = RELATIONS[:-1]
+"""The first version's relations: one reference (or a region) each; ``between`` takes two."""
 
 
 V3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
@@ -62,6 +64,15 @@ class GroundingStep(StrictModel):
     relation: Relation
     reference: str | None = None
     region: str | None = None
+    references: list[str] | None = Field(
+        None,
+        min_length=2,
+        max_length=2,
+        description="second version: both references of 'between', in the order named ('reference' is the first)",
+    )
+    part: str | None = Field(
+        None, max_length=64, description="second version: the reference's named part the relation targets"
+    )
     start_pose: Pose
     target_pose: Pose
     confidence: float | None = Field(

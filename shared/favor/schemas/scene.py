@@ -68,6 +68,24 @@ class Human(StrictModel):
     betas: Betas = Field(default_factory=lambda: [0.0] * 10)
 
 
+class ObjectPart(StrictModel):
+    """A named part of an object (second version, optional): a box region in the object's own frame
+    that supports ``in`` or ``on`` ("back compartment", "top shelf", "second drawer").
+
+    The box is given like a ``box`` shape: ``center`` of its bottom and ``size`` (x, y, z extents), in
+    the object's frame (metres, before the object's ``scale``).  Placing ``in`` / ``on`` the part puts
+    the object on the object's surface inside that box (for ``on`` it must also fit under the box's top:
+    the board above a shelf)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9 _-]*$")
+    relation: Literal["in", "on"]
+    center: Vec3 = Field(description="bottom centre of the part's box in the object frame, metres")
+    size: PositiveVec3 = Field(description="x, y, z extents of the part's box in the object frame, metres")
+
+
+MAX_PARTS = 16
+
+
 class SceneObject(StrictModel):
     id: str = Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")
     category: str = Field(min_length=1, max_length=128)
@@ -77,6 +95,26 @@ class SceneObject(StrictModel):
     shape: Shape
     position: Vec3
     rotation: QuatWXYZ = Field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+    parts: list[ObjectPart] | None = Field(
+        None,
+        max_length=MAX_PARTS,
+        description="named parts (second version): regions of the object that support in / on; "
+        "library assets with compartments or shelves declare theirs when this is absent",
+    )
+
+    @model_validator(mode="after")
+    def _check_parts(self) -> SceneObject:
+        seen: set[str] = set()
+        for i, part in enumerate(self.parts or []):
+            key = " ".join(part.name.lower().replace("_", " ").replace("-", " ").split())
+            if key in seen:
+                raise PydanticCustomError(
+                    "duplicate_part",
+                    "duplicate part name '{name}' of object '{id}'",
+                    {"name": part.name, "id": self.id, "loc": f"parts.{i}.name"},
+                )
+            seen.add(key)
+        return self
 
 
 class Scene(StrictModel):
