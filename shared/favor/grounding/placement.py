@@ -211,15 +211,16 @@ class PlacementSolver:
         if not keep.any():
             return best
         ahead, disc = ahead[keep], np.sqrt(r2[keep]) + radius
+        # the widest reach across at each distance ahead: max over bends of disc² − (a − ahead)²
+        grid = np.linspace(float((ahead - disc).min()), float((ahead + disc).max()), 512)
+        across2 = np.max(disc[None, :] ** 2 - (grid[:, None] - ahead[None, :]) ** 2, axis=1)
         forwards = np.c_[-self._rights[:, 1], self._rights[:, 0]]
         for side in sides:
             base = self._spots + side * KEY_SHOULDER_OFFSET * self._rights
             diff = xy[:, None, :] - base[None, :, :]
             a = np.einsum("nsk,sk->ns", diff, forwards)
             b2 = np.einsum("nsk,nsk->ns", diff, diff) - a * a
-            ok = np.zeros(a.shape, dtype=bool)
-            for al, dl in zip(ahead, disc, strict=True):
-                ok |= (a - al) ** 2 + b2 <= dl * dl
+            ok = b2 <= np.interp(a, grid, across2, left=-1.0, right=-1.0)
             w = np.where(ok, walk[None, :], np.inf)
             best = np.minimum(best, w.min(axis=1))
         return best
