@@ -88,6 +88,8 @@ def test_stacking_then_them_moves_the_base() -> None:
     text = program("stack the left bowl on the right bowl and place them in the tray")
     assert text.splitlines()[-1] == "place(bowl_2, inside(tray))"
     assert "place(bowl, on(bowl_2))" in text
+    text = program("stack the black bowl at the front on the black bowl in the middle and place them on the plate")
+    assert text.count("place(") == 2 and text.splitlines()[-1] == "place(bowl_2, on(plate))"
 
 
 def test_push_verbs_and_to_the_front_of() -> None:
@@ -238,6 +240,10 @@ def test_placement_targets_the_part(text: str, part: str) -> None:
     # the same pose checked against the other part fails
     other = next(p.name for p in ref.parts if p.name != part and p.relation == wp.relation)
     assert verify_step(r.world, step.object, step.relation, step.reference, None, part=other) != []
+
+
+def test_a_region_of_an_object_with_compartments_is_its_compartment() -> None:
+    assert steps("kitchen_caddy", "put the spoon in the front part of the caddy")[0][4] == "left compartment"
 
 
 def test_an_object_too_tall_for_the_shelf_room_is_refused() -> None:

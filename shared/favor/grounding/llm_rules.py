@@ -281,6 +281,8 @@ def parse_segment(toks: list[str]) -> Clause | None:
         if dest is None:
             continue
         objs = _objects(toks[:i])
+        if objs and verb and verb[0] == "stack" and any(k == "on" for o in objs for k, _ in o.qualifiers):
+            continue  # "stack X on Y and place them …": the first "on" is where X goes
         if objs:
             pick = _objects(toks) if verb and verb[0] in PICK_UP_VERBS else None
             clause = Clause(objs, dest, verb, pick)

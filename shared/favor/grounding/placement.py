@@ -261,6 +261,11 @@ class PlacementSolver:
         part: str | None = None,
     ) -> Placement:
         moving = self.world[oid]
+        if relation == "at" and ref is not None and region and part is None:
+            kinds = [wp.kind for wp in self.world[ref].parts if wp.relation == "in" and wp.kind]
+            if kinds and region in {*DIRECTION.values(), "center"}:
+                # "the front part of the caddy": its front compartment
+                relation, part = "in", f"{'middle' if region == 'center' else region} {kinds[0]}"
         if part is None and relation != "between":
             relation, ref, region = self.normalize(oid, relation, ref, region)
         if ref is None and relation != "at":
