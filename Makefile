@@ -87,6 +87,18 @@ export-owlvit: setup ## MODEL_DIR=<local OWL-ViT checkpoint> [OWLVIT_OUT=models/
 	@test -n "$(MODEL_DIR)" || { echo "usage: make export-owlvit MODEL_DIR=path/to/checkpoint [OWLVIT_OUT=models/owlvit]"; exit 2; }
 	$(PY) scripts/export_owlvit.py "$(MODEL_DIR)" "$(OWLVIT_OUT)"
 
+INET_DATA ?= data/synth-f16
+INET_CKPT ?= models/inet
+INET_MINUTES ?= 40
+INET_WEIGHTS ?= shared/favor/weights/inet
+
+.PHONY: train-inet export-inet
+train-inet: setup ## INET (0:G and G:P) on INET_DATA (default data/synth-f16; INET_MINUTES=40 in all, resumable) into INET_CKPT
+	OMP_NUM_THREADS=2 $(VENV)/bin/favor inet train --data $(INET_DATA) -o $(INET_CKPT) --minutes $(INET_MINUTES) --threads 2
+
+export-inet: setup ## INET_CKPT's checkpoints -> ONNX + inet.json in INET_WEIGHTS (parity-checked; shipped weights by default)
+	$(VENV)/bin/favor inet export $(INET_CKPT) -o $(INET_WEIGHTS)
+
 DATA_COUNT ?= 200
 DATA_SEED ?= 0
 DATA_JOBS ?= 2

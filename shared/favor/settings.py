@@ -32,6 +32,9 @@ class Settings(BaseSettings):
 
     body_model: Literal["mannequin", "smplx"] = Field("mannequin", description="body model backend")
     smplx_model_path: Path | None = Field(None, description="SMPLX_*.npz for the smplx backend")
+    inbetween_engine: Literal["inet", "synth"] = Field(
+        "synth", description="in-between engine when a request does not name one (FAVOR_INBETWEEN_ENGINE)"
+    )
 
 
 @lru_cache(maxsize=1)

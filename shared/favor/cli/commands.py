@@ -45,6 +45,10 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
                 help="many jobs in one process: one JSON object a line (scene, instruction, options, id); "
                 "motions and results.jsonl go to -o DIR (docs/cli.md)",
             )  # fmt: skip
+            p.add_argument(
+                "--inbetween-engine", choices=("inet", "synth"), default=None,
+                help="in-between engine (default: FAVOR_INBETWEEN_ENGINE, else synth); inet falls back to synth",
+            )  # fmt: skip
         p.add_argument("--fps", type=int, default=30, help="frames per second (1–240; FAVOR captured at 120)")
         p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
         p.add_argument("--seed", type=int, default=0)
@@ -62,6 +66,10 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     m.add_argument("--scenes-dir", type=Path, default=Path("examples"))
     m.add_argument("--limit", type=int, default=None, help="run only the first N feasible cases")
     m.add_argument("--min-pass-rate", type=float, default=0.0, help="exit 2 below this share of passing cases")
+    m.add_argument(
+        "--engine", choices=("inet", "synth"), default=None,
+        help="in-between engine to evaluate (ungated: inet's own motions; the report adds its fallback rate)",
+    )  # fmt: skip
     m.add_argument(
         "--report", type=Path, default=None, metavar="DIR",
         help="also write an HTML report here: metric distributions and a contact sheet per failing case",
@@ -194,7 +202,8 @@ def _request(args: argparse.Namespace):  # -> tuple[Scene, RearrangeRequest]
         {
             "scene": scene.dump(),
             "instruction": args.instruction,
-            "options": {"fps": args.fps, "hand": args.hand, "seed": args.seed, "start_pose": args.start_pose},
+            "options": {"fps": args.fps, "hand": args.hand, "seed": args.seed, "start_pose": args.start_pose}
+            | ({"inbetween_engine": e} if (e := getattr(args, "inbetween_engine", None)) else {}),
         }
     )
     return scene, req
@@ -279,9 +288,11 @@ def cmd_render_motion(args: argparse.Namespace) -> int:
 
 def cmd_eval_motion(args: argparse.Namespace) -> int:
     from favor.motion.evaluate import run_motion_eval, ungated_rearrange
+    from favor.schemas.api import Options
 
+    opts = Options(inbetween_engine=args.engine)
     if args.report is None:
-        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir)
+        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, options=opts)
     else:
         from favor.eval.report import write_motion_report
         from favor.schemas.api import Options
@@ -296,7 +307,7 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
             made.append((instruction, scene, motion))
             return motion
 
-        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, pipeline=keep)
+        report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, pipeline=keep, options=opts)
         motions: dict[str, tuple[Scene, Motion]] = {}
         k = 0
         for r in report["results"]:

@@ -24,6 +24,7 @@ import numpy as np
 
 from favor.errors import FavorError
 from favor.motion.bounds import CHECKS, MotionBounds, check_motion
+from favor.motion.engines import engine_for
 from favor.schemas.api import Options
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
@@ -41,6 +42,28 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
         return {"p50": None, "p95": None, "max": None}
     a = np.asarray(values)
     return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _engines(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Which engine made the motions, and the learned engine's fallback rate.
+
+    Ungated (the eval's pipeline) an ``inet`` motion is INET's own; it *would* fall back in the
+    product when it breaks a bound, so its fallback rate is the share of its motions that fail.
+    """
+    made = [r for r in results if r["error"] is None and r.get("inbetween")]
+    by: dict[str, int] = {}
+    for r in made:
+        by[r["inbetween"]["engine"]] = by.get(r["inbetween"]["engine"], 0) + 1
+    inet = [r for r in made if r["inbetween"]["engine"] == "inet"]
+    fallback = sum(not r["passed"] for r in inet) + sum(
+        bool(r["inbetween"].get("fallback")) for r in made if r not in inet
+    )
+    chunks = [r["inbetween"].get("chunks") or 0 for r in inet]
+    return {
+        "by_engine": by,
+        "inet_fallback_rate": fallback / len(made) if made and inet else None,
+        "inet_chunks_mean": float(np.mean(chunks)) if chunks else None,
+    }
 
 
 def ungated_rearrange() -> Pipeline:
@@ -101,18 +124,21 @@ def run_motion_eval(
         error: str | None = None
         checks: dict[str, dict[str, Any]] = {}
         frames: int | None = None
+        made: dict[str, Any] = {}
         try:
             motion = run(scene, case["instruction"], opts)
             seconds = time.perf_counter() - t0
             checks = check_motion(scene, motion, th, Path(scenes_dir))
             frames = motion.num_frames
+            if motion.generator is not None and motion.generator.inbetween is not None:
+                made = motion.generator.inbetween.model_dump(exclude_none=True)
         except FavorError as e:
             seconds = time.perf_counter() - t0
             error = f"{e.type}: {e.detail}"
         ok = error is None and all(c["passed"] for c in checks.values())
         results.append(
             {"id": case.get("id"), "scene": name, "instruction": case["instruction"], "passed": ok,
-             "error": error, "seconds": seconds, "num_frames": frames, "checks": checks}
+             "error": error, "seconds": seconds, "num_frames": frames, "checks": checks, "inbetween": made}
         )  # fmt: skip
         if progress:
             failed = [c for c, r in checks.items() if not r["passed"]]
@@ -145,5 +171,7 @@ def run_motion_eval(
             for r in results
             if not r["passed"]
         ],
+        "engine": engine_for(opts.inbetween_engine),
+        "engines": _engines(results),
         "results": results,
     }

@@ -9,6 +9,12 @@ breaks a bound is made again with the next plan (:data:`PLANS`: the default, the
 :meth:`MotionOptions.cautious` — slower hands and steps, wider walks round the furniture, more eq. 5);
 when no plan passes, the job fails with a ``motion-infeasible`` problem listing the broken bounds of
 the last plan, never a silent success.  ``generator.inbetween`` says which plan made the motion.
+
+Two engines (:mod:`favor.motion.engines`): ``synth`` (the plans above) and ``inet`` (the learned
+rollouts of :mod:`favor.motion.inet_engine` inside the synthesizer's plan).  An ``inet`` motion that
+breaks a bound is replaced by the synthesizer's, and says so: ``engine`` "synth", ``fallback`` true,
+``plan`` "inet->default" (or "inet->cautious"), ``chunks`` the rollout's.  The keyframe stage's
+``generator.keyframes`` is carried over into the final document.
 """
 
 from __future__ import annotations
@@ -20,7 +26,8 @@ from typing import Any
 from favor.errors import FavorError
 from favor.motion.bounds import enforce_bounds as gate
 from favor.motion.config import MotionOptions
-from favor.motion.synthesize import synthesize_motion
+from favor.motion.engines import engine_for, get_inbetween_engine, register_inbetween_engine
+from favor.motion.synthesize import synthesize_detailed, synthesize_motion
 from favor.pipeline import StageInput, register, run_all
 from favor.schemas.api import Options
 from favor.schemas.motion import Generator, InbetweenProvenance, Motion
@@ -39,17 +46,31 @@ PLANS: tuple[tuple[str, Callable[[MotionOptions], MotionOptions]], ...] = (
 """The synthesizer's plans, tried in order until one's motion passes the bounds gate."""
 
 
-def _synthesize(inp: StageInput, options: MotionOptions) -> Motion:
+def _keyframes(inp: StageInput) -> Any:
     try:
-        keyframes = inp.previous["keyframe"]["motion"]
+        return inp.previous["keyframe"]["motion"]
     except KeyError as e:
         raise FavorError(
             "invalid-request", "the inbetween stage needs the keyframe stage's output (previous.keyframe.motion)"
         ) from e
+
+
+def _synthesize(inp: StageInput, options: MotionOptions) -> Motion:
     grounding = inp.previous.get("grounding", {}).get("grounding")
-    return synthesize_motion(inp.scene, grounding, keyframes, options, job_id=inp.job_id)
+    return synthesize_motion(inp.scene, grounding, _keyframes(inp), options, job_id=inp.job_id)
 
 
+def _with_provenance(inp: StageInput, motion: Motion, inbetween: InbetweenProvenance) -> Motion:
+    """``motion`` with ``generator.inbetween``, keeping the keyframe stage's ``generator.keyframes``."""
+    kf = _keyframes(inp)
+    previous = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
+    keyframes = []
+    if previous is not None:
+        keyframes = Generator.model_validate(previous).keyframes if isinstance(previous, dict) else previous.keyframes
+    return motion.model_copy(update={"generator": Generator(keyframes=keyframes, inbetween=inbetween)})
+
+
+@register_inbetween_engine("synth")
 def _gated(inp: StageInput, enforce: bool = True) -> Motion:
     """The first plan's motion that passes the gate (ungated: the first plan's motion)."""
     base = options_from_request(inp.options)
@@ -66,17 +87,58 @@ def _gated(inp: StageInput, enforce: bool = True) -> Motion:
                 broken = e
                 continue
         ms = round(1000.0 * (time.perf_counter() - t0), 1)
-        inbetween = InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=ms)
-        return motion.model_copy(update={"generator": Generator(inbetween=inbetween)})
+        return _with_provenance(inp, motion, InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=ms))
     if broken is None:  # pragma: no cover - the loop returns unless every plan broke a bound
         raise RuntimeError("PLANS is empty")
     broken.extra["plans"] = [name for name, _ in PLANS]
     raise broken
 
 
+@register_inbetween_engine("inet")
+def _inet(inp: StageInput, enforce: bool = True) -> Motion:
+    """INET's motion when it passes the gate, else the synthesizer's (``fallback`` true, see the module docstring).
+
+    Ungated (``favor eval motion`` reporting values) it is INET's motion as it is.  Missing weights are
+    a ``model-unavailable`` problem, not a fallback: the service is misconfigured.
+    """
+    from favor.inet.runtime import get_runtime
+    from favor.motion.inet_engine import InetHook
+
+    t0 = time.perf_counter()
+    options = options_from_request(inp.options)
+    hook = InetHook(get_runtime())
+    reason = None
+    if options.fps != int(hook.runtime.meta.get("fps", 30)):
+        reason = f"INET runs at {hook.runtime.meta.get('fps')} fps, the request asks for {options.fps}"
+    else:
+        grounding = inp.previous.get("grounding", {}).get("grounding")
+        try:
+            syn = synthesize_detailed(inp.scene, grounding, _keyframes(inp), options, job_id=inp.job_id, inbetween=hook)
+            motion = syn.motion
+            if enforce:
+                gate(inp.scene, motion)
+            ms = round(1000.0 * (time.perf_counter() - t0), 1)
+            prov = InbetweenProvenance(engine="inet", fallback=False, plan="inet", chunks=hook.chunks, ms=ms)
+            return _with_provenance(inp, motion, prov)
+        except FavorError as e:
+            if e.type != "motion-infeasible":
+                raise
+            reason = e.detail
+    synth = _gated(inp, enforce)
+    assert synth.generator is not None and synth.generator.inbetween is not None
+    ms = round(1000.0 * (time.perf_counter() - t0), 1)
+    plan = f"inet->{synth.generator.inbetween.plan}"
+    prov = InbetweenProvenance(engine="synth", fallback=True, plan=plan, chunks=hook.chunks, ms=ms, reason=reason)
+    return _with_provenance(inp, synth, prov)
+
+
+def _engine_motion(inp: StageInput, enforce: bool = True) -> Motion:
+    return get_inbetween_engine(engine_for(inp.options.inbetween_engine))(inp, enforce)
+
+
 @register("inbetween")
 def inbetween_stage(inp: StageInput) -> dict[str, Any]:
-    return {"motion": _gated(inp).dump()}
+    return {"motion": _engine_motion(inp).dump()}
 
 
 def rearrange(
@@ -99,4 +161,4 @@ def rearrange(
         raise FavorError(
             "stage-unavailable", "this build cannot run the whole pipeline (grounding, keyframe, inbetween)", 503
         )
-    return _gated(inp, enforce_bounds)
+    return _engine_motion(inp, enforce_bounds)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -67,7 +68,8 @@ class Synthesis:
     timeline: Timeline
     track: PoseTrack
     seconds: dict[str, float] = field(default_factory=dict)
-    """Wall time per part (plan, interpolate, ik, feet, free_arm, avoidance, carry, assemble, metrics, total)."""
+    """Wall time per part (plan, interpolate, ik, feet, inbetween, free_arm, avoidance, carry, assemble, metrics,
+    total)."""
     avoidance: list[AvoidanceReport] = field(default_factory=list)
     carry: list[CarryReport] = field(default_factory=list)
     object_tracks: dict[str, np.ndarray] = field(default_factory=dict)
@@ -159,8 +161,16 @@ def synthesize_detailed(
     model: BodyModel | None = None,
     job_id: str | None = None,
     measure: bool = True,
+    inbetween: Callable[..., tuple[Timeline, PoseTrack]] | None = None,
 ) -> Synthesis:
-    """:func:`synthesize_motion` with its timeline, per-part timings and optimizer reports."""
+    """:func:`synthesize_motion` with its timeline, per-part timings and optimizer reports.
+
+    Args:
+        inbetween: a learned in-between engine's hook (:class:`favor.motion.inet_engine.InetHook`):
+            called with the planned timeline and track after the feet are solved, it returns a new
+            timeline and track (its own frames for some phases); eq. 5, eq. 6 and the metrics then
+            run on those.
+    """
     from favor.motion.measure import measure_motion
 
     options = options or MotionOptions()
@@ -289,6 +299,16 @@ def synthesize_detailed(
                 plan = plan_walk(walk.start, walk.end, options.fps, options.gait, away)
                 solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
         lap("feet")
+
+        if inbetween is not None:
+            tl, track = inbetween(tl, track, steps, kin, key_local, keys.transl, regions, options)
+            sides = np.asarray(tl.side)
+            wrist = torch.as_tensor(tl.arrays().wrist, dtype=kin.dtype)
+            wrist_targets = {
+                side: torch.where(torch.as_tensor(sides == side)[:, None], wrist[:, :3, 3], torch.nan)
+                for side in ("left", "right")
+            }
+        lap("inbetween")
 
         free_reports = plan_free_arms(kin, track, tl, steps, around, options) if options.free_arm else []
         lap("free_arm")

@@ -18,6 +18,11 @@ class Options(StrictModel):
     hand: Literal["right", "left", "auto"] = Field("auto", description="auto: the hand nearer the object")
     seed: int = Field(0, ge=0, le=2**31 - 1)
     start_pose: Literal["rest", "t-pose"] = "rest"
+    inbetween_engine: Literal["inet", "synth"] | None = Field(
+        None,
+        description="in-between engine: 'inet' (learned, the synthesizer as fallback) or 'synth'; "
+        "None: the service's setting (FAVOR_INBETWEEN_ENGINE)",
+    )
 
 
 class RearrangeRequest(StrictModel):

@@ -96,6 +96,7 @@ class InbetweenProvenance(StrictModel):
     plan: str | None = Field(None, description="which of the engine's plans passed the bounds gate")
     chunks: int | None = Field(None, ge=0)
     ms: float | None = Field(None, ge=0)
+    reason: str | None = Field(None, description="why the engine fell back (the bounds its motion broke)")
 
 
 class Generator(StrictModel):

@@ -1,0 +1,54 @@
+"""``favor inet train`` (dataset folder -> checkpoints) and ``favor inet export`` (checkpoints -> ONNX weights)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from favor.cli import EXIT_OK, emit, progress
+from favor.errors import invalid_request
+
+
+def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inet", help="the learned in-betweening network: train and export (docs/inet.md)")
+    cmds = p.add_subparsers(dest="inet_command", metavar="SUBCOMMAND", required=True)
+    t = cmds.add_parser(
+        "train",
+        help="train the 0:G and G:P models on a dataset folder (resumable)",
+        description="Builds the windows of the index's train/val splits (cached in CKPT), trains each model for "
+        "its share of --minutes of wall time, printing validation metrics; running it again on CKPT resumes. "
+        "Prints a JSON summary on stdout.",
+    )
+    t.add_argument("--data", type=Path, required=True, help="a dataset folder with index.json (favor dataset build)")
+    t.add_argument("-o", "--out", type=Path, required=True, metavar="CKPT", help="checkpoint folder (0g.pt, gp.pt)")
+    t.add_argument("--model", choices=("0g", "gp", "both"), default="both")
+    t.add_argument("--minutes", type=float, default=20.0, help="wall-clock minutes per model, in total (default 20)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    t.add_argument("--stride", type=int, default=2, help="a window every N frames (default 2)")
+    t.add_argument("--limit", type=int, default=None, help="use only the first N sequences of each split")
+    t.set_defaults(handler=cmd_train)
+    e = cmds.add_parser("export", help="checkpoints -> ONNX (parity-checked) and inet.json")
+    e.add_argument("ckpt", type=Path, metavar="CKPT", help="checkpoint folder from favor inet train")
+    e.add_argument("-o", "--out", type=Path, required=True, help="weights folder (e.g. shared/favor/weights/inet)")
+    e.set_defaults(handler=cmd_export)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from favor.inet.train import TrainConfig, train
+
+    if args.minutes <= 0 or args.threads < 1 or args.stride < 1 or (args.limit is not None and args.limit < 1):
+        raise invalid_request("--minutes must be > 0 and --threads, --stride and --limit >= 1")
+    kinds = ("0g", "gp") if args.model == "both" else (args.model,)
+    cfg = TrainConfig(
+        minutes=args.minutes / len(kinds), seed=args.seed, threads=args.threads, stride=args.stride, limit=args.limit
+    )
+    emit(train(args.data, args.out, kinds, cfg, progress=True, log=progress))
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from favor.inet.export import export
+
+    emit(export(args.ckpt, args.out))
+    return EXIT_OK

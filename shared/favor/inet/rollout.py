@@ -1,0 +1,178 @@
+"""The autoregressive rollout: chunks of :data:`~favor.inet.features.HORIZON` frames until the keyframe.
+
+Each step encodes the last frames (:func:`favor.inet.features.encode`), asks the model for the
+next chunk, decodes it, and -- before it is fed back as history -- pushes the body out of the
+scene's primitives with eq. 5 (:func:`favor.motion.avoidance.avoid_obstacles`, spatially culled:
+a chunk far from everything costs one coarse joint test).  The rollout stops at the first frame
+whose grasping-hand vertices are within ``tolerance_m`` (mean) of the keyframe's and whose pelvis
+is within ``pelvis_tolerance_m``; the last ``blend`` frames are then eased onto the exact keyframe
+(geodesic per joint, minimum-jerk weights), so the segment ends on it.  A rollout that runs out of
+``max_seconds`` first appends a blend whose length follows the remaining hand distance, and says
+it did not arrive (``reached``); the motion gate decides whether that is acceptable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from favor.errors import FavorError
+from favor.geometry.sdf import PrimitiveSet
+from favor.inet import features as F
+from favor.inet.runtime import InetRuntime
+from favor.motion.avoidance import avoid_obstacles
+from favor.motion.config import MotionOptions
+from favor.motion.interpolate import PoseTrack, geodesic
+from favor.motion.kinematics import PoseKinematics
+from favor.motion.trajectories import minimum_jerk
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """When the rollout has arrived, and how it lands."""
+
+    tolerance_m: float = 0.03
+    """Mean distance of the grasping hand's vertices from the keyframe's."""
+    pelvis_tolerance_m: float = 0.06
+    max_seconds: float = 6.0
+    blend_frames: int = 6
+    """Frames eased onto the exact keyframe at the end of an arrived rollout."""
+    blend_speed_m_s: float = 0.35
+    """Hand speed that sizes the blend of a rollout that did not arrive."""
+    avoid: bool = True
+    """Eq. 5 after every chunk."""
+    diverge_m: float = 1.0
+    """A rollout whose pelvis ends a chunk this much farther from the goal than it started is abandoned."""
+
+
+@dataclass
+class Rollout:
+    """The generated frames (not the context), the last one the keyframe."""
+
+    local: torch.Tensor
+    """``(N, 55, 3, 3)``."""
+    transl: torch.Tensor
+    """``(N, 3)``."""
+    chunks: int
+    reached: bool
+    avoided_frames: int
+
+
+def _blend(
+    local: torch.Tensor, transl: torch.Tensor, goal_local: torch.Tensor, goal_transl: torch.Tensor, w: torch.Tensor
+):
+    gl = goal_local[None].expand_as(local)
+    out_l = geodesic(local, gl, w[:, None].expand(-1, local.shape[1]))
+    out_t = transl * (1 - w[:, None]) + goal_transl[None] * w[:, None]
+    return out_l, out_t
+
+
+def rollout(
+    runtime: InetRuntime,
+    kind: str,
+    kin: PoseKinematics,
+    sets: F.VertexSets,
+    context_local: torch.Tensor,
+    context_transl: torch.Tensor,
+    goal_local: torch.Tensor,
+    goal_transl: torch.Tensor,
+    side: str,
+    betas: torch.Tensor,
+    obstacles: PrimitiveSet,
+    collision_ids: np.ndarray,
+    options: MotionOptions,
+    config: RolloutConfig | None = None,
+    max_frames: int | None = None,
+) -> Rollout:
+    """Frames from the end of the context to the goal keyframe (see the module docstring).
+
+    Args:
+        context_local, context_transl: ``(C, 55, 3, 3)`` / ``(C, 3)`` the frames before, oldest first (C >= 1).
+        goal_local, goal_transl: ``(55, 3, 3)`` / ``(3,)`` the keyframe.
+        side: the grasping hand.
+        betas: ``(10,)`` the body shape.
+        obstacles: eq. 5's primitives (the carried or grasped object excluded).
+        max_frames: the most frames to generate before the closing blend (default ``config.max_seconds``).
+
+    Raises:
+        FavorError: ``motion-infeasible`` when the rollout diverges (see ``RolloutConfig.diverge_m``),
+            ``model-failed`` when the model returns non-finite values.
+    """
+    cfg = config or RolloutConfig()
+    fps = float(options.fps)
+    dtype = kin.dtype
+    L = context_local[-F.HISTORY :].to(dtype).clone()
+    T = context_transl[-F.HISTORY :].to(dtype).clone()
+    goal_local, goal_transl = goal_local.to(dtype), goal_transl.to(dtype)
+    s = 1 if side == "right" else 0
+    side_t = torch.tensor([1.0 if side == "right" else -1.0])
+    betas = torch.as_tensor(betas, dtype=dtype).reshape(-1)
+    with torch.no_grad():
+        goal = F.pose_frames(kin, sets, goal_local[None], goal_transl[None])
+        posed = F.pose_frames(kin, sets, L, T)
+    root = kin.bind_joints[0].to(dtype)
+    max_frames = max(F.HORIZON, int(cfg.max_seconds * fps) if max_frames is None else max_frames)
+    start_d = float((posed.pelvis[-1] - goal.pelvis[0]).norm())
+    out_l: list[torch.Tensor] = []
+    out_t: list[torch.Tensor] = []
+    generated, chunks, avoided, reached = 0, 0, 0, False
+    while generated < max_frames and not reached:
+        n = posed.pelvis.shape[0]
+        hist_idx = torch.arange(n - F.HISTORY, n).clamp(min=0)
+        cur = posed.index(slice(n - 1, n))
+        frame = F.Frame.at(cur)
+        with torch.no_grad():
+            x = F.encode(posed.index(hist_idx), posed.index(slice(max(n - 2, 0), max(n - 2, 0) + 1)), goal, side_t,
+                         betas[None], frame, fps)  # fmt: skip
+        y = runtime.predict(kind, x.numpy())
+        if not np.isfinite(y).all():
+            raise FavorError("model-failed", f"INET {kind} predicted non-finite changes", 500)
+        with torch.no_grad():
+            loc22, pel = F.decode(cur, torch.as_tensor(y), frame)
+        new_l = L[-1:].repeat(F.HORIZON, 1, 1, 1)
+        new_l[:, : F.BODY_JOINTS] = loc22[0]
+        new_t = pel[0] - root
+        if cfg.avoid and len(obstacles):
+            zeros = torch.zeros(F.HORIZON, 15, 3, dtype=dtype)
+            track = PoseTrack(new_l, new_t, zeros, zeros.clone(), betas)
+            rep = avoid_obstacles(kin, track, np.arange(F.HORIZON), obstacles, collision_ids, {}, options)
+            new_l = track.local
+            avoided += rep.frames_optimized
+        with torch.no_grad():
+            new_p = F.pose_frames(kin, sets, new_l, new_t)
+        if float((new_p.pelvis[-1] - goal.pelvis[0]).norm()) > start_d + cfg.diverge_m:
+            raise FavorError(
+                "motion-infeasible", f"the INET {kind} rollout diverged (chunk {chunks + 1})", 422,
+                extra={"chunks": chunks + 1},
+            )  # fmt: skip
+        hand_d = (new_p.hands[:, s] - goal.hands[:, s]).norm(dim=-1).mean(dim=-1)
+        pel_d = (new_p.pelvis - goal.pelvis).norm(dim=-1)
+        ok = torch.nonzero((hand_d <= cfg.tolerance_m) & (pel_d <= cfg.pelvis_tolerance_m)).flatten()
+        keep = F.HORIZON if len(ok) == 0 else int(ok[0]) + 1
+        keep = min(keep, max_frames - generated)
+        reached = len(ok) > 0 and int(ok[0]) + 1 <= keep
+        new_l, new_t, new_p = new_l[:keep], new_t[:keep], new_p.index(slice(0, keep))
+        out_l.append(new_l)
+        out_t.append(new_t)
+        generated += keep
+        chunks += 1
+        L = torch.cat([L, new_l])[-F.HISTORY :]
+        T = torch.cat([T, new_t])[-F.HISTORY :]
+        posed = F.Posed(*(torch.cat([getattr(posed, f), getattr(new_p, f)])[-F.HISTORY :] for f in F._POSED_FIELDS))
+    local = torch.cat(out_l)
+    transl = torch.cat(out_t)
+    if reached:
+        b = min(cfg.blend_frames, len(local))
+        w = torch.as_tensor(minimum_jerk(np.arange(1, b + 1) / b), dtype=dtype)
+        local[-b:], transl[-b:] = _blend(local[-b:], transl[-b:], goal_local, goal_transl, w)
+    else:
+        hand_left = float((posed.hands[-1, s] - goal.hands[0, s]).norm(dim=-1).mean())
+        b = max(cfg.blend_frames, math.ceil(hand_left / cfg.blend_speed_m_s * fps))
+        w = torch.as_tensor(minimum_jerk(np.arange(1, b + 1) / b), dtype=dtype)
+        bl, bt = _blend(local[-1:].expand(b, -1, -1, -1), transl[-1:].expand(b, -1), goal_local, goal_transl, w)
+        local, transl = torch.cat([local, bl]), torch.cat([transl, bt])
+    local[-1], transl[-1] = goal_local, goal_transl
+    return Rollout(local, transl, chunks, reached, avoided)
