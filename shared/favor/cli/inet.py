@@ -33,6 +33,21 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
     e.add_argument("-o", "--out", type=Path, required=True, help="weights folder (e.g. shared/favor/weights/inet)")
     e.set_defaults(handler=cmd_export)
 
+    v = evaluations.add_parser(
+        "inbetween",
+        help="in-between engines side by side: Motion I gates, fallback rate, PSKL-J (0:G, G:P) against a split",
+    )
+    v.add_argument("--engines", default="inet,synth", help="comma-separated engines (default inet,synth)")
+    v.add_argument("--cases", type=Path, default=Path("tests/data/grounding_cases.json"))
+    v.add_argument("--scenes-dir", type=Path, default=Path("examples"))
+    v.add_argument("--limit", type=int, default=None, help="only the first N feasible cases")
+    v.add_argument(
+        "--data", type=Path, default=None, help="dataset folder for the PSKL-J reference (e.g. data/synth-f16)"
+    )
+    v.add_argument("--split", choices=("train", "val", "test"), default="test")
+    v.add_argument("--cache", type=Path, default=Path("out/eval-inbetween"), help="cached keyframe stage outputs")
+    v.set_defaults(handler=cmd_eval_inbetween)
+
 
 def cmd_train(args: argparse.Namespace) -> int:
     from favor.inet.train import TrainConfig, train
@@ -51,4 +66,23 @@ def cmd_export(args: argparse.Namespace) -> int:
     from favor.inet.export import export
 
     emit(export(args.ckpt, args.out))
+    return EXIT_OK
+
+
+def cmd_eval_inbetween(args: argparse.Namespace) -> int:
+    import favor.motion.stage  # noqa: F401  (registers the engines)
+    from favor.eval.inbetween import run_inbetween_eval
+    from favor.motion.engines import inbetween_engine_names
+
+    engines = tuple(e.strip() for e in args.engines.split(",") if e.strip())
+    unknown = [e for e in engines if e not in inbetween_engine_names()]
+    if not engines or unknown:
+        raise invalid_request(f"--engines: unknown {unknown}; choices: {', '.join(inbetween_engine_names())}")
+    report = run_inbetween_eval(
+        engines, cases=args.cases, scenes_dir=args.scenes_dir, limit=args.limit, data=args.data, split=args.split,
+        cache=args.cache,
+    )  # fmt: skip
+    for name, r in report["engines"].items():
+        progress(f"{name}: pass {r['passed']}/{r['total']} fallback {r['engines'].get('inet_fallback_rate')}")
+    emit(report)
     return EXIT_OK

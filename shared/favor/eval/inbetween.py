@@ -1,0 +1,172 @@
+"""``favor eval inbetween``: the in-between engines side by side -- Motion I gates, fallback rate, PSKL-J.
+
+The grounding and keyframe stages do not depend on the in-between engine, so their outputs are
+computed once per case and cached as JSON (``--cache DIR``); each engine then runs only the
+``inbetween`` stage, ungated (a broken bound is measured, and for ``inet`` counted as a fallback:
+in the product that motion is replaced by the synthesizer's).
+
+PSKL-J (:func:`favor.metrics.spectrum.pskl_j`: the KL divergence between the power spectra of the
+joint accelerations, both directions) is computed per segment as the paper reports it: ``0g`` (start
+to the grasp event) and ``gp`` (grasp to release), over the 22 body joints, generated set against
+the reference set -- a dataset split's sequences (:mod:`favor.inet.windows` cuts them the same way).
+Segments of a set are padded to one length by holding their last frame (no acceleration), so the
+spectra share one frequency grid.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from favor.body import BodyParams, get_body_model
+from favor.errors import FavorError
+from favor.metrics.spectrum import pskl_j
+from favor.motion.kinematics import PoseKinematics
+from favor.schemas.api import Options
+from favor.schemas.motion import Motion
+from favor.schemas.scene import Scene
+
+JOINTS = 22
+
+
+def _joints(model: Any, params: BodyParams) -> np.ndarray:
+    kin = PoseKinematics(model, params.betas[0])
+    with torch.no_grad():
+        return kin.pose(params).positions[:, :JOINTS].double().numpy()
+
+
+def motion_segments(motion: Motion) -> dict[str, np.ndarray]:
+    """``{"0g": (T, 22, 3), "gp": ...}`` joint positions of a motion's first grasp and release."""
+    grasp = next((e.frame for e in motion.events if e.type == "grasp"), None)
+    release = next((e.frame for e in motion.events if e.type == "release"), None)
+    if grasp is None or release is None or release <= grasp:
+        return {}
+    model = get_body_model(motion.body.model, betas=motion.body.betas)
+    j = _joints(model, BodyParams.from_frames(motion.frames.model_dump(), motion.body.betas))
+    return {"0g": j[: grasp + 1], "gp": j[grasp : release + 1]}
+
+
+def dataset_segments(root: Path, split: str, limit: int | None = None) -> dict[str, list[np.ndarray]]:
+    """Every ``0g`` / ``gp`` segment's joints of the index's ``split`` sequences under ``root``."""
+    from favor.dataset.index import load_index
+    from favor.dataset.sequence import read_sequence
+    from favor.inet.windows import segments
+
+    entries = [e for e in load_index(root)["sequences"] if e.get("split") == split][:limit]
+    out: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
+    for e in entries:
+        rec = read_sequence(Path(root) / e["path"])
+        betas = torch.as_tensor(rec.betas)
+        params = BodyParams.from_full_pose(torch.as_tensor(rec.poses), torch.as_tensor(rec.trans), betas)
+        j = _joints(get_body_model(rec.body_model), params)
+        for s in segments(rec):
+            out[s.kind].append(j[s.start : s.goal + 1])
+    return out
+
+
+def _stack(segs: list[np.ndarray]) -> np.ndarray:
+    n = max(len(s) for s in segs)
+    return np.stack([np.concatenate([s, np.repeat(s[-1:], n - len(s), axis=0)]) for s in segs])
+
+
+def pskl_sets(pred: dict[str, list[np.ndarray]], ref: dict[str, list[np.ndarray]], fps: float) -> dict[str, Any]:
+    """``{kind: {"gt_to_pred", "pred_to_gt", "n_pred", "n_ref"}}`` (None where a set is empty)."""
+    out: dict[str, Any] = {}
+    for kind in ("0g", "gp"):
+        p, r = [s for s in pred.get(kind, []) if len(s) >= 5], [s for s in ref.get(kind, []) if len(s) >= 5]
+        if not p or not r:
+            out[kind] = {"gt_to_pred": None, "pred_to_gt": None, "n_pred": len(p), "n_ref": len(r)}
+            continue
+        v = pskl_j(_stack(p), _stack(r), fps)
+        out[kind] = {"gt_to_pred": v.gt_to_pred, "pred_to_gt": v.pred_to_gt, "n_pred": len(p), "n_ref": len(r)}
+    return out
+
+
+def cached_keyframes(scene: Scene, instruction: str, options: Options, cache: Path, key: str) -> dict[str, Any]:
+    """The grounding and keyframe stages' outputs for a case, from ``cache/<key>.json`` or computed and stored."""
+    from favor.pipeline import StageInput, run_all
+
+    path = cache / f"{key}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    inp = StageInput(scene, instruction, options)
+    previous = run_all(inp, until="keyframe")
+    if "keyframe" not in previous:
+        raise FavorError("stage-unavailable", "this build cannot run the grounding and keyframe stages", 503)
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({k: previous[k] for k in ("grounding", "keyframe") if k in previous}))
+    return dict(previous)
+
+
+def engine_pipeline(engine: str, cache: Path) -> tuple[Callable[[Scene, str, Options], Motion], list[Motion]]:
+    """An ungated ``(scene, instruction, options) -> Motion`` running ``engine`` on cached keyframes; its motions."""
+    from favor.motion.stage import _engine_motion
+    from favor.pipeline import StageInput
+
+    made: list[Motion] = []
+
+    def run(scene: Scene, instruction: str, options: Options) -> Motion:
+        digest = hashlib.sha256(json.dumps([scene.dump(), instruction, options.model_dump()]).encode()).hexdigest()
+        key = f"{scene.name}-{digest[:12]}"
+        previous = cached_keyframes(scene, instruction, options, cache, key)
+        inp = StageInput(scene, instruction, options.model_copy(update={"inbetween_engine": engine}))
+        inp.previous = {k: v for k, v in previous.items() if k in ("grounding", "keyframe")}
+        motion = _engine_motion(inp, enforce=False)
+        made.append(motion)
+        return motion
+
+    return run, made
+
+
+def run_inbetween_eval(
+    engines: tuple[str, ...],
+    *,
+    cases: Path = Path("tests/data/grounding_cases.json"),
+    scenes_dir: Path = Path("examples"),
+    limit: int | None = None,
+    data: Path | None = None,
+    split: str = "test",
+    cache: Path = Path("out/eval-inbetween"),
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Per engine: the motion eval's pass rates, fallback rate, seconds, and PSKL-J against ``data``'s ``split``."""
+    from favor.motion.evaluate import run_motion_eval
+
+    ref = dataset_segments(data, split) if data is not None else None
+    report: dict[str, Any] = {"cases": str(cases), "limit": limit, "reference": None, "engines": {}}
+    if ref is not None:
+        report["reference"] = {"data": str(data), "split": split, "segments": {k: len(v) for k, v in ref.items()}}
+    for engine in engines:
+        t0 = time.perf_counter()
+        run, made = engine_pipeline(engine, cache)
+        r = run_motion_eval(cases, limit=limit, scenes_dir=scenes_dir, pipeline=run, progress=progress)
+        entry: dict[str, Any] = {
+            "total": r["total"], "errors": r["errors"], "passed": r["passed"], "pass_rate": r["pass_rate"],
+            "checks": {c: v["rate"] for c, v in r["checks"].items()}, "engines": r["engines"],
+            "seconds": r["seconds"], "wall_s": round(time.perf_counter() - t0, 1),
+            "inbetween_ms": _ms(made), "failures": r["failures"],
+        }  # fmt: skip
+        if ref is not None:
+            pred: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
+            for m in made:
+                for k, v in motion_segments(m).items():
+                    pred[k].append(v)
+            entry["pskl_j"] = pskl_sets(pred, ref, 30.0)
+        report["engines"][engine] = entry
+    return report
+
+
+def _ms(motions: list[Motion]) -> dict[str, float | None]:
+    ms = [
+        m.generator.inbetween.ms for m in motions if m.generator and m.generator.inbetween and m.generator.inbetween.ms
+    ]
+    if not ms:
+        return {"p50": None, "max": None}
+    return {"p50": float(np.percentile(ms, 50)), "max": float(max(ms))}
