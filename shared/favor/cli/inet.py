@@ -51,10 +51,11 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
 
 def cmd_train(args: argparse.Namespace) -> int:
     from favor.inet.train import TrainConfig, train
+    from favor.inet.windows import Kind
 
     if args.minutes <= 0 or args.threads < 1 or args.stride < 1 or (args.limit is not None and args.limit < 1):
         raise invalid_request("--minutes must be > 0 and --threads, --stride and --limit >= 1")
-    kinds = ("0g", "gp") if args.model == "both" else (args.model,)
+    kinds: tuple[Kind, ...] = ("0g", "gp") if args.model == "both" else (args.model,)
     cfg = TrainConfig(
         minutes=args.minutes / len(kinds), seed=args.seed, threads=args.threads, stride=args.stride, limit=args.limit
     )

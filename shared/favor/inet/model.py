@@ -47,6 +47,11 @@ class _Block(nn.Module):
 class MNet(nn.Module):
     """``(B, INPUT_DIM)`` raw features -> ``(B, OUTPUT_DIM)`` raw changes (see the module docstring)."""
 
+    x_mean: torch.Tensor
+    x_std: torch.Tensor
+    y_mean: torch.Tensor
+    y_std: torch.Tensor
+
     def __init__(self, config: NetConfig | None = None) -> None:
         super().__init__()
         self.config = config or NetConfig()

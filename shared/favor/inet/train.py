@@ -81,7 +81,7 @@ def load_windows(data: Path, out: Path, cfg: TrainConfig, progress: bool = True)
         )  # fmt: skip
         arrays = {f"{k}_{n}": a for k, (x, y) in w.items() for n, a in (("x", x), ("y", y))}
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **arrays)
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]
         tmp.replace(path)
         result[split] = w
     return result

@@ -112,7 +112,7 @@ class InetHook:
             s = np.linspace(0.0, 1.0, n + 1)[1:]
             if p.name == "reach":
                 n_approach = min(n - 1, max(1, round(APPROACH_SHARE * n)))
-                named = (("reach", n - n_approach), ("approach", n_approach))
+                named: tuple[tuple[str, int], ...] = (("reach", n - n_approach), ("approach", n_approach))
                 key_a, key_b, carried = info.key_start, info.key_grasp, None
             else:
                 n_lift = max(1, round(GP_SHARES[0] * n))

@@ -30,7 +30,7 @@ from favor.motion.engines import engine_for, get_inbetween_engine, register_inbe
 from favor.motion.synthesize import synthesize_detailed, synthesize_motion
 from favor.pipeline import StageInput, register, run_all
 from favor.schemas.api import Options
-from favor.schemas.motion import Generator, InbetweenProvenance, Motion
+from favor.schemas.motion import Generator, InbetweenProvenance, KeyframeProvenance, Motion
 from favor.schemas.scene import Scene
 
 
@@ -64,7 +64,7 @@ def _with_provenance(inp: StageInput, motion: Motion, inbetween: InbetweenProven
     """``motion`` with ``generator.inbetween``, keeping the keyframe stage's ``generator.keyframes``."""
     kf = _keyframes(inp)
     previous = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
-    keyframes = []
+    keyframes: list[KeyframeProvenance] = []
     if previous is not None:
         keyframes = Generator.model_validate(previous).keyframes if isinstance(previous, dict) else previous.keyframes
     return motion.model_copy(update={"generator": Generator(keyframes=keyframes, inbetween=inbetween)})
