@@ -5,7 +5,8 @@ next chunk, decodes it, and -- before it is fed back as history -- pushes the bo
 scene's primitives with eq. 5 (:func:`favor.motion.avoidance.avoid_obstacles`, spatially culled:
 a chunk far from everything costs one coarse joint test).  The rollout stops at the first frame
 whose grasping-hand vertices are within ``tolerance_m`` (mean) of the keyframe's and whose pelvis
-is within ``pelvis_tolerance_m``; the last ``blend`` frames are then eased onto the exact keyframe
+is within ``pelvis_tolerance_m``, or when, near the keyframe, a chunk barely brings the hand closer
+(``stall_m``); the last ``blend`` frames are then eased onto the exact keyframe
 (geodesic per joint, minimum-jerk weights), so the segment ends on it.  A rollout that runs out of
 ``max_seconds`` first appends a blend whose length follows the remaining hand distance, and says
 it did not arrive (``reached``); the motion gate decides whether that is acceptable.
@@ -34,11 +35,16 @@ from favor.motion.trajectories import minimum_jerk
 class RolloutConfig:
     """When the rollout has arrived, and how it lands."""
 
-    tolerance_m: float = 0.03
-    """Mean distance of the grasping hand's vertices from the keyframe's."""
-    pelvis_tolerance_m: float = 0.06
+    tolerance_m: float = 0.06
+    """Mean distance of the grasping hand's vertices from the keyframe's.  The network slows down as
+    it arrives (the data's approaches end slowly), so the last few centimetres are the blend's."""
+    pelvis_tolerance_m: float = 0.08
     max_seconds: float = 6.0
-    blend_frames: int = 6
+    stall_radius_m: float = 0.15
+    stall_m: float = 0.015
+    """Within ``stall_radius_m`` of the keyframe, a chunk that brings the hand less than ``stall_m`` closer ends
+    the rollout too: the network is creeping in, and the blend covers the rest at a walking hand's speed."""
+    blend_frames: int = 10
     """Frames eased onto the exact keyframe at the end of an arrived rollout."""
     blend_speed_m_s: float = 0.35
     """Hand speed that sizes the blend of a rollout that did not arrive."""
@@ -119,6 +125,7 @@ def rollout(
     out_l: list[torch.Tensor] = []
     out_t: list[torch.Tensor] = []
     generated, chunks, avoided, reached = 0, 0, 0, False
+    prev_d = float("inf")
     while generated < max_frames and not reached:
         n = posed.pelvis.shape[0]
         hist_idx = torch.arange(n - F.HISTORY, n).clamp(min=0)
@@ -154,6 +161,10 @@ def rollout(
         keep = F.HORIZON if len(ok) == 0 else int(ok[0]) + 1
         keep = min(keep, max_frames - generated)
         reached = len(ok) > 0 and int(ok[0]) + 1 <= keep
+        end_d = float(hand_d[keep - 1])
+        if not reached and end_d < cfg.stall_radius_m and prev_d - end_d < cfg.stall_m:
+            reached = True
+        prev_d = end_d
         new_l, new_t, new_p = new_l[:keep], new_t[:keep], new_p.index(slice(0, keep))
         out_l.append(new_l)
         out_t.append(new_t)
