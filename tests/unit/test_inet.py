@@ -232,3 +232,25 @@ def test_missing_weights_in_the_stage_is_model_unavailable(case, tmp_path, monke
     with pytest.raises(FavorError) as e:
         _engine_motion(_stage_input(case, "inet"))
     assert e.value.type == "model-unavailable"
+
+
+def test_pskl_sets_per_segment(record):  # type: ignore[no-untyped-def]
+    from favor.eval.inbetween import UPPER, pskl_sets
+
+    rng = np.random.default_rng(0)
+    a = [rng.standard_normal((40, 22, 3)).cumsum(0) * 0.01 for _ in range(3)]
+    same = pskl_sets({"0g": a, "gp": a}, {"0g": a, "gp": a}, 30.0)
+    assert same["0g"]["gt_to_pred"] == pytest.approx(0.0, abs=1e-9) and same["gp"]["n_ref"] == 3
+    smooth = [np.repeat(np.linspace(0, 1, 40)[:, None, None], 22, axis=1).repeat(3, axis=2) ** 2 for _ in range(2)]
+    diff = pskl_sets({"0g": smooth}, {"0g": a}, 30.0, UPPER)
+    assert diff["0g"]["gt_to_pred"] > 0.1 and diff["gp"]["gt_to_pred"] is None
+
+
+def test_segments_of_a_sequence_file(record, tmp_path):  # type: ignore[no-untyped-def]
+    from favor.dataset.sequence import write_sequence
+    from favor.eval.inbetween import sequence_segments
+
+    path = write_sequence(tmp_path / "s.npz", record)
+    segs = sequence_segments([path])
+    g = next(e["frame"] for e in record.events if e["type"] == "grasp")
+    assert segs["0g"][0].shape == (g + 1, 22, 3) and len(segs["gp"]) == 1

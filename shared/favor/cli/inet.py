@@ -45,6 +45,10 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
         "--data", type=Path, default=None, help="dataset folder for the PSKL-J reference (e.g. data/synth-f16)"
     )
     v.add_argument("--split", choices=("train", "val", "test"), default="test")
+    v.add_argument(
+        "--real", type=Path, action="append", default=[], metavar="SEQ.npz",
+        help="an ingested capture (favor ingest); PSKL-J against it over the upper body; repeatable",
+    )  # fmt: skip
     v.add_argument("--cache", type=Path, default=Path("out/eval-inbetween"), help="cached keyframe stage outputs")
     v.set_defaults(handler=cmd_eval_inbetween)
 
@@ -81,7 +85,7 @@ def cmd_eval_inbetween(args: argparse.Namespace) -> int:
         raise invalid_request(f"--engines: unknown {unknown}; choices: {', '.join(inbetween_engine_names())}")
     report = run_inbetween_eval(
         engines, cases=args.cases, scenes_dir=args.scenes_dir, limit=args.limit, data=args.data, split=args.split,
-        cache=args.cache,
+        cache=args.cache, real=args.real or None,
     )  # fmt: skip
     for name, r in report["engines"].items():
         progress(f"{name}: pass {r['passed']}/{r['total']} fallback {r['engines'].get('inet_fallback_rate')}")

@@ -56,13 +56,19 @@ def motion_segments(motion: Motion) -> dict[str, np.ndarray]:
 def dataset_segments(root: Path, split: str, limit: int | None = None) -> dict[str, list[np.ndarray]]:
     """Every ``0g`` / ``gp`` segment's joints of the index's ``split`` sequences under ``root``."""
     from favor.dataset.index import load_index
+
+    entries = [e for e in load_index(root)["sequences"] if e.get("split") == split][:limit]
+    return sequence_segments([Path(root) / e["path"] for e in entries])
+
+
+def sequence_segments(paths: list[Path]) -> dict[str, list[np.ndarray]]:
+    """The ``0g`` / ``gp`` segments' joints of sequence files (e.g. ingested captures)."""
     from favor.dataset.sequence import read_sequence
     from favor.inet.windows import segments
 
-    entries = [e for e in load_index(root)["sequences"] if e.get("split") == split][:limit]
     out: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
-    for e in entries:
-        rec = read_sequence(Path(root) / e["path"])
+    for path in paths:
+        rec = read_sequence(path)
         betas = torch.as_tensor(rec.betas)
         params = BodyParams.from_full_pose(torch.as_tensor(rec.poses), torch.as_tensor(rec.trans), betas)
         j = _joints(get_body_model(rec.body_model), params)
@@ -76,11 +82,25 @@ def _stack(segs: list[np.ndarray]) -> np.ndarray:
     return np.stack([np.concatenate([s, np.repeat(s[-1:], n - len(s), axis=0)]) for s in segs])
 
 
-def pskl_sets(pred: dict[str, list[np.ndarray]], ref: dict[str, list[np.ndarray]], fps: float) -> dict[str, Any]:
-    """``{kind: {"gt_to_pred", "pred_to_gt", "n_pred", "n_ref"}}`` (None where a set is empty)."""
+UPPER = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
+"""Spine, neck, head, collars, shoulders, elbows, wrists: what an upper-body capture measures."""
+
+
+def pskl_sets(
+    pred: dict[str, list[np.ndarray]],
+    ref: dict[str, list[np.ndarray]],
+    fps: float,
+    joints: tuple[int, ...] | None = None,
+) -> dict[str, Any]:
+    """``{kind: {"gt_to_pred", "pred_to_gt", "n_pred", "n_ref"}}`` (None where a set is empty).
+
+    ``joints``: only these of the 22 (e.g. :data:`UPPER` against an upper-body capture).
+    """
     out: dict[str, Any] = {}
+    sel = list(joints) if joints is not None else slice(None)
     for kind in ("0g", "gp"):
-        p, r = [s for s in pred.get(kind, []) if len(s) >= 5], [s for s in ref.get(kind, []) if len(s) >= 5]
+        p = [s[:, sel] for s in pred.get(kind, []) if len(s) >= 5]
+        r = [s[:, sel] for s in ref.get(kind, []) if len(s) >= 5]
         if not p or not r:
             out[kind] = {"gt_to_pred": None, "pred_to_gt": None, "n_pred": len(p), "n_ref": len(r)}
             continue
@@ -134,13 +154,20 @@ def run_inbetween_eval(
     data: Path | None = None,
     split: str = "test",
     cache: Path = Path("out/eval-inbetween"),
+    real: list[Path] | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Per engine: the motion eval's pass rates, fallback rate, seconds, and PSKL-J against ``data``'s ``split``."""
+    """Per engine: the motion eval's pass rates, fallback rate, seconds, and PSKL-J against ``data``'s ``split``.
+
+    ``real``: sequence files of ingested captures; PSKL-J against them over the :data:`UPPER` joints.
+    """
     from favor.motion.evaluate import run_motion_eval
 
     ref = dataset_segments(data, split) if data is not None else None
+    real_ref = sequence_segments(real) if real else None
     report: dict[str, Any] = {"cases": str(cases), "limit": limit, "reference": None, "engines": {}}
+    if real_ref is not None:
+        report["real"] = {"files": [str(p) for p in real or []], "segments": {k: len(v) for k, v in real_ref.items()}}
     if ref is not None:
         report["reference"] = {"data": str(data), "split": split, "segments": {k: len(v) for k, v in ref.items()}}
     for engine in engines:
@@ -153,12 +180,14 @@ def run_inbetween_eval(
             "seconds": r["seconds"], "wall_s": round(time.perf_counter() - t0, 1),
             "inbetween_ms": _ms(made), "failures": r["failures"],
         }  # fmt: skip
+        pred: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
+        for m in made:
+            for k, v in motion_segments(m).items():
+                pred[k].append(v)
         if ref is not None:
-            pred: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
-            for m in made:
-                for k, v in motion_segments(m).items():
-                    pred[k].append(v)
             entry["pskl_j"] = pskl_sets(pred, ref, 30.0)
+        if real_ref is not None:
+            entry["pskl_j_real_upper"] = pskl_sets(pred, real_ref, 30.0, UPPER)
         report["engines"][engine] = entry
     return report
 
