@@ -62,7 +62,7 @@ def _synthesize(inp: StageInput, options: MotionOptions) -> Motion:
 
 def _with_provenance(inp: StageInput, motion: Motion, inbetween: InbetweenProvenance) -> Motion:
     """``motion`` with ``generator.inbetween``, keeping the keyframe stage's ``generator.keyframes``."""
-    kf = _keyframes(inp)
+    kf = inp.previous.get("keyframe", {}).get("motion")
     previous = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
     keyframes: list[KeyframeProvenance] = []
     if previous is not None:
