@@ -84,8 +84,11 @@ def _final_world_problems(scene: Scene, motion: Motion, base_dir: Path | None, l
     moved_later: set[str] = set()
     for k in range(len(steps) - 1, -1, -1):  # a later step may move the object or its reference again
         s = steps[k]
-        if s.object not in moved_later and (s.reference is None or s.reference not in moved_later):
-            problems += [f"step {k + 1}: {v}" for v in verify_step(world, s.object, s.relation, s.reference, s.region)]
+        refs = set(s.references or ([s.reference] if s.reference else []))
+        if s.object not in moved_later and not refs & moved_later:
+            second = s.references[1] if s.references and len(s.references) > 1 else None
+            found = verify_step(world, s.object, s.relation, s.reference, s.region, second=second, part=s.part)
+            problems += [f"step {k + 1}: {v}" for v in found]
         moved_later.add(s.object)
     return problems
 
