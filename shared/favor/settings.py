@@ -32,6 +32,8 @@ class Settings(BaseSettings):
 
     body_model: Literal["mannequin", "smplx"] = Field("mannequin", description="body model backend")
     smplx_model_path: Path | None = Field(None, description="SMPLX_*.npz for the smplx backend")
+    knet_weights: Path | None = Field(None, description="KNET weights folder (knet.onnx, knet.json); shipped when None")
+    knet_threads: int = Field(1, ge=1, le=64, description="onnxruntime intra-op threads of the KNET decoder")
 
 
 @lru_cache(maxsize=1)
