@@ -7,12 +7,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
-EXTRAS := grounding,render,gateway,worker,ingest,datagen,owlvit-export,heldout,export,usd,report,dev
+EXTRAS := grounding,render,gateway,worker,ingest,datagen,owlvit-export,heldout,export,usd,report,train,dev
 OWLVIT_OUT ?= models/owlvit
 PYTEST_ARGS ?=
 SCALE ?=
 
-.PHONY: setup-web demo-local up down test-services test-faults bench-services data help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit
+.PHONY: setup-web demo-local up down test-services test-faults bench-services data help setup setup-system test test-all test-unit lint format bench demo schemas clean export-owlvit train-knet export-knet
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -94,6 +94,18 @@ DATA_OUT ?= data/synth
 data: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DATA_JOBS=2 DATA_SEED=0; resumable; docs/dataset.md)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor data generate --count $(DATA_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(DATA_OUT)
 	$(VENV)/bin/favor dataset stats $(DATA_OUT)
+
+KNET_DATA ?= data/keyframes-f16
+KNET_CKPT ?= models/knet
+KNET_OUT ?= shared/favor/weights/knet
+KNET_MINUTES ?= 45
+KNET_SEED ?= 0
+KNET_THREADS ?= 2
+train-knet: setup ## KNET cVAE on keyframes (KNET_DATA=data/keyframes-f16 KNET_MINUTES=45 -> KNET_CKPT=models/knet; resumable; docs/knet.md)
+	OMP_NUM_THREADS=$(KNET_THREADS) $(VENV)/bin/favor knet train --data "$(KNET_DATA)" -o "$(KNET_CKPT)" --minutes $(KNET_MINUTES) --seed $(KNET_SEED) --threads $(KNET_THREADS)
+
+export-knet: setup ## KNET decoder -> ONNX + card (KNET_CKPT=models/knet -> KNET_OUT=shared/favor/weights/knet)
+	OMP_NUM_THREADS=1 $(VENV)/bin/favor knet export "$(KNET_CKPT)" -o "$(KNET_OUT)"
 
 clean: ## remove caches and outputs (keeps .venv)
 	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run

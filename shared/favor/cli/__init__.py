@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-COMMAND_MODULES: tuple[str, ...] = ("ingest", "export", "data")
+COMMAND_MODULES: tuple[str, ...] = ("ingest", "export", "data", "knet")
 """The command families beside :mod:`favor.cli.commands`, by module name under ``favor.cli``."""
 
 

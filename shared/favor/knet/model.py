@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from favor.errors import FavorError
-from favor.knet.features import CONDITION_DIM, POSE_DIM
+from favor.knet.features import BPS_DIM, CONDITION_DIM, POSE_DIM
 
 LATENT_DIM = 16
 STD_FLOOR = 1e-4
@@ -44,7 +44,10 @@ class KnetConfig:
     blocks: int = 2
     """Residual blocks in the encoder and in the decoder each."""
     dropout: float = 0.1
-    """Dropout inside the blocks while training (a few thousand keyframes overfit a 3 M network fast)."""
+    """Dropout inside the blocks while training (a few thousand keyframes overfit a 3 M-parameter network fast)."""
+    bps_embed: int = 128
+    """The 1,024 BPS distances are first mapped to this many features (shared by both halves), so the 23 numbers
+    that place the object (centre, rotation, support, grasp type, shape) are not 2 % of a trunk's input."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -88,6 +91,11 @@ class _Trunk(nn.Module):
 class Knet(nn.Module):
     """The cVAE.  Raw (unnormalised) condition and pose in, raw pose out."""
 
+    cond_mean: torch.Tensor
+    cond_std: torch.Tensor
+    pose_mean: torch.Tensor
+    pose_std: torch.Tensor
+
     def __init__(self, cfg: KnetConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or KnetConfig()
@@ -95,10 +103,12 @@ class Knet(nn.Module):
         self.register_buffer("cond_std", torch.ones(cfg.condition_dim))
         self.register_buffer("pose_mean", torch.zeros(cfg.pose_dim))
         self.register_buffer("pose_std", torch.ones(cfg.pose_dim))
-        self.encoder = _Trunk(cfg.condition_dim + cfg.pose_dim, cfg)
+        self.bps = nn.Sequential(nn.Linear(BPS_DIM, cfg.bps_embed), nn.LeakyReLU(0.2))
+        features = cfg.bps_embed + cfg.condition_dim - BPS_DIM
+        self.encoder = _Trunk(features + cfg.pose_dim, cfg)
         self.to_mu = nn.Linear(cfg.hidden, cfg.latent_dim)
         self.to_logvar = nn.Linear(cfg.hidden, cfg.latent_dim)
-        self.decoder = _Trunk(cfg.condition_dim + cfg.latent_dim, cfg)
+        self.decoder = _Trunk(features + cfg.latent_dim, cfg)
         self.to_pose = nn.Linear(cfg.hidden, cfg.pose_dim)
         # start the decoder at the mean pose: the first steps then learn residuals, not the offset
         nn.init.zeros_(self.to_pose.weight)
@@ -118,6 +128,11 @@ class Knet(nn.Module):
     def norm_condition(self, c: torch.Tensor) -> torch.Tensor:
         return (c - self.cond_mean) / self.cond_std
 
+    def condition_features(self, c: torch.Tensor) -> torch.Tensor:
+        """The normalised condition with its BPS part embedded: ``(N, bps_embed + 23)``."""
+        n = self.norm_condition(c)
+        return torch.cat([self.bps(n[:, :BPS_DIM]), n[:, BPS_DIM:]], dim=-1)
+
     def norm_pose(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.pose_mean) / self.pose_std
 
@@ -125,12 +140,12 @@ class Knet(nn.Module):
 
     def encode(self, condition: torch.Tensor, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu, logvar)``, each ``(N, latent_dim)``, of raw ``condition (N, C)`` and ``pose (N, P)``."""
-        h = self.encoder(torch.cat([self.norm_condition(condition), self.norm_pose(pose)], dim=-1))
+        h = self.encoder(torch.cat([self.condition_features(condition), self.norm_pose(pose)], dim=-1))
         return self.to_mu(h), self.to_logvar(h).clamp(-10.0, 10.0)
 
     def decode(self, condition: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Raw ``(N, P)`` poses of raw ``condition (N, C)`` and ``z (N, latent_dim)``."""
-        h = self.decoder(torch.cat([self.norm_condition(condition), z], dim=-1))
+        h = self.decoder(torch.cat([self.condition_features(condition), z], dim=-1))
         return self.to_pose(h) * self.pose_std + self.pose_mean
 
     def forward(
@@ -145,7 +160,7 @@ class Knet(nn.Module):
     def num_parameters(self, part: str | None = None) -> int:
         """Trainable parameters of the whole cVAE, or of ``part`` = ``"decoder"`` (what ships)."""
         if part == "decoder":
-            mods: list[nn.Module] = [self.decoder, self.to_pose]
+            mods: list[nn.Module] = [self.bps, self.decoder, self.to_pose]
         else:
             mods = [self]
         return sum(p.numel() for m in mods for p in m.parameters())
@@ -199,7 +214,7 @@ def load_knet(folder: str | Path, *, best: bool = True) -> tuple[Knet, dict[str,
     """The network of a checkpoint folder (its best-validation weights when ``best`` and present), in eval mode."""
     state = read_checkpoint(folder)
     knet = Knet(KnetConfig.from_dict(state["config"]))
-    weights = state.get("best") if best and state.get("best") is not None else state["model"]
+    weights = state["best"] if best and state.get("best") is not None else state["model"]
     knet.load_state_dict(weights)
     return knet.eval(), state
 
