@@ -115,3 +115,21 @@ def test_latents_are_seeded_and_seed_zero_starts_at_the_mode() -> None:
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError):
             latents(bad, 4)  # type: ignore[arg-type]
+
+
+def test_cli_export_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from favor.cli import main
+
+    k = _knet(2)
+    save_checkpoint(tmp_path / "ckpt", {"config": k.cfg.as_dict(), "model": k.state_dict(), "best": None})
+    assert main(["knet", "export", str(tmp_path / "ckpt"), "-o", str(tmp_path / "w")]) == 0
+    exported = json.loads(capsys.readouterr().out)
+    assert exported["normalisation"] == {"folded": True} and exported["onnx"]["parity_max_abs"] <= 1e-4
+    assert main(["knet", "info", str(tmp_path / "w")]) == 0
+    assert json.loads(capsys.readouterr().out)["version"] == exported["version"]
+    assert main(["knet", "info", str(tmp_path / "none")]) == 2
+    assert json.loads(capsys.readouterr().out)["status"] == 503
+    assert main(["knet", "export", str(tmp_path / "none"), "-o", str(tmp_path / "x")]) == 2
+    assert "invalid-checkpoint" in capsys.readouterr().out
