@@ -133,3 +133,19 @@ def test_cli_export_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert json.loads(capsys.readouterr().out)["status"] == 503
     assert main(["knet", "export", str(tmp_path / "none"), "-o", str(tmp_path / "x")]) == 2
     assert "invalid-checkpoint" in capsys.readouterr().out
+
+
+def test_the_shipped_weights_load_and_decode() -> None:
+    from favor.knet.runtime import shipped_weights
+
+    rt = KnetRuntime.load()
+    assert rt.path == shipped_weights() / "knet.onnx" and rt.version.startswith("knet-")
+    assert rt.path.stat().st_size <= 25 * 2**20 and rt.meta["onnx"]["parity_max_abs"] <= 1e-4
+    assert rt.meta["latent"]["dim"] == 16 and (shipped_weights() / "MODEL_CARD.md").is_file()
+    norm = rt.meta["normalisation"]
+    c = np.repeat(np.asarray(norm["cond_mean"], dtype=np.float32)[None], 8, 0)
+    poses = rt.sample(c, rt.latents(0, 8))
+    assert poses.shape == (8, POSE_DIM) and np.isfinite(poses).all()
+    # the mode of the mean condition is near the mean pose, the other latents spread around it
+    spread = np.abs(poses[1:] - poses[0]).max()
+    assert spread > 1e-4 and np.abs(poses[0] - np.asarray(norm["pose_mean"])).mean() < 0.5

@@ -63,6 +63,7 @@ def export_decoder(knet: Knet, path: str | Path, *, opset: int = OPSET) -> Path:
                 dynamo=False,
                 external_data=False,
             )
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would keep a packaged file from other users
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -148,6 +149,7 @@ def _write_text(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 
@@ -184,7 +186,8 @@ def model_card(meta: dict[str, Any]) -> str:
         "",
         "## Training data",
         "",
-        f"- source: `{data.get('source', '?')}` -- the product's own keyframe generator (`favor data keyframes`):",
+        f"- source: `{Path(str(data.get('source', '?'))).name}` -- the product's own keyframe generator "
+        "(`favor data keyframes`):",
         "  random tabletop scenes, the template instruction grounded, the eq. 1-4 optimizer's grasp and place",
         "  keyframes; only rows within the gates (hand-object <= 5 mm, SIV <= 2 cm^3, static penetration <= 5 mm)",
         f"- keyframes: {data.get('rows', '?')} ({data.get('grasp', '?')} grasp, {data.get('place', '?')} place, "
@@ -192,10 +195,12 @@ def model_card(meta: dict[str, Any]) -> str:
         f"{data.get('objects', '?')} distinct objects",
         f"- split by sample (sha256 of the sample name, 8:1:1): train {data.get('train', '?')}, "
         f"val {data.get('val', '?')}, test {data.get('test', '?')} keyframes",
-        f"- generator seed(s): {data.get('seeds', '?')}; generator commit: {data.get('generator_commit', '?')}",
+        f"- generator seed(s): {data.get('seeds', '?')}; generator commit: {data.get('generator_commit', '?')} "
+        "(HEAD of the repository holding the data when it was read)",
         f"- data hash (sha256 of the rows used): `{data.get('hash', '?')}`",
         f"- training: seed {tr.get('seed', '?')}, {tr.get('epochs', '?')} epochs, {tr.get('steps', '?')} steps, "
-        f"{_fmt(tr.get('minutes', '?'))} min on {tr.get('threads', '?')} CPU thread(s); code commit "
+        f"{_fmt(tr.get('minutes', '?'))} min of training on {tr.get('threads', '?')} CPU thread(s) of a shared "
+        f"machine; code commit "
         f"{tr.get('code_commit', '?')}",
         "",
         "## Validation metrics (best epoch, decoded at z = 0 unless noted)",
@@ -206,13 +211,19 @@ def model_card(meta: dict[str, Any]) -> str:
         lines += [f"| {k} | {_fmt(v)} |" for k, v in metrics.items()]
     else:
         lines.append("(none recorded)")
+    ref = tr.get("val_targets") or {}
+    if ref:
+        lines += ["", "The validation targets themselves (the optimizer's keyframes) read, by the same nearest-sample",
+                  f"measures: contact share {_fmt(ref.get('contact_share'))}, hand-object "
+                  f"{_fmt(ref.get('hand_object_mm'))} mm, penetration {_fmt(ref.get('penetration_mm'))} mm "
+                  "(the approximation's floor; the gates use exact distances)."]  # fmt: skip
     lines += [
         "",
         "## Limitations",
         "",
         "- Trained on synthetic keyframes of the product's own optimizer, on the mannequin body with its",
         "  default shape; it imitates that optimizer (and its failure modes), not captured human grasps.",
-        "- Small data: a few thousand keyframes over primitive tabletop objects. Raw decoded poses are not",
+        f"- Small data: {data.get('rows', '?')} keyframes over tabletop objects. Raw decoded poses are not",
         "  guaranteed to touch or to clear the object; they are a starting point for the refinement, which",
         "  the engine always runs, and the gates decide (fallback: the full optimizer).",
         "- Clutter and other scene objects are not in the condition; the refinement handles static collisions.",

@@ -333,6 +333,22 @@ def evaluate(knet: Knet, s: _Split, frame: StandingFrameBody, n_hand: int, *, k:
     return {key: val / n_rows for key, val in sums.items()}
 
 
+@torch.no_grad()
+def target_metrics(s: _Split, n_hand: int) -> dict[str, float]:
+    """The contact and penetration measures of the split's *targets* (the optimizer's keyframes), by the same
+    nearest-sample distances: the floor the decoded numbers are read against."""
+    if not len(s):
+        return {}
+    sd = s.sd
+    body = signed_distance(s.verts[:, :-n_hand], s.points, s.normals, s.spacing, s.trees, BODY_SEARCH_M)
+    deepest = torch.relu(-torch.cat([body, sd], dim=1)).max(-1).values
+    return {
+        "contact_share": (sd.min(-1).values * 1000 <= CONTACT_MM).float().mean().item(),
+        "hand_object_mm": (sd.min(-1).values.clamp(min=0) * 1000).mean().item(),
+        "penetration_mm": (deepest * 1000).mean().item(),
+    }
+
+
 def _score(m: dict[str, float]) -> float:
     """Lower is better: the validation vertex errors, the hand counted twice (what the refinement must undo)."""
     return m.get("vertex_mm", math.inf) + 2 * m.get("hand_vertex_mm", math.inf)
@@ -420,6 +436,11 @@ def train(
     tr, va = _tensors(train_a, frame, n_hand, cfg.object_points), _tensors(val_a, frame, n_hand)
 
     torch.manual_seed(cfg.seed)  # the initial weights
+    reference = {k: round(v, 4) for k, v in target_metrics(va, n_hand).items()}
+    if reference:
+        say(f"knet: validation targets (the optimizer's keyframes) by the same measures: contact "
+            f"{reference['contact_share']:.2f} hand-object {reference['hand_object_mm']:.1f} mm pen "
+            f"{reference['penetration_mm']:.1f} mm")  # fmt: skip
     knet = Knet(KnetConfig.from_dict(cfg.model))
     opt = torch.optim.AdamW(knet.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state: dict[str, Any] = {}
@@ -500,7 +521,7 @@ def train(
             "trained_s": trained_s,
             "summary": {"data": data_summary, "train_config": cfg.as_dict(), "seed": cfg.seed, "epochs": epoch,
                         "steps": step, "minutes": round(trained_s / 60, 2), "threads": cfg.threads,
-                        "code_commit": _code_commit()},
+                        "code_commit": _code_commit(), "val_targets": reference},
         }  # fmt: skip
         save_checkpoint(out_dir, state)
     say(f"knet: stopped after {epoch} epochs, {step} steps; best epoch {best_metrics.get('epoch')} "
