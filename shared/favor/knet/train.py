@@ -10,7 +10,9 @@ The recipe (issue 12): the cVAE of :mod:`favor.knet.model` fitted to the generat
 * **contact**: L1 between the predicted and the target hand vertices' signed distances to the
   object (nearest surface sample, its normal giving the side), weighted to the vertices the target
   has within 2 cm, so the hand lands where the optimizer's hand touched;
-* **penetration**: the depth of predicted hand and body vertices inside the object;
+* **penetration**: the depth of predicted hand and body vertices inside the object beyond the target's own
+  reading (the nearest-sample distance reads some of the optimizer's keyframes as inside thin or concave
+  objects; those readings are not penalised);
 * **KL** to ``N(0, I)``, its weight annealed linearly from 0 over the first steps (no posterior
   collapse before the decoder has learnt the condition).
 
@@ -204,7 +206,7 @@ class _Split:
     verts: torch.Tensor
     """target vertices (B, M, 3) in S"""
     sd: torch.Tensor
-    """target hand signed distances (B, H)"""
+    """target signed distances (B, M) of the vertices (body ones beyond BODY_SEARCH_M read BODY_SEARCH_M)"""
     trees: list[Any]
     """a cKDTree of each row's points"""
 
@@ -247,11 +249,13 @@ def _tensors(a: KnetArrays, frame: StandingFrameBody, n_hand: int, n_points: int
             sl = slice(i, i + 256)
             v = frame.vertices(pose[sl], betas[sl])
             verts.append(v)
-            sds.append(signed_distance(v[:, -n_hand:], points[sl], normals[sl], spacing[sl], trees[sl]))
+            hand = signed_distance(v[:, -n_hand:], points[sl], normals[sl], spacing[sl], trees[sl])
+            body = signed_distance(v[:, :-n_hand], points[sl], normals[sl], spacing[sl], trees[sl], BODY_SEARCH_M)
+            sds.append(torch.cat([body, hand], dim=1))
     n = len(a)
     empty = torch.zeros(0, len(frame.ids), 3)
     return _Split(cond, pose, betas, points, normals, spacing, torch.cat(verts) if n else empty,
-                  torch.cat(sds) if n else torch.zeros(0, n_hand), trees)  # fmt: skip
+                  torch.cat(sds) if n else torch.zeros(0, len(frame.ids)), trees)  # fmt: skip
 
 
 # -- losses and metrics ---------------------------------------------------------------------------
@@ -269,9 +273,12 @@ def _losses(
     sd = signed_distance(v[:, -n_hand:], b.points, b.normals, b.spacing, b.trees)
     sd_body = signed_distance(v[:, :-n_hand], b.points, b.normals, b.spacing, b.trees, BODY_SEARCH_M)
     sd_all = torch.cat([sd_body, sd], dim=1)
-    w = (b.sd < NEAR_M).to(sd.dtype)
-    l_contact = ((sd - b.sd).abs() * w).sum() / w.sum().clamp(min=1.0)
-    l_pen = torch.relu(-sd_all).mean()
+    sd_ref = b.sd[:, -n_hand:]
+    w = (sd_ref < NEAR_M).to(sd.dtype)
+    l_contact = ((sd - sd_ref).abs() * w).sum() / w.sum().clamp(min=1.0)
+    # deeper than the target reads: the nearest-sample distance misreads some of the optimizer's own keyframes
+    # (thin and concave objects) as inside, and a target is not penalised for what the measure gets wrong
+    l_pen = torch.relu(b.sd.clamp(max=0.0) - sd_all).mean()
     kl = kl_divergence(mu, logvar)
     beta = cfg.kl_weight * min(1.0, step / max(cfg.kl_anneal_steps, 1))
     total = (cfg.w_pose * l_pose + cfg.w_body * l_body + cfg.w_hand * l_hand + cfg.w_contact * l_contact
@@ -324,6 +331,7 @@ def evaluate(knet: Knet, s: _Split, frame: StandingFrameBody, n_hand: int, *, k:
             "contact_share": (sd.min(-1).values * 1000 <= CONTACT_MM).float().sum().item(),
             "hand_object_mm": (sd.min(-1).values.clamp(min=0) * 1000).sum().item(),
             "penetration_mm": (torch.relu(-sd_all).max(-1).values * 1000).sum().item(),
+            "penetration_excess_mm": (torch.relu(b.sd.clamp(max=0.0) - sd_all).max(-1).values * 1000).sum().item(),
             f"contact_share_best_of_{k}": contact_k.float().sum().item(),
             f"apd_{k}_m": apd.sum().item(),
         }
@@ -339,9 +347,8 @@ def target_metrics(s: _Split, n_hand: int) -> dict[str, float]:
     nearest-sample distances: the floor the decoded numbers are read against."""
     if not len(s):
         return {}
-    sd = s.sd
-    body = signed_distance(s.verts[:, :-n_hand], s.points, s.normals, s.spacing, s.trees, BODY_SEARCH_M)
-    deepest = torch.relu(-torch.cat([body, sd], dim=1)).max(-1).values
+    sd = s.sd[:, -n_hand:]
+    deepest = torch.relu(-s.sd).max(-1).values
     return {
         "contact_share": (sd.min(-1).values * 1000 <= CONTACT_MM).float().mean().item(),
         "hand_object_mm": (sd.min(-1).values.clamp(min=0) * 1000).mean().item(),
