@@ -35,6 +35,8 @@ class Settings(BaseSettings):
     inbetween_engine: Literal["inet", "synth"] = Field(
         "synth", description="in-between engine when a request does not name one (FAVOR_INBETWEEN_ENGINE)"
     )
+    knet_weights: Path | None = Field(None, description="KNET weights folder (knet.onnx, knet.json); shipped when None")
+    knet_threads: int = Field(1, ge=1, le=64, description="onnxruntime intra-op threads of the KNET decoder")
 
 
 @lru_cache(maxsize=1)
