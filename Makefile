@@ -78,7 +78,7 @@ export-owlvit: setup ## MODEL_DIR=<local OWL-ViT checkpoint> [OWLVIT_OUT=models/
 	@test -n "$(MODEL_DIR)" || { echo "usage: make export-owlvit MODEL_DIR=path/to/checkpoint [OWLVIT_OUT=models/owlvit]"; exit 2; }
 	$(PY) scripts/export_owlvit.py "$(MODEL_DIR)" "$(OWLVIT_OUT)"
 
-INET_DATA ?= data/synth-f16
+INET_DATA ?= $(or $(DATA),data/synth-f16)
 INET_CKPT ?= models/inet
 INET_MINUTES ?= 40
 INET_WEIGHTS ?= shared/favor/weights/inet
@@ -105,7 +105,7 @@ data-sequences: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DAT
 data-keyframes: setup ## KNET's keyframe samples into data/keyframes (KF_COUNT=200 DATA_JOBS=2 DATA_SEED=0)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor data keyframes --count $(KF_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(KF_OUT)
 
-KNET_DATA ?= data/keyframes-f16
+KNET_DATA ?= $(or $(DATA),data/keyframes-f16)
 KNET_CKPT ?= models/knet
 KNET_OUT ?= shared/favor/weights/knet
 KNET_MINUTES ?= 45
@@ -116,6 +116,11 @@ train-knet: setup ## KNET cVAE on keyframes (KNET_DATA=data/keyframes-f16 KNET_M
 
 export-knet: setup ## KNET decoder -> ONNX + card (KNET_CKPT=models/knet -> KNET_OUT=shared/favor/weights/knet)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor knet export "$(KNET_CKPT)" -o "$(KNET_OUT)"
+
+.PHONY: train export
+train: train-knet train-inet ## both learned engines; DATA=DIR retrains both on a user's own data (keyframe shards and sequences; docs/knet.md, docs/inet.md)
+
+export: export-knet export-inet ## both engines' checkpoints -> ONNX + model cards (the shipped weights by default)
 
 clean: ## remove caches and outputs (keeps .venv)
 	rm -rf .pytest_cache .mypy_cache .ruff_cache out .run
