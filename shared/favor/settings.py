@@ -32,6 +32,10 @@ class Settings(BaseSettings):
 
     body_model: Literal["mannequin", "smplx"] = Field("mannequin", description="body model backend")
     smplx_model_path: Path | None = Field(None, description="SMPLX_*.npz for the smplx backend")
+    keyframe_engine: Literal["knet", "optimize"] = Field(
+        "optimize", description="keyframe engine when a request names none (favor.keyframes.engines)"
+    )
+    knet_samples: int = Field(8, ge=1, le=64, description="knet engine: latent samples decoded per keyframe")
 
 
 @lru_cache(maxsize=1)

@@ -49,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
         p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--start-pose", choices=("rest", "t-pose"), default="rest")
+        p.add_argument(
+            "--keyframe-engine", choices=("knet", "optimize"), default=None,
+            help="grasp/place keyframe engine (default: FAVOR_KEYFRAME_ENGINE, docs/keyframes.md)",
+        )  # fmt: skip
         p.set_defaults(handler=handler)
 
     ev = sub.add_parser("eval", help="evaluations over case sets").add_subparsers(dest="what", required=True)
@@ -194,7 +198,13 @@ def _request(args: argparse.Namespace):  # -> tuple[Scene, RearrangeRequest]
         {
             "scene": scene.dump(),
             "instruction": args.instruction,
-            "options": {"fps": args.fps, "hand": args.hand, "seed": args.seed, "start_pose": args.start_pose},
+            "options": {
+                "fps": args.fps,
+                "hand": args.hand,
+                "seed": args.seed,
+                "start_pose": args.start_pose,
+                **({"keyframe_engine": args.keyframe_engine} if args.keyframe_engine is not None else {}),
+            },
         }
     )
     return scene, req

@@ -50,11 +50,30 @@ class LossWeights:
 
 
 @dataclass(frozen=True)
+class KnetOptions:
+    """The ``knet`` engine's budget (:mod:`favor.keyframes.engines.knet`)."""
+
+    samples: int | None = None
+    """Latent samples decoded per keyframe in one batch (the best is refined); None: ``settings.knet_samples``."""
+    refine_iters: int = 20
+    """Adam iterations of the grasp's refine phase (eq. 1-4 from the network's pose) at most."""
+    refine_min_iters: int = 10
+    """Refine iterations before early stopping may trigger."""
+    refine_lr: float = 0.005
+    """Refine learning rate of the joints (the network's pose is close: half the optimizer's)."""
+    fallback: bool = True
+    """Solve the step with the full optimizer when the refined keyframes fail the gates."""
+
+
+@dataclass(frozen=True)
 class KeyframeOptions:
     """How keyframes are produced."""
 
     hand: HandChoice = "auto"
     """Grasping hand; ``auto`` takes the hand nearer the object."""
+    engine: str = "optimize"
+    """The keyframe engine (:func:`favor.keyframes.engines.get_engine`): ``optimize`` or ``knet``.  The
+    keyframe stage fills it from the request's ``options.keyframe_engine`` or ``FAVOR_KEYFRAME_ENGINE``."""
     seed: int = 0
     """Picks the set of palm-pose candidates (seed 0 holds the canonical one) and the surface sample."""
     split_turn: bool = True
@@ -105,6 +124,7 @@ class KeyframeOptions:
     reach: ReachModel = field(default_factory=ReachModel)
     """What a standing body reaches (the standing-spot search; shoulder, forward bend, arm)."""
     weights: LossWeights = LossWeights()
+    knet: KnetOptions = KnetOptions()
 
     def fast(self) -> KeyframeOptions:
         """A small budget for tests: fewer iterations and samples."""

@@ -3,7 +3,8 @@
 Frame ``3 i`` is step ``i``'s start (rest pose at the standing spot), ``3 i + 1`` its grasp
 (event ``grasp``) and ``3 i + 2`` its place (event ``release``).  ``objects`` tracks every
 object a step moves, at every frame: at its start pose until it is placed, at its target
-pose from the place frame on.
+pose from the place frame on.  ``generator.keyframes`` says which engine made each grasp and
+place keyframe, whether it fell back, its iterations and milliseconds.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from favor.body import BodyModel, BodyParams, get_body_model
 from favor.geometry.transforms import pose_from_T
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.solve import StepKeyframes, grasp_keyframes
-from favor.schemas.motion import BodyInfo, Event, Frames, Grounding, Motion, ObjectTrack
+from favor.schemas.motion import BodyInfo, Event, Frames, Generator, Grounding, Motion, ObjectTrack
 from favor.schemas.scene import Scene
 
 FRAMES_PER_STEP = 3
@@ -77,6 +78,7 @@ def steps_to_motion(
         events=events,
         grounding=grounding,
         metrics=_aggregate(steps),
+        generator=Generator(keyframes=[p for i, s in enumerate(steps) for p in s.provenance(i)]),
     )
 
 

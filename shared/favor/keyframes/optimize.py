@@ -474,11 +474,9 @@ def solve_grasp(
     the surface, then the fingers).  ``Solution.candidate`` is the index of the plan kept.
     """
     t0 = time.perf_counter()
-    w = options.weights
     plans = [plan] if isinstance(plan, GraspPlan) else list(plan)
     hand = HandFrame.of(model, side)
     hand_field = f"{side}_hand_pose"
-    soles_ref = _soles(model, rest)
     start = replace(rest.clone(), **{hand_field: hand_preshape[None].clone().to(rest.dtype)})
     # every candidate for a few iterations (enough to rank them), then the best one to the end
     rank = options.rank_iters if len(plans) > 1 else 0
@@ -488,11 +486,49 @@ def solve_grasp(
             model, rest, [plans[best]], hand, params, scenery, options, side, options.reach_iters - rank, moments
         )
         evals += more
-    params, lifted = _lift_out(model, params, object_sdf, side)
-    evals += lifted
+    refined = refine_grasp(
+        model, rest, params, _targets(plans[best]), object_sdf, object_points, scenery, hand_preshape, options, side
+    )
+    refined.iterations += evals
+    refined.seconds = time.perf_counter() - t0
+    refined.candidate = best
+    return refined
+
+
+def refine_grasp(
+    model: BodyModel,
+    rest: BodyParams,
+    start: BodyParams,
+    target: Sequence[torch.Tensor],
+    object_sdf: losses.SdfFn,
+    object_points: torch.Tensor,
+    scenery: Scenery,
+    hand_preshape: torch.Tensor,
+    options: KeyframeOptions,
+    side: str = "right",
+    reference: BodyParams | None = None,
+    whole_body: bool = False,
+) -> Solution:
+    """The refine and closing phases of a grasp from ``start`` (batch 1, world frame): the hand lifted out of
+    the object (:func:`_lift_out`), Adam on every term (eq. 1-4 and the body terms, ``options.max_iters`` at
+    most, decaying lr), then :func:`close_contact`.
+
+    :func:`solve_grasp` calls it from its reach; a keyframe engine from its own start pose (the network's).
+    ``target``: the palm centre, normal and hand axis to aim for (:class:`GraspPlan`'s).  ``reference``: the
+    pose L_reg (eq. 4) pulls toward (default ``rest``: the optimizer's; an engine's start pose, as the
+    paper's refinement keeps to the network's pose); ``hand_preshape`` the hand pose's.  The soles stay on
+    ``rest``'s.  ``whole_body``: the root and the legs move too (default: the upper body and the hand only,
+    the stance being the reach's).  ``Solution.seconds`` counts this call only; ``candidate`` is 0.
+    """
+    t0 = time.perf_counter()
+    w = options.weights
+    hand = HandFrame.of(model, side)
+    hand_field = f"{side}_hand_pose"
+    soles_ref = _soles(model, rest)
+    reference = rest if reference is None else reference
+    params, evals = _lift_out(model, start, object_sdf, side)
     for v in (params.global_orient, params.transl, params.body_pose, getattr(params, hand_field)):
         v.requires_grad_(True)
-    target = _targets(plans[best])
 
     rows = BodyRows.of(model, hand.vertices, hand.forearm, hand.palm, hand.anchors)
     posed_hand = hand.within(rows.skinned)
@@ -512,26 +548,32 @@ def solve_grasp(
             "palm": palm_pos,
             "palm_rotation": palm_rot,
             "reg_hand": (getattr(params, hand_field)[0] - hand_preshape).abs().sum(),
-            **_body_terms(model, out, params, rest, side, soles_ref, scenery, options, rows, limits),
+            **_body_terms(model, out, params, reference, side, soles_ref, scenery, options, rows, limits),
         }
         if scenery.carry is not None:
             carried = out.vertices[0, posed_hand.collision] @ scenery.carry[:3, :3].T + scenery.carry[:3, 3]
             terms["collision"] = terms["collision"] + losses.static_collision(carried, scenery.obstacles, margin=0.004)
         return sum(getattr(w, k) * v for k, v in terms.items()), terms
 
-    # the stance is settled by the reach: refining moves the upper body and the hand, so the feet
-    # stay where the reach left them instead of drifting to buy millimetres at the hand
-    hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
     joints = [params.body_pose, getattr(params, hand_field)]
-    iters, loss, terms = _adam(
-        [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, warmup=REFINE_WARMUP
-    )
-    hook.remove()
+    if whole_body:
+        iters, loss, terms = _adam(
+            _groups(params, options, options.lr, hand_field), objective, options.max_iters, options, options.lr_end,
+            warmup=REFINE_WARMUP,
+        )  # fmt: skip
+    else:
+        # the stance is settled by the reach: refining moves the upper body and the hand, so the feet
+        # stay where the reach left them instead of drifting to buy millimetres at the hand
+        hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
+        iters, loss, terms = _adam(
+            [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, warmup=REFINE_WARMUP
+        )
+        hook.remove()
     result = params.detach()
     closing_evals = 0
     if options.close_contact:
         result, closing_evals = close_contact(model, rest, result, object_sdf, scenery, options, side)
-    return Solution(result, iters + evals + closing_evals, time.perf_counter() - t0, loss, terms, best)
+    return Solution(result, iters + evals + closing_evals, time.perf_counter() - t0, loss, terms)
 
 
 def close_contact(

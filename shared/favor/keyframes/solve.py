@@ -39,11 +39,13 @@ from favor.keyframes.optimize import (
     wrist_pose,
 )
 from favor.keyframes.standing import StandingSpot, ranked_standing_spots, unreachable
-from favor.schemas.motion import Grounding, GroundingStep
+from favor.schemas.motion import Grounding, GroundingStep, KeyframeProvenance
 from favor.schemas.scene import Scene, SceneObject
 
 if TYPE_CHECKING:
     import trimesh
+
+    from favor.keyframes.engines import KeyframeEngine
 
 
 @dataclass
@@ -63,6 +65,27 @@ class StepKeyframes:
     place_solution: Solution
     metrics: KeyframeMetrics
     extra: dict[str, float] = field(default_factory=dict)
+    """Engine-specific timings and counts (the ``knet`` engine's decode, scoring, refine, gate seconds)."""
+    engine: str = "optimize"
+    """The engine that made the keyframes (``optimize`` when another engine fell back to it)."""
+    fallback: bool = False
+    """The engine asked for (``requested``) failed its gates and the optimizer made the keyframes."""
+    requested: str | None = None
+    """The engine the options named, when it is not ``engine`` (a fallback)."""
+
+    def provenance(self, step: int) -> list[KeyframeProvenance]:
+        """The motion document's ``generator.keyframes`` entries of this step (grasp, place)."""
+        return [
+            KeyframeProvenance(
+                step=step,
+                kind=kind,
+                engine=self.engine,
+                fallback=self.fallback,
+                iterations=max(int(sol.iterations), 0),
+                ms=round(max(1e3 * sol.seconds, 0.0), 3),
+            )
+            for kind, sol in (("grasp", self.grasp_solution), ("place", self.place_solution))
+        ]
 
 
 def object_sdf(obj: SceneObject, mesh: trimesh.Trimesh | None = None, grasp_type: str | None = None) -> SdfFn:
@@ -332,19 +355,25 @@ def grasp_keyframes(
     grounding: Grounding,
     options: KeyframeOptions | None = None,
     model: BodyModel | None = None,
+    engine: KeyframeEngine | None = None,
 ) -> list[StepKeyframes]:
     """Start, grasp and place keyframes for every step of ``grounding``, in order.
 
-    Each step sees the scene as the earlier steps left it.  Raises :class:`~favor.errors.FavorError`
-    ``unreachable`` when no standing spot reaches a step's grasp and place points.
+    Each step sees the scene as the earlier steps left it.  ``engine`` solves each step (default
+    ``get_engine(options.engine)``; the ``optimize`` engine is :func:`solve_step`).  Raises
+    :class:`~favor.errors.FavorError` ``unreachable`` when no standing spot reaches a step's grasp and
+    place points, ``invalid-request`` for an unknown engine name.
     """
+    from favor.keyframes.engines import get_engine
+
     options = options or KeyframeOptions()
+    engine = engine or get_engine(options.engine)
     model = model or get_body_model()
     betas = torch.as_tensor(scene.human.betas, dtype=torch.float32) if scene.human is not None else None
     out: list[StepKeyframes] = []
     with torch.inference_mode(False):
         for step in grounding.steps:
-            result = solve_step(model, scene, step, options, betas, out[-1].spot if out else None)
+            result = engine.solve_step(model, scene, step, options, betas, out[-1].spot if out else None)
             out.append(result)
             moved = _posed(scene.object(step.object), result.T_world_object_target)
             scene = scene.model_copy(update={"objects": [moved if o.id == moved.id else o for o in scene.objects]})

@@ -18,6 +18,9 @@ class Options(StrictModel):
     hand: Literal["right", "left", "auto"] = Field("auto", description="auto: the hand nearer the object")
     seed: int = Field(0, ge=0, le=2**31 - 1)
     start_pose: Literal["rest", "t-pose"] = "rest"
+    keyframe_engine: Literal["knet", "optimize"] | None = Field(
+        None, description="grasp/place keyframe engine; null: the service's default (FAVOR_KEYFRAME_ENGINE)"
+    )
 
 
 class RearrangeRequest(StrictModel):

@@ -1,0 +1,381 @@
+"""The ``knet`` keyframe engine: the cVAE's samples, scored, the best refined by the optimizer's phases.
+
+Per step, from the first ranked standing spot (:func:`favor.keyframes.solve._spots_for`):
+
+1. **Decode**: the grasp problem (object where it stands) and the place problem (object at its
+   target pose), K samples each (``options.knet.samples``, default ``settings.knet_samples``), in
+   one batch through the runtime (:class:`favor.knet.runtime.KnetRuntime`, onnxruntime).  ``seed``
+   picks the latents (``runtime.latents(seed, K)``: seed 0 holds the mode, other seeds others).
+   Left hands are mirrored by the features (:mod:`favor.knet.features`).
+2. **Score** every sample at once (:func:`score_grasps`): the nearest hand vertex's gap to the
+   object, hand and forearm depth inside it, body depth inside the static objects, palm centre to
+   the surface, joint limits and the soles off the stance, weighted like the optimizer's terms.
+3. **Refine** the best grasp with eq. 1-4 for a small fixed budget
+   (:func:`favor.keyframes.optimize.refine_grasp`: lift out, Adam with L_reg to the network's
+   pose, then the closing phase).
+4. **Place**: the decoded place samples (and the refined grasp itself) get the grasp's hand pose,
+   are scored on the wrist's misfit to the pose that carries the object rigidly
+   (:func:`score_places`), and the best follows the wrist there
+   (:func:`favor.keyframes.optimize.follow_wrist`).
+5. **Gates** (:func:`gate_failures`): hand-object > 5 mm, SIV > 2 cm^3, static penetration > 5 mm or a
+   place wrist more than :data:`favor.keyframes.solve.PLACE_MISS_MM` off its held pose fall back to the
+   full optimizer (:func:`favor.keyframes.solve.solve_step`), reported as ``fallback``.
+
+``StepKeyframes.extra`` holds the seconds of each part (``knet_decode_s``, ``knet_score_s``,
+``knet_refine_s``, ``knet_place_s``, ``knet_gate_s``, ``fallback_s``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+import torch
+
+from favor.body import BodyModel, BodyParams
+from favor.body.limits import absolute_full_pose
+from favor.geometry.primitives import world_mesh
+from favor.geometry.sdf import PrimitiveSet
+from favor.geometry.symmetry import least_turn
+from favor.geometry.transforms import T_from_pose, invert_T
+from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.engines import KeyframeEngine, register_engine
+from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
+from favor.keyframes.grasp_choice import grasp_candidates
+from favor.keyframes.losses import SdfFn
+from favor.keyframes.mirror import SagittalMirror
+from favor.keyframes.optimize import (
+    HandFrame,
+    Scenery,
+    Solution,
+    follow_wrist,
+    refine_grasp,
+    start_params,
+    wrist_pose,
+)
+from favor.keyframes.solve import (
+    PLACE_MISS_MM,
+    StepKeyframes,
+    _centre,
+    _contact_targets,
+    _posed,
+    _spots_for,
+    object_sdf,
+    solve_step,
+)
+from favor.keyframes.standing import StandingSpot, unreachable
+
+if TYPE_CHECKING:
+    from favor.schemas.motion import GroundingStep
+    from favor.schemas.scene import Scene, SceneObject
+
+HAND_OBJECT_GATE_MM = 5.0
+"""Gate: the grasp's nearest hand vertex at most this far from the object, millimetres."""
+SIV_GATE_CM3 = 2.0
+"""Gate: the object's volume inside the body at the grasp at most this, cm^3."""
+STATIC_GATE_MM = 5.0
+"""Gate: no body vertex deeper than this inside a static object, grasp and place, millimetres."""
+COLLISION_MARGIN_M = 0.004
+"""Scoring: body vertices closer than this to a static object count as inside (the optimizer's margin)."""
+
+
+class Decoder(Protocol):
+    """What the engine needs of :class:`favor.knet.runtime.KnetRuntime`."""
+
+    def sample(self, conditions: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``(N, CONDITION_DIM)`` conditions and ``(N, LATENT_DIM)`` latents -> ``(N, POSE_DIM)`` poses."""
+        ...
+
+    def latents(self, seed: int, k: int) -> np.ndarray:
+        """``(k, LATENT_DIM)`` latents of ``seed`` (seed 0: the mode first)."""
+        ...
+
+
+def load_default_runtime() -> Decoder:
+    """The shipped weights, loaded once per process (raises ``model-unavailable`` when they are missing)."""
+    from favor.knet.runtime import KnetRuntime
+
+    runtime = KnetRuntime()
+    runtime.load()
+    return runtime
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Per-sample score parts of a batch (``(K,)`` tensors, units in the names) and their weighted sum."""
+
+    total: torch.Tensor
+    parts: dict[str, torch.Tensor]
+
+
+def _static_depth(points: torch.Tensor, obstacles: SdfFn | None) -> torch.Tensor:
+    """``(K, P, 3)`` -> ``(K,)`` summed depth (metres) of the points inside the obstacles (with the margin)."""
+    if obstacles is None or (isinstance(obstacles, PrimitiveSet) and len(obstacles) == 0):
+        return torch.zeros(points.shape[0], dtype=points.dtype)
+    k, p, _ = points.shape
+    sdf = obstacles(points.reshape(-1, 3)).reshape(k, p)
+    return torch.relu(COLLISION_MARGIN_M - sdf).sum(dim=1)
+
+
+def _common(
+    model: BodyModel, params: BodyParams, vertices: torch.Tensor, soles_ref: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    excess = model.joint_limits.excess(absolute_full_pose(params, model.hand_mean)).sum(dim=(1, 2))
+    soles = vertices[:, torch.as_tensor(model.regions.soles)]
+    return {"joint_limits": excess, "feet": (soles - soles_ref[None]).square().sum(dim=(1, 2))}
+
+
+def score_grasps(
+    model: BodyModel,
+    params: BodyParams,
+    side: str,
+    sdf: SdfFn,
+    obstacles: SdfFn | None,
+    soles_ref: torch.Tensor,
+    options: KeyframeOptions,
+) -> Scores:
+    """Cheap batched terms of ``K`` grasp samples (``params`` batch K): lower is better.
+
+    ``gap`` (m, the nearest hand vertex outside the object; 0 touching or inside), ``penetration``
+    (m, summed depth of the hand and forearm vertices inside it), ``collision`` (m, summed depth of
+    the collision vertices in the static objects), ``palm`` (m, the palm centre's distance to the
+    surface), ``joint_limits`` (rad), ``feet`` (m^2), weighted by the optimizer's
+    ``touch`` / ``penetration`` / ``collision`` / ``palm`` / ``joint_limits`` / ``feet``.
+    """
+    w = options.weights
+    hand = HandFrame.of(model, side)
+    with torch.no_grad():
+        out = model(params)
+        V = out.vertices
+        k = V.shape[0]
+        hand_sdf = sdf(V[:, hand.vertices].reshape(-1, 3)).reshape(k, -1)
+        forearm_sdf = sdf(V[:, hand.forearm].reshape(-1, 3)).reshape(k, -1)
+        palm = sdf(V[:, hand.palm].mean(dim=1)).abs()
+        parts = {
+            "gap": hand_sdf.min(dim=1).values.clamp(min=0.0),
+            "penetration": torch.relu(-hand_sdf).sum(dim=1) + torch.relu(-forearm_sdf).sum(dim=1),
+            "collision": _static_depth(V[:, torch.as_tensor(model.regions.collision_vertices)], obstacles),
+            "palm": palm,
+            **_common(model, params, V, soles_ref),
+        }
+    total = (
+        w.touch * parts["gap"].square()
+        + w.penetration * parts["penetration"]
+        + w.collision * parts["collision"]
+        + w.palm * parts["palm"].square()
+        + w.joint_limits * parts["joint_limits"]
+        + w.feet * parts["feet"]
+    )
+    return Scores(total, parts)
+
+
+def score_places(
+    model: BodyModel,
+    params: BodyParams,
+    side: str,
+    T_world_wrist: np.ndarray,
+    obstacles: SdfFn | None,
+    soles_ref: torch.Tensor,
+    options: KeyframeOptions,
+) -> Scores:
+    """Cheap batched terms of ``K`` place samples: ``wrist`` (m, the wrist joint to its held pose),
+    ``wrist_rotation`` (squared Frobenius misfit), ``collision``, ``joint_limits``, ``feet``."""
+    w = options.weights
+    j = HandFrame.of(model, side).wrist
+    R_t = torch.as_tensor(T_world_wrist[:3, :3], dtype=torch.float32)
+    p_t = torch.as_tensor(T_world_wrist[:3, 3], dtype=torch.float32)
+    with torch.no_grad():
+        out = model(params)
+        parts = {
+            "wrist": (out.joints[:, j] - p_t).norm(dim=1),
+            "wrist_rotation": (out.joint_rotmats[:, j] - R_t).square().sum(dim=(1, 2)),
+            "collision": _static_depth(out.vertices[:, torch.as_tensor(model.regions.collision_vertices)], obstacles),
+            **_common(model, params, out.vertices, soles_ref),
+        }
+    total = (
+        w.wrist * parts["wrist"].square()
+        + w.wrist_rotation * parts["wrist_rotation"]
+        + w.collision * parts["collision"]
+        + w.joint_limits * parts["joint_limits"]
+        + w.feet * parts["feet"]
+    )
+    return Scores(total, parts)
+
+
+def gate_failures(metrics: KeyframeMetrics, place: Solution) -> list[str]:
+    """Why refined keyframes cannot stand (empty: they pass)."""
+    out = []
+    if not metrics.hand_object_distance_mm <= HAND_OBJECT_GATE_MM:
+        out.append(f"hand-object {metrics.hand_object_distance_mm:.1f} mm")
+    if not metrics.siv_cm3 <= SIV_GATE_CM3:
+        out.append(f"SIV {metrics.siv_cm3:.2f} cm^3")
+    if not metrics.static_penetration_mm <= STATIC_GATE_MM:
+        out.append(f"static penetration {metrics.static_penetration_mm:.1f} mm")
+    miss = place.terms.get("place_position_mm", 0.0)
+    if not miss < PLACE_MISS_MM:
+        out.append(f"place wrist {miss:.1f} mm off")
+    return out
+
+
+def _approach(obj: SceneObject, spot: StandingSpot, hand: str, T_carry: np.ndarray, options: KeyframeOptions) -> str:
+    """The grasp plan's type as the optimizer plans it (right-handed; a left problem mirrored first)."""
+    mirrored = obj
+    if hand != "right":
+        mirror = SagittalMirror(spot)
+        mirrored = _posed(obj, mirror.pose(T_from_pose(obj.position, obj.rotation)))
+        T_carry = mirror.M @ T_carry @ mirror.M
+    turned = T_carry if options.split_turn else None
+    return grasp_candidates(mirrored, spot.shoulder("right"), "right", options.seed, 1, turned)[0].type
+
+
+def _with_hand(params: BodyParams, side: str, hand_pose: torch.Tensor) -> BodyParams:
+    field = f"{side}_hand_pose"
+    out = params.detach().clone()
+    getattr(out, field).copy_(hand_pose.expand_as(getattr(out, field)))
+    return out
+
+
+@register_engine("knet")
+class KnetEngine(KeyframeEngine):
+    """Learned keyframes (see the module docstring).  ``runtime``: the decoder (default: the shipped
+    weights, :func:`load_default_runtime`, loaded on first use and kept)."""
+
+    def __init__(self, runtime: Decoder | None = None) -> None:
+        self._runtime = runtime
+        self._lock = threading.Lock()
+
+    @property
+    def runtime(self) -> Decoder:
+        with self._lock:
+            if self._runtime is None:
+                self._runtime = load_default_runtime()
+            return self._runtime
+
+    def solve_step(
+        self,
+        model: BodyModel,
+        scene: Scene,
+        step: GroundingStep,
+        options: KeyframeOptions,
+        betas: torch.Tensor | None = None,
+        previous_spot: StandingSpot | None = None,
+    ) -> StepKeyframes:
+        runtime = self.runtime  # a missing model fails the request (model-unavailable), not a fallback
+        obj = scene.object(step.object)
+        T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
+        T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
+        obj = _posed(obj, T_start)
+        posed_scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
+        spots = _spots_for(posed_scene, obj, T_target, options, previous_spot)
+        if not spots:
+            raise unreachable("no standing spot reaches the object")
+        spot, hand = spots[0]
+        t0 = time.perf_counter()
+        result = self._solve(runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target)
+        failures = gate_failures(result.metrics, result.place_solution)
+        if not failures or not options.knet.fallback:
+            return result
+        spent = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        fallback = solve_step(model, scene, step, options, betas, previous_spot)
+        fallback.extra |= {k: v for k, v in result.extra.items() if k.startswith("knet_")}
+        fallback.extra["fallback_s"] = time.perf_counter() - t1
+        # what the keyframes cost: the engine's try and the optimizer's solve
+        fallback.grasp_solution.seconds += result.grasp_solution.seconds
+        fallback.place_solution.seconds += spent - result.grasp_solution.seconds
+        fallback.engine, fallback.fallback, fallback.requested = "optimize", True, self.name
+        fallback.extra["knet_failures"] = float(len(failures))
+        return fallback
+
+    def _solve(
+        self,
+        runtime: Decoder,
+        model: BodyModel,
+        scene: Scene,
+        step: GroundingStep,
+        obj: SceneObject,
+        spot: StandingSpot,
+        hand: str,
+        betas: torch.Tensor | None,
+        options: KeyframeOptions,
+        T_start: np.ndarray,
+        T_target: np.ndarray,
+    ) -> StepKeyframes:
+        from favor.knet.features import KeyframeProblem, condition, decode
+        from favor.settings import get_settings
+
+        k = options.knet.samples or get_settings().knet_samples
+        betas_np = None if betas is None else betas.detach().double().numpy()
+        T_carry = T_target @ invert_T(T_start)
+        t0 = time.perf_counter()
+        approach = _approach(obj, spot, hand, T_carry, options)
+        grasp_problem = KeyframeProblem(obj, T_start, spot, hand, betas_np, approach)
+        place_problem = KeyframeProblem(obj, T_target, spot, hand, betas_np, approach)
+        conditions = np.stack([condition(grasp_problem), condition(place_problem)]).repeat(k, axis=0)
+        z = np.asarray(runtime.latents(options.seed, k), dtype=np.float32)
+        poses = np.asarray(runtime.sample(conditions, np.concatenate([z, z])), dtype=np.float32)
+        grasps, places = decode(model, grasp_problem, poses[:k]), decode(model, place_problem, poses[k:])
+        t_decode = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        rest = start_params(model, spot, betas)
+        with torch.no_grad():
+            soles_ref = model(rest).vertices[0, torch.as_tensor(model.regions.soles)]
+        sdf = object_sdf(obj, grasp_type=approach)
+        obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
+        scores = score_grasps(model, grasps, hand, sdf, obstacles, soles_ref, options)
+        best = int(torch.argmin(scores.total))
+        start = grasps.index(best)
+        with torch.no_grad():
+            centre, normal, axis = HandFrame.of(model, hand).palm_pose(model(start))
+        t_score = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        points = _contact_targets(obj, world_mesh(obj), sdf, approach, options)
+        gaze = torch.as_tensor(_centre(obj), dtype=torch.float32)
+        scenery = Scenery(obstacles, gaze, torch.as_tensor(T_carry, dtype=torch.float32))
+        knet = options.knet
+        budget = replace(
+            options, max_iters=knet.refine_iters, min_iters=min(knet.refine_min_iters, knet.refine_iters),
+            lr=knet.refine_lr,
+        )  # fmt: skip
+        hand_field = f"{hand}_hand_pose"
+        grasp = refine_grasp(
+            model, rest, start, [centre.detach(), normal.detach(), axis.detach()], sdf, points, scenery,
+            getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True,
+        )  # fmt: skip
+        grasp.candidate = best
+        grasp.terms["knet_sample_score"] = float(scores.total[best])
+        t_refine = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        T_wrist = T_target @ invert_T(T_start) @ wrist_pose(model, grasp.params, hand)
+        held = getattr(grasp.params, hand_field)
+        candidates = BodyParams.cat([_with_hand(places, hand, held), grasp.params.detach().clone()])
+        place_scores = score_places(model, candidates, hand, T_wrist, obstacles, soles_ref, options)
+        chosen = int(torch.argmin(place_scores.total))
+        target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
+        place = follow_wrist(model, rest, candidates.index(chosen), T_wrist, Scenery(obstacles, target_centre),
+                             options, hand)  # fmt: skip
+        # the hand pose is the grasp's, the wrist rotation set exactly: the object moves rigidly with the hand
+        place.candidate = chosen
+        t_place = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand)
+        t_gate = time.perf_counter() - t0
+        # the decode made both keyframes: half its time is each one's
+        grasp.seconds = t_decode / 2 + t_score + t_refine
+        place.seconds = t_decode / 2 + t_place
+        extra = {
+            "knet_decode_s": t_decode, "knet_score_s": t_score, "knet_refine_s": t_refine,
+            "knet_place_s": t_place, "knet_gate_s": t_gate, "knet_samples": float(k),
+            "knet_place_from_grasp": float(chosen == k),
+        }  # fmt: skip
+        return StepKeyframes(
+            step.object, hand, spot, approach, rest, grasp.params, place.params, T_start, T_target, grasp, place,
+            metrics, extra, engine=self.name,
+        )  # fmt: skip
