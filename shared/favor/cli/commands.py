@@ -92,6 +92,11 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     k.add_argument("--seeds", type=int, default=10, help="seeds for APD (diversity); < 2 skips it")
     k.add_argument("--diversity-count", type=int, default=20, help="configurations the APD pass uses")
     k.add_argument("--seed", type=int, default=0, help="generator seed")
+    k.add_argument(
+        "--engine", choices=("knet", "optimize"), default=None,
+        help="keyframe engine (default: FAVOR_KEYFRAME_ENGINE)",
+    )  # fmt: skip
+    k.add_argument("--budget", type=float, default=None, help="stop starting new cases after this many seconds")
     k.set_defaults(handler=cmd_eval_keyframes)
 
     p = sub.add_parser(
@@ -345,9 +350,19 @@ def cmd_render_pose(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_keyframes(args: argparse.Namespace) -> int:
+    from favor.keyframes import KeyframeOptions
     from favor.keyframes.evaluate import evaluate_keyframes
+    from favor.settings import get_settings
 
-    progress(f"solving {args.count} configurations (+ APD over {args.seeds} seeds on {args.diversity_count})")
-    report = evaluate_keyframes(args.count, args.seeds, seed=args.seed, diversity_count=args.diversity_count)
+    engine = args.engine or get_settings().keyframe_engine
+    progress(f"{engine}: solving {args.count} configurations (+ APD over {args.seeds} seeds on {args.diversity_count})")
+    report = evaluate_keyframes(
+        args.count,
+        args.seeds,
+        seed=args.seed,
+        diversity_count=args.diversity_count,
+        options=KeyframeOptions(engine=engine),
+        time_budget_s=args.budget,
+    )
     emit(report.as_dict())
     return EXIT_OK

@@ -4,7 +4,8 @@
 (primitives and the asset library) at a random reachable spot and a random target on the same
 table; :func:`evaluate` solves each and :class:`EvalReport` summarizes CR, SIV, penetration,
 feet, hand-object distance, time per keyframe (p50 / p95) and iterations; :func:`diversity`
-measures APD over seeds; :func:`evaluate_keyframes` is ``favor eval keyframes``.
+measures APD over seeds (whole body, metres); :func:`evaluate_keyframes` is ``favor eval keyframes``,
+for either keyframe engine (``KeyframeOptions.engine``: ``optimize`` or ``knet``, with its fallback rate).
 """
 
 from __future__ import annotations
@@ -103,6 +104,8 @@ StepCallback = Callable[[int, Configuration, StepKeyframes], None]
 class EvalReport:
     """Summary over the solved configurations (units in the names)."""
 
+    engine: str = "optimize"
+    """The keyframe engine evaluated (``KeyframeOptions.engine``)."""
     configurations: int = 0
     solved: int = 0
     unreachable: int = 0
@@ -120,6 +123,11 @@ class EvalReport:
     iterations_p50: float = float("nan")
     iterations_p95: float = float("nan")
     contact_ratio_by_grasp: dict[str, float] = field(default_factory=dict)
+    fallback_rate: float = float("nan")
+    """Share of the solved steps whose engine failed its gates and fell back to the optimizer."""
+    engine_seconds_p50: dict[str, float] = field(default_factory=dict)
+    """Median seconds per step of each part an engine reports (the knet engine's ``knet_decode_s``,
+    ``knet_score_s``, ``knet_refine_s``, ``knet_place_s``, ``knet_gate_s``; ``fallback_s`` over the fallbacks)."""
     apd_seeds: int = 0
     """Seeds per configuration of the diversity run (0: not measured)."""
     apd_configurations: int = 0
@@ -154,6 +162,9 @@ def summarize(steps: list[StepKeyframes], configurations: int, unreachable: int,
     r.place_contact_ratio = float(np.mean([x.place_contact for x in m]))
     r.seconds_per_keyframe_p50, r.seconds_per_keyframe_p95 = float(np.median(secs)), float(np.quantile(secs, 0.95))
     r.iterations_p50, r.iterations_p95 = float(np.median(iters)), float(np.quantile(iters, 0.95))
+    r.fallback_rate = float(np.mean([s.fallback for s in steps]))
+    parts = sorted({k for s in steps for k in s.extra if k.endswith("_s")})
+    r.engine_seconds_p50 = {k: float(np.median([s.extra[k] for s in steps if k in s.extra])) for k in parts}
     for kind in sorted({s.grasp_type for s in steps}):
         r.contact_ratio_by_grasp[kind] = float(np.mean([s.metrics.contact for s in steps if s.grasp_type == kind]))
     return r
@@ -227,6 +238,7 @@ def evaluate_keyframes(
     model = model or get_body_model()
     configs = generate_configurations(count, seed)
     report, _ = evaluate(configs[first:], options, model, time_budget_s, _offset(on_step, first))
+    report.engine = options.engine
     if seeds >= 2 and diversity_count > 0:
         t0 = time.perf_counter()
         apd = diversity(configs[:diversity_count], seeds, options, model, time_budget_s)

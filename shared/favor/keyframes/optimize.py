@@ -508,6 +508,7 @@ def refine_grasp(
     side: str = "right",
     reference: BodyParams | None = None,
     whole_body: bool = False,
+    done: Callable[[dict[str, torch.Tensor]], bool] | None = None,
 ) -> Solution:
     """The refine and closing phases of a grasp from ``start`` (batch 1, world frame): the hand lifted out of
     the object (:func:`_lift_out`), Adam on every term (eq. 1-4 and the body terms, ``options.max_iters`` at
@@ -518,7 +519,8 @@ def refine_grasp(
     pose L_reg (eq. 4) pulls toward (default ``rest``: the optimizer's; an engine's start pose, as the
     paper's refinement keeps to the network's pose); ``hand_preshape`` the hand pose's.  The soles stay on
     ``rest``'s.  ``whole_body``: the root and the legs move too (default: the upper body and the hand only,
-    the stance being the reach's).  ``Solution.seconds`` counts this call only; ``candidate`` is 0.
+    the stance being the reach's).  ``done(terms)``: Adam stops as soon as it holds (an engine's start that
+    already touches the object needs no more).  ``Solution.seconds`` counts this call only; ``candidate`` is 0.
     """
     t0 = time.perf_counter()
     w = options.weights
@@ -559,15 +561,16 @@ def refine_grasp(
     if whole_body:
         iters, loss, terms = _adam(
             _groups(params, options, options.lr, hand_field), objective, options.max_iters, options, options.lr_end,
-            warmup=REFINE_WARMUP,
+            done=done, warmup=REFINE_WARMUP,
         )  # fmt: skip
     else:
         # the stance is settled by the reach: refining moves the upper body and the hand, so the feet
         # stay where the reach left them instead of drifting to buy millimetres at the hand
         hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
         iters, loss, terms = _adam(
-            [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, warmup=REFINE_WARMUP
-        )
+            [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, done=done,
+            warmup=REFINE_WARMUP,
+        )  # fmt: skip
         hook.remove()
     result = params.detach()
     closing_evals = 0

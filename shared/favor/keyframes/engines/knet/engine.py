@@ -78,6 +78,12 @@ SIV_GATE_CM3 = 2.0
 """Gate: the object's volume inside the body at the grasp at most this, cm^3."""
 STATIC_GATE_MM = 5.0
 """Gate: no body vertex deeper than this inside a static object, grasp and place, millimetres."""
+REFINED_GAP_M = 0.002
+"""Refine: Adam stops once the hand's nearest vertex is this close to the object (metres) ...
+"""
+REFINED_DEPTH_M = 0.002
+"""... the hand and forearm's summed depth inside it below this (metres) and no body vertex in a static object
+(the closing phase does the last millimetres)."""
 COLLISION_MARGIN_M = 0.004
 """Scoring: body vertices closer than this to a static object count as inside (the optimizer's margin)."""
 
@@ -220,6 +226,14 @@ def gate_failures(metrics: KeyframeMetrics, place: Solution) -> list[str]:
     return out
 
 
+def _refined(terms: dict[str, torch.Tensor]) -> bool:
+    return (
+        float(terms["touch"]) < REFINED_GAP_M**2
+        and float(terms["penetration"]) < REFINED_DEPTH_M
+        and float(terms["collision"]) == 0.0
+    )
+
+
 def _approach(obj: SceneObject, spot: StandingSpot, hand: str, T_carry: np.ndarray, options: KeyframeOptions) -> str:
     """The grasp plan's type as the optimizer plans it (right-handed; a left problem mirrored first)."""
     mirrored = obj
@@ -345,7 +359,7 @@ class KnetEngine(KeyframeEngine):
         hand_field = f"{hand}_hand_pose"
         grasp = refine_grasp(
             model, rest, start, [centre.detach(), normal.detach(), axis.detach()], sdf, points, scenery,
-            getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True,
+            getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True, done=_refined,
         )  # fmt: skip
         grasp.candidate = best
         grasp.terms["knet_sample_score"] = float(scores.total[best])
