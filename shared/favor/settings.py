@@ -36,6 +36,8 @@ class Settings(BaseSettings):
         "optimize", description="keyframe engine when a request names none (favor.keyframes.engines)"
     )
     knet_samples: int = Field(8, ge=1, le=64, description="knet engine: latent samples decoded per keyframe")
+    knet_weights: Path | None = Field(None, description="KNET weights folder (knet.onnx, knet.json); shipped when None")
+    knet_threads: int = Field(1, ge=1, le=64, description="onnxruntime intra-op threads of the KNET decoder")
 
 
 @lru_cache(maxsize=1)
