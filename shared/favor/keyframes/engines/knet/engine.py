@@ -101,12 +101,11 @@ class Decoder(Protocol):
 
 
 def load_default_runtime() -> Decoder:
-    """The shipped weights, loaded once per process (raises ``model-unavailable`` when they are missing)."""
+    """The weights of the ``knet_weights`` setting, else the shipped ones, loaded once per process
+    (:meth:`favor.knet.runtime.KnetRuntime.load`; ``model-unavailable`` when they are missing)."""
     from favor.knet.runtime import KnetRuntime
 
-    runtime = KnetRuntime()
-    runtime.load()
-    return runtime
+    return KnetRuntime.load()
 
 
 @dataclass(frozen=True)
@@ -228,9 +227,9 @@ def gate_failures(metrics: KeyframeMetrics, place: Solution) -> list[str]:
 
 def _refined(terms: dict[str, torch.Tensor]) -> bool:
     return (
-        float(terms["touch"]) < REFINED_GAP_M**2
-        and float(terms["penetration"]) < REFINED_DEPTH_M
-        and float(terms["collision"]) == 0.0
+        float(terms["touch"].detach()) < REFINED_GAP_M**2
+        and float(terms["penetration"].detach()) < REFINED_DEPTH_M
+        and float(terms["collision"].detach()) == 0.0
     )
 
 
