@@ -7,7 +7,8 @@ Default (the benchmark): every generated configuration is solved by each engine 
 see the same machine load, single-threaded torch and onnxruntime.  Prints one JSON line per engine:
 seconds per keyframe p50 / p95 (grasp and place; a knet keyframe is decode + scoring + refine, a
 fallback's includes the failed try and the optimizer's solve), their ratio to the first engine's p50
-(the baseline, ``optimize``), the knet engine's decode, scoring, refine, place and gate seconds
+(the baseline, ``optimize``), the CPU seconds of a whole step p50 (on a loaded machine the wall time
+waits for a core, this does not), the knet engine's decode, scoring, refine, place and gate seconds
 p50, its fallback rate and the fallbacks' seconds; then, with ``--rearrange N``, the kitchen example's whole
 rearrangement (grounding, keyframes, in-between) p50 warm per engine, interleaved run by run.
 
@@ -42,7 +43,12 @@ PARTS = ("knet_decode_s", "knet_score_s", "knet_refine_s", "knet_place_s", "knet
 
 
 def _p(xs: list[float], q: float) -> float:
-    return float("nan") if not xs else float(sorted(xs)[min(len(xs) - 1, round(q * (len(xs) - 1)))])
+    """The median for ``q = 0.5``, else the nearest-rank quantile (``nan`` of nothing)."""
+    if not xs:
+        return float("nan")
+    if q == 0.5:
+        return float(statistics.median(xs))
+    return float(sorted(xs)[min(len(xs) - 1, round(q * (len(xs) - 1)))])
 
 
 def _single_thread() -> None:
@@ -55,13 +61,16 @@ def compare(args: argparse.Namespace) -> None:
     model = get_body_model()
     configs = generate_configurations(args.count, args.seed)
     steps: dict[str, list[StepKeyframes]] = {e: [] for e in engines}
+    cpu: dict[str, list[float]] = {e: [] for e in engines}
     for e in engines:  # warm: models, caches, the ONNX session
         grasp_keyframes(configs[0].scene, configs[0].grounding, KeyframeOptions(engine=e, hand=args.hand), model)
     for config in configs:
         for e in engines:
             try:
                 options = KeyframeOptions(engine=e, hand=args.hand)
+                c0 = time.process_time()
                 steps[e].extend(grasp_keyframes(config.scene, config.grounding, options, model))
+                cpu[e].append(time.process_time() - c0)
             except FavorError as err:
                 if err.type != "unreachable":
                     raise
@@ -78,6 +87,9 @@ def compare(args: argparse.Namespace) -> None:
             "keyframe_p50_s": round(p50, 4),
             "keyframe_p95_s": round(_p(per_key, 0.95), 4),
             "ratio_to_" + engines[0]: round(p50 / base, 3) if base else None,
+            # CPU seconds of a whole step (both keyframes, the gates, a fallback): a loaded machine's wall
+            # time waits for a core, this does not
+            "step_cpu_p50_s": round(_p(cpu[e], 0.5), 4),
             "contact_ratio": round(statistics.mean(s.metrics.contact for s in steps[e]), 3) if steps[e] else None,
             "fallback_rate": round(len(fallbacks) / len(steps[e]), 3) if steps[e] else None,
             "parts_p50_s": {
@@ -105,11 +117,13 @@ def rearrange(engines: list[str], repeat: int) -> None:
         previous: dict[str, dict] = {}
         out: dict[str, float] = {}
         options = Options(keyframe_engine=engine)  # type: ignore[arg-type]
+        c0 = time.process_time()
         for name in stage_names():
             t0 = time.perf_counter()
             previous[name] = get_stage(name)(StageInput(scene, INSTRUCTION, options, None, previous=dict(previous)))
             out[name] = time.perf_counter() - t0
         out["total"] = sum(out.values())
+        out["cpu"] = time.process_time() - c0
         keyframes = previous["keyframe"]["motion"].get("generator") or {}
         out["fallbacks"] = float(sum(k["fallback"] for k in keyframes.get("keyframes", [])))
         return out
@@ -127,6 +141,7 @@ def rearrange(engines: list[str], repeat: int) -> None:
             "scene": SCENE.name,
             "p50_s": round(statistics.median(r["total"] for r in runs[e]), 3),
             "p50_per_stage_s": {k: round(statistics.median(r[k] for r in runs[e]), 3) for k in stage_names()},
+            "cpu_p50_s": round(statistics.median(r["cpu"] for r in runs[e]), 3),
             "fallback_keyframes": [int(r["fallbacks"]) for r in runs[e]],
             "n": repeat,
             "loadavg": os.getloadavg()[0],
