@@ -51,6 +51,7 @@ from favor.keyframes.optimize import (
     HandFrame,
     Scenery,
     Solution,
+    VertexRows,
     follow_wrist,
     refine_grasp,
     start_params,
@@ -126,10 +127,9 @@ def _static_depth(points: torch.Tensor, obstacles: SdfFn | None) -> torch.Tensor
 
 
 def _common(
-    model: BodyModel, params: BodyParams, vertices: torch.Tensor, soles_ref: torch.Tensor
+    model: BodyModel, params: BodyParams, soles: torch.Tensor, soles_ref: torch.Tensor
 ) -> dict[str, torch.Tensor]:
     excess = model.joint_limits.excess(absolute_full_pose(params, model.hand_mean)).sum(dim=(1, 2))
-    soles = vertices[:, torch.as_tensor(model.regions.soles)]
     return {"joint_limits": excess, "feet": (soles - soles_ref[None]).square().sum(dim=(1, 2))}
 
 
@@ -148,23 +148,28 @@ def score_grasps(
     (m, summed depth of the hand and forearm vertices inside it), ``collision`` (m, summed depth of
     the collision vertices in the static objects), ``palm`` (m, the palm centre's distance to the
     surface), ``joint_limits`` (rad), ``feet`` (m^2), weighted by the optimizer's
-    ``touch`` / ``penetration`` / ``collision`` / ``palm`` / ``joint_limits`` / ``feet``.
+    ``touch`` / ``penetration`` / ``collision`` / ``palm`` / ``joint_limits`` / ``feet``.  Only the vertex
+    sets these read are skinned.
     """
     w = options.weights
     hand = HandFrame.of(model, side)
+    regions = model.regions
+    skinned = VertexRows.union(hand.vertices, hand.forearm, hand.palm, regions.collision_vertices, regions.soles)
     with torch.no_grad():
-        out = model(params)
-        V = out.vertices
+        V = skinned.pose(model, params).vertices
         k = V.shape[0]
-        hand_sdf = sdf(V[:, hand.vertices].reshape(-1, 3)).reshape(k, -1)
-        forearm_sdf = sdf(V[:, hand.forearm].reshape(-1, 3)).reshape(k, -1)
-        palm = sdf(V[:, hand.palm].mean(dim=1)).abs()
+
+        def rows(ids: np.ndarray | torch.Tensor) -> torch.Tensor:
+            return V[:, skinned.rows(ids)]
+
+        hand_sdf = sdf(rows(hand.vertices).reshape(-1, 3)).reshape(k, -1)
+        forearm_sdf = sdf(rows(hand.forearm).reshape(-1, 3)).reshape(k, -1)
         parts = {
             "gap": hand_sdf.min(dim=1).values.clamp(min=0.0),
             "penetration": torch.relu(-hand_sdf).sum(dim=1) + torch.relu(-forearm_sdf).sum(dim=1),
-            "collision": _static_depth(V[:, torch.as_tensor(model.regions.collision_vertices)], obstacles),
-            "palm": palm,
-            **_common(model, params, V, soles_ref),
+            "collision": _static_depth(rows(regions.collision_vertices), obstacles),
+            "palm": sdf(rows(hand.palm).mean(dim=1)).abs(),
+            **_common(model, params, rows(regions.soles), soles_ref),
         }
     total = (
         w.touch * parts["gap"].square()
@@ -192,13 +197,15 @@ def score_places(
     j = HandFrame.of(model, side).wrist
     R_t = torch.as_tensor(T_world_wrist[:3, :3], dtype=torch.float32)
     p_t = torch.as_tensor(T_world_wrist[:3, 3], dtype=torch.float32)
+    regions = model.regions
+    skinned = VertexRows.union(regions.collision_vertices, regions.soles)
     with torch.no_grad():
-        out = model(params)
+        out = skinned.pose(model, params)
         parts = {
             "wrist": (out.joints[:, j] - p_t).norm(dim=1),
             "wrist_rotation": (out.joint_rotmats[:, j] - R_t).square().sum(dim=(1, 2)),
-            "collision": _static_depth(out.vertices[:, torch.as_tensor(model.regions.collision_vertices)], obstacles),
-            **_common(model, params, out.vertices, soles_ref),
+            "collision": _static_depth(out.vertices[:, skinned.rows(regions.collision_vertices)], obstacles),
+            **_common(model, params, out.vertices[:, skinned.rows(regions.soles)], soles_ref),
         }
     total = (
         w.wrist * parts["wrist"].square()
