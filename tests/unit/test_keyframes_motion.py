@@ -60,6 +60,13 @@ def test_motion_has_three_frames_events_and_object_track(bottle_motion: Motion) 
     assert m.grounding is not None and m.grounding.steps[0].object == "wine_bottle"
     for key in ("contact_ratio", "siv_cm3", "hand_object_distance_mm", "hand_penetration_mm", "feet_offset_mm"):
         assert key in m.metrics
+    # provenance: the optimizer made both keyframes, no fallback
+    assert m.generator is not None
+    assert [(k.step, k.kind, k.engine, k.fallback) for k in m.generator.keyframes] == [
+        (0, "grasp", "optimize", False),
+        (0, "place", "optimize", False),
+    ]
+    assert all(k.iterations and k.ms for k in m.generator.keyframes)
 
 
 def test_grasp_keyframe_touches_the_bottle_without_sinking_in(bottle_motion: Motion) -> None:
