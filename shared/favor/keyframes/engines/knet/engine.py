@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import torch
 
-from favor.body import BodyModel, BodyParams
+from favor.body import BodyModel, BodyOutput, BodyParams
 from favor.body.limits import absolute_full_pose
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
@@ -141,6 +141,7 @@ def score_grasps(
     obstacles: SdfFn | None,
     soles_ref: torch.Tensor,
     options: KeyframeOptions,
+    carry: tuple[np.ndarray, torch.Tensor, torch.Tensor] | None = None,
 ) -> Scores:
     """Cheap batched terms of ``K`` grasp samples (``params`` batch K): lower is better.
 
@@ -150,6 +151,11 @@ def score_grasps(
     surface), ``joint_limits`` (rad), ``feet`` (m^2), weighted by the optimizer's
     ``touch`` / ``penetration`` / ``collision`` / ``palm`` / ``joint_limits`` / ``feet``.  Only the vertex
     sets these read are skinned.
+
+    ``carry``: ``(T_carry (4, 4), place wrist positions (J, 3), rotations (J, 3, 3))``, the object's move and
+    the decoded place samples' wrists: ``carry`` (the wrist term's units) is how far the sample's wrist, moved
+    rigidly with the object, ends from the nearest place sample's (``wrist`` / ``wrist_rotation`` weights) —
+    a grasp that no natural place pose can hold (a turn past the wrist's range) scores worse.
     """
     w = options.weights
     hand = HandFrame.of(model, side)
@@ -171,6 +177,8 @@ def score_grasps(
             "palm": sdf(rows(hand.palm).mean(dim=1)).abs(),
             **_common(model, params, rows(regions.soles), soles_ref),
         }
+        if carry is not None:
+            parts["carry"] = _carry_misfit(model, skinned.pose(model, params), side, carry, options)
     total = (
         w.touch * parts["gap"].square()
         + w.penetration * parts["penetration"]
@@ -178,8 +186,29 @@ def score_grasps(
         + w.palm * parts["palm"].square()
         + w.joint_limits * parts["joint_limits"]
         + w.feet * parts["feet"]
+        + parts.get("carry", torch.zeros_like(parts["gap"]))
     )
     return Scores(total, parts)
+
+
+def _carry_misfit(
+    model: BodyModel,
+    out: BodyOutput,
+    side: str,
+    carry: tuple[np.ndarray, torch.Tensor, torch.Tensor],
+    options: KeyframeOptions,
+) -> torch.Tensor:
+    """``(K,)`` weighted misfit of each grasp's carried wrist to the nearest place sample's wrist."""
+    T, p_place, R_place = carry
+    w = options.weights
+    j = HandFrame.of(model, side).wrist
+    R = torch.as_tensor(T[:3, :3], dtype=torch.float32)
+    t = torch.as_tensor(T[:3, 3], dtype=torch.float32)
+    p = out.joints[:, j] @ R.T + t
+    Rg = R @ out.joint_rotmats[:, j]
+    d2 = (p[:, None] - p_place[None]).square().sum(dim=-1)
+    rot = (Rg[:, None] - R_place[None]).square().sum(dim=(-1, -2))
+    return (w.wrist * d2 + w.wrist_rotation * rot).min(dim=1).values
 
 
 def score_places(
@@ -346,7 +375,11 @@ class KnetEngine(KeyframeEngine):
             soles_ref = model(rest).vertices[0, torch.as_tensor(model.regions.soles)]
         sdf = object_sdf(obj, grasp_type=approach)
         obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
-        scores = score_grasps(model, grasps, hand, sdf, obstacles, soles_ref, options)
+        j = HandFrame.of(model, hand).wrist
+        with torch.no_grad():
+            placed = model.forward_vertices(places, model.regions.soles)
+        carry = (T_carry, placed.joints[:, j], placed.joint_rotmats[:, j])
+        scores = score_grasps(model, grasps, hand, sdf, obstacles, soles_ref, options, carry)
         best = int(torch.argmin(scores.total))
         start = grasps.index(best)
         with torch.no_grad():
