@@ -301,3 +301,34 @@ def test_decoded_samples_are_world_frame_bodies(tiny) -> None:  # type: ignore[n
     params = decode(get_body_model(), problem, poses)
     assert params.body_pose.shape == (5, 21, 3) and torch.isfinite(params.transl).all()
     assert float((params.transl[:, :2] - torch.tensor([0.1, -0.9])).norm(dim=1).max()) < 0.5
+
+
+def test_scores_prefer_clear_bodies_whose_carried_wrist_a_place_can_hold() -> None:
+    from favor.body import BodyParams, get_body_model, standing_at
+    from favor.geometry.sdf import PrimitiveSet, object_primitives
+    from favor.keyframes.engines.knet import score_grasps, score_places
+    from favor.keyframes.optimize import HandFrame
+
+    model = get_body_model()
+    scene, _ = _case()
+    rest = standing_at(model, None, 0.1, -0.75, 1.57)
+    inside = rest.clone()
+    inside.transl[0, 1] += 0.4  # 40 cm forward: into the table
+    batch = BodyParams.cat([rest, inside])
+    obstacles = PrimitiveSet.from_scene(scene, exclude=["item"])
+    sdf = PrimitiveSet(object_primitives(scene.object("item")))
+    with torch.no_grad():
+        out = model(batch)
+        soles_ref = out.vertices[0, torch.as_tensor(model.regions.soles)]
+    j = HandFrame.of(model, "right").wrist
+    carry = (np.eye(4), out.joints[:1, j], out.joint_rotmats[:1, j])  # the place holds the first one's wrist
+    options = KeyframeOptions()
+    scores = score_grasps(model, batch, "right", sdf, obstacles, soles_ref, options, carry)
+    assert float(scores.parts["collision"][0]) == 0.0 < float(scores.parts["collision"][1])
+    assert float(scores.parts["carry"][0]) < 1e-6 < float(scores.parts["carry"][1])
+    assert float(scores.parts["feet"][0]) < 1e-9 and float(scores.total[0]) < float(scores.total[1])
+    wrist = np.eye(4)
+    wrist[:3, :3] = out.joint_rotmats[0, j].double().numpy()
+    wrist[:3, 3] = out.joints[0, j].double().numpy()
+    places = score_places(model, batch, "right", wrist, obstacles, soles_ref, options)
+    assert float(places.parts["wrist"][0]) < 1e-6 and int(torch.argmin(places.total)) == 0
