@@ -157,7 +157,8 @@ def run_eval(args: argparse.Namespace) -> None:
             return
         row = {
             "index": index, "label": config.label, "hand": step.hand, "grasp_type": step.grasp_type,
-            "engine": step.engine, "fallback": step.fallback, **step.metrics.as_dict(),
+            "engine": step.engine, "fallback": step.fallback, "gate_failures": list(step.gate_failures),
+            **step.metrics.as_dict(),
             "grasp_seconds": step.grasp_solution.seconds, "place_seconds": step.place_solution.seconds,
             "grasp_iterations": step.grasp_solution.iterations, "place_iterations": step.place_solution.iterations,
             **{k: v for k, v in step.place_solution.terms.items() if k.startswith("place_")}, **step.extra,

@@ -224,6 +224,7 @@ def test_knet_falls_back_to_the_optimizer_and_says_so(tiny) -> None:  # type: ig
     [step] = grasp_keyframes(scene, grounding, options, engine=KnetEngine(Inside(tiny)))
     # every sample stands in the table: the refined keyframes fail the gates, the optimizer solves
     assert step.fallback and step.engine == "optimize" and step.requested == "knet"
+    assert step.gate_failures and step.extra["knet_attempts"] == 2.0  # the two best samples were refined
     assert step.metrics.contact and step.metrics.hand_object_distance_mm <= 5.0
     assert {"knet_decode_s", "knet_score_s", "knet_refine_s", "knet_place_s", "knet_gate_s", "fallback_s"} <= set(
         step.extra

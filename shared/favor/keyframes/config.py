@@ -61,6 +61,8 @@ class KnetOptions:
     """Refine iterations before early stopping may trigger."""
     refine_lr: float = 0.005
     """Refine learning rate of the joints (the network's pose is close: half the optimizer's)."""
+    attempts: int = 2
+    """Samples refined at most, best score first: the next is tried when one's keyframes fail the gates."""
     fallback: bool = True
     """Solve the step with the full optimizer when the refined keyframes fail the gates."""
 

@@ -72,6 +72,8 @@ class StepKeyframes:
     """The engine asked for (``requested``) failed its gates and the optimizer made the keyframes."""
     requested: str | None = None
     """The engine the options named, when it is not ``engine`` (a fallback)."""
+    gate_failures: tuple[str, ...] = ()
+    """Why the requested engine's keyframes failed its gates (a fallback), e.g. ``"SIV 2.40 cm^3"``."""
 
     def provenance(self, step: int) -> list[KeyframeProvenance]:
         """The motion document's ``generator.keyframes`` entries of this step (grasp, place)."""

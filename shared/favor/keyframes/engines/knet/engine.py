@@ -336,7 +336,7 @@ class KnetEngine(KeyframeEngine):
         fallback.grasp_solution.seconds += result.grasp_solution.seconds
         fallback.place_solution.seconds += spent - result.grasp_solution.seconds
         fallback.engine, fallback.fallback, fallback.requested = "optimize", True, self.name
-        fallback.extra["knet_failures"] = float(len(failures))
+        fallback.gate_failures = tuple(failures)
         return fallback
 
     def _solve(
@@ -380,53 +380,61 @@ class KnetEngine(KeyframeEngine):
             placed = model.forward_vertices(places, model.regions.soles)
         carry = (T_carry, placed.joints[:, j], placed.joint_rotmats[:, j])
         scores = score_grasps(model, grasps, hand, sdf, obstacles, soles_ref, options, carry)
-        best = int(torch.argmin(scores.total))
-        start = grasps.index(best)
-        with torch.no_grad():
-            centre, normal, axis = HandFrame.of(model, hand).palm_pose(model(start))
-        t_score = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
+        order = [int(i) for i in torch.argsort(scores.total)]
         points = _contact_targets(obj, world_mesh(obj), sdf, approach, options)
         gaze = torch.as_tensor(_centre(obj), dtype=torch.float32)
         scenery = Scenery(obstacles, gaze, torch.as_tensor(T_carry, dtype=torch.float32))
+        target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
+        t_score = time.perf_counter() - t0
         knet = options.knet
         budget = replace(
             options, max_iters=knet.refine_iters, min_iters=min(knet.refine_min_iters, knet.refine_iters),
             lr=knet.refine_lr,
         )  # fmt: skip
         hand_field = f"{hand}_hand_pose"
-        grasp = refine_grasp(
-            model, rest, start, [centre.detach(), normal.detach(), axis.detach()], sdf, points, scenery,
-            getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True, done=_refined,
-        )  # fmt: skip
-        grasp.candidate = best
-        grasp.terms["knet_sample_score"] = float(scores.total[best])
-        t_refine = time.perf_counter() - t0
+        t_refine = t_place = t_gate = 0.0
+        tries = 0
+        for best in order[: max(knet.attempts, 1)]:
+            # the best-scored sample, then (when its refined keyframes fail the gates) the next
+            tries += 1
+            t0 = time.perf_counter()
+            start = grasps.index(best)
+            with torch.no_grad():
+                centre, normal, axis = HandFrame.of(model, hand).palm_pose(model(start))
+            grasp = refine_grasp(
+                model, rest, start, [centre, normal, axis], sdf, points, scenery,
+                getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True,
+                done=_refined,
+            )  # fmt: skip
+            grasp.candidate = best
+            grasp.terms["knet_sample_score"] = float(scores.total[best])
+            t_refine += time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        T_wrist = T_target @ invert_T(T_start) @ wrist_pose(model, grasp.params, hand)
-        held = getattr(grasp.params, hand_field)
-        candidates = BodyParams.cat([_with_hand(places, hand, held), grasp.params.detach().clone()])
-        place_scores = score_places(model, candidates, hand, T_wrist, obstacles, soles_ref, options)
-        chosen = int(torch.argmin(place_scores.total))
-        target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
-        place = follow_wrist(model, rest, candidates.index(chosen), T_wrist, Scenery(obstacles, target_centre),
-                             options, hand)  # fmt: skip
-        # the hand pose is the grasp's, the wrist rotation set exactly: the object moves rigidly with the hand
-        place.candidate = chosen
-        t_place = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            T_wrist = T_target @ invert_T(T_start) @ wrist_pose(model, grasp.params, hand)
+            held = getattr(grasp.params, hand_field)
+            candidates = BodyParams.cat([_with_hand(places, hand, held), grasp.params.detach().clone()])
+            place_scores = score_places(model, candidates, hand, T_wrist, obstacles, soles_ref, options)
+            chosen = int(torch.argmin(place_scores.total))
+            # the hand pose is the grasp's, the wrist rotation set exactly: the object moves rigidly with the hand
+            place = follow_wrist(
+                model, rest, candidates.index(chosen), T_wrist, Scenery(obstacles, target_centre), options, hand
+            )
+            place.candidate = chosen
+            t_place += time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand)
-        t_gate = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand)
+            t_gate += time.perf_counter() - t0
+            if not gate_failures(metrics, place):
+                break
         # the decode made both keyframes: half its time is each one's
         grasp.seconds = t_decode / 2 + t_score + t_refine
         place.seconds = t_decode / 2 + t_place
         extra = {
             "knet_decode_s": t_decode, "knet_score_s": t_score, "knet_refine_s": t_refine,
             "knet_place_s": t_place, "knet_gate_s": t_gate, "knet_samples": float(k),
-            "knet_place_from_grasp": float(chosen == k),
+            "knet_place_from_grasp": float(chosen == k), "knet_attempts": float(tries),
         }  # fmt: skip
         return StepKeyframes(
             step.object, hand, spot, approach, rest, grasp.params, place.params, T_start, T_target, grasp, place,
