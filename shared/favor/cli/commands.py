@@ -53,6 +53,10 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
         p.add_argument("--hand", choices=("right", "left", "auto"), default="auto")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--start-pose", choices=("rest", "t-pose"), default="rest")
+        p.add_argument(
+            "--keyframe-engine", choices=("knet", "optimize"), default=None,
+            help="grasp/place keyframe engine (default: FAVOR_KEYFRAME_ENGINE, docs/keyframes.md)",
+        )  # fmt: skip
         p.set_defaults(handler=handler)
 
     ev = sub.add_parser("eval", help="evaluations over case sets").add_subparsers(dest="what", required=True)
@@ -96,6 +100,11 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     k.add_argument("--seeds", type=int, default=10, help="seeds for APD (diversity); < 2 skips it")
     k.add_argument("--diversity-count", type=int, default=20, help="configurations the APD pass uses")
     k.add_argument("--seed", type=int, default=0, help="generator seed")
+    k.add_argument(
+        "--engine", choices=("knet", "optimize"), default=None,
+        help="keyframe engine (default: FAVOR_KEYFRAME_ENGINE)",
+    )  # fmt: skip
+    k.add_argument("--budget", type=float, default=None, help="stop starting new cases after this many seconds")
     k.set_defaults(handler=cmd_eval_keyframes)
 
     p = sub.add_parser(
@@ -202,8 +211,14 @@ def _request(args: argparse.Namespace):  # -> tuple[Scene, RearrangeRequest]
         {
             "scene": scene.dump(),
             "instruction": args.instruction,
-            "options": {"fps": args.fps, "hand": args.hand, "seed": args.seed, "start_pose": args.start_pose}
-            | ({"inbetween_engine": e} if (e := getattr(args, "inbetween_engine", None)) else {}),
+            "options": {
+                "fps": args.fps,
+                "hand": args.hand,
+                "seed": args.seed,
+                "start_pose": args.start_pose,
+                **({"keyframe_engine": args.keyframe_engine} if args.keyframe_engine is not None else {}),
+                **({"inbetween_engine": e} if (e := getattr(args, "inbetween_engine", None)) else {}),
+            },
         }
     )
     return scene, req
@@ -346,9 +361,19 @@ def cmd_render_pose(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_keyframes(args: argparse.Namespace) -> int:
+    from favor.keyframes import KeyframeOptions
     from favor.keyframes.evaluate import evaluate_keyframes
+    from favor.settings import get_settings
 
-    progress(f"solving {args.count} configurations (+ APD over {args.seeds} seeds on {args.diversity_count})")
-    report = evaluate_keyframes(args.count, args.seeds, seed=args.seed, diversity_count=args.diversity_count)
+    engine = args.engine or get_settings().keyframe_engine
+    progress(f"{engine}: solving {args.count} configurations (+ APD over {args.seeds} seeds on {args.diversity_count})")
+    report = evaluate_keyframes(
+        args.count,
+        args.seeds,
+        seed=args.seed,
+        diversity_count=args.diversity_count,
+        options=KeyframeOptions(engine=engine),
+        time_budget_s=args.budget,
+    )
     emit(report.as_dict())
     return EXIT_OK

@@ -23,6 +23,9 @@ class Options(StrictModel):
         description="in-between engine: 'inet' (learned, the synthesizer as fallback) or 'synth'; "
         "None: the service's setting (FAVOR_INBETWEEN_ENGINE)",
     )
+    keyframe_engine: Literal["knet", "optimize"] | None = Field(
+        None, description="grasp/place keyframe engine; null: the service's default (FAVOR_KEYFRAME_ENGINE)"
+    )
 
 
 class RearrangeRequest(StrictModel):
