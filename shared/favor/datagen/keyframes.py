@@ -327,6 +327,27 @@ def _logged_failures(path: Path, seed: int) -> set[int]:
     return out
 
 
+def _sigterm_as_interrupt() -> Any:
+    """SIGTERM raises KeyboardInterrupt in the run, so a ``kill`` packs the part files like Ctrl-C does (a
+    shell's background job ignores SIGINT).  Returns the previous handler (None off the main thread)."""
+    import signal
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread
+        return None
+
+
+def _restore_sigterm(previous: Any) -> None:
+    import signal
+
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def generate_keyframes(
     out_dir: Path,
     count: int,
@@ -364,6 +385,7 @@ def generate_keyframes(
     bar = tqdm(total=count, initial=count - len(pending), unit="sample", file=sys.stderr, disable=not progress,
                dynamic_ncols=True)  # fmt: skip
     t0 = time.perf_counter()
+    previous = _sigterm_as_interrupt()
     try:
         with failures_path.open("a", encoding="utf-8") as log:
             for res in _results(pending, seed, jobs, cfg):
@@ -392,8 +414,9 @@ def generate_keyframes(
                 bar.update(1)
     finally:
         bar.close()
-        for part in sorted((out_dir / PARTS_DIR).glob("keyframes-*.jsonl")):
-            _pack(out_dir, int(part.stem.split("-")[1]), seed, cfg.dtype)
+        for leftover in sorted((out_dir / PARTS_DIR).glob("keyframes-*.jsonl")):
+            _pack(out_dir, int(leftover.stem.split("-")[1]), seed, cfg.dtype)
+        _restore_sigterm(previous)
     summary.wall_s = round(time.perf_counter() - t0, 3)
     summary.problems = dict(problems.most_common())
     summary.stage_seconds = {k: round(v, 3) for k, v in sorted(stages.items())}
