@@ -157,3 +157,21 @@ def test_one_real_sample_has_a_grasp_and_a_place_within_the_gates():
     assert table.iterations.min() > 0 and (table.seconds > 0).all()
     # the place row holds the object where the grounding put it: not where it started
     assert np.linalg.norm(table.object_pose[0][:3, 3] - table.object_pose[1][:3, 3]) > 0.02
+
+
+def test_sigterm_packs_what_was_finished(tmp_path):
+    """``kill`` (SIGTERM) stops a run like Ctrl-C: the finished samples are packed into their shard."""
+    import os
+    import signal
+
+    def killed_at_two(seed: int, index: int, cfg: KeyframeSampleConfig) -> KeyframeResult:
+        if index == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return _fake(seed, index, cfg)
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        generate_keyframes(tmp_path, 6, seed=1, config=KeyframeSampleConfig(sampler=killed_at_two), progress=False)
+    assert signal.getsignal(signal.SIGTERM) is before  # the run's handler is gone again
+    assert sorted(set(read_keyframes(tmp_path).sample.tolist())) == [0, 1]
+    assert not list((tmp_path / PARTS_DIR).iterdir())
