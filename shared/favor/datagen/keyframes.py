@@ -19,14 +19,12 @@ only on ``(seed, index)``.
 
 from __future__ import annotations
 
+import functools
 import json
-import multiprocessing
 import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -226,28 +224,12 @@ def _run_one(seed: int, index: int) -> KeyframeResult:
 
 
 def _results(pending: list[int], seed: int, jobs: int, config: KeyframeSampleConfig) -> Iterator[KeyframeResult]:
-    if jobs <= 1:
-        _init_worker(config)
-        for i in pending:
-            yield _sample(seed, i, config)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(config,))
-    finished: set[int] = set()
-    try:
-        futures = {pool.submit(_run_one, seed, i): i for i in pending}
-        for f in as_completed(futures):
-            try:
-                res = f.result()
-            except BrokenProcessPool as e:
-                for i in pending:
-                    if i not in finished:
-                        yield KeyframeResult(i, ok=False, problem=CRASHED, detail=f"a worker process died: {e}")
-                return
-            finished.add(futures[f])
-            yield res
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    from favor.datagen.runner import map_samples
+
+    return map_samples(
+        functools.partial(_run_one, seed), pending, jobs, _init_worker, (config,),
+        lambda i, why: KeyframeResult(i, ok=False, problem=CRASHED, detail=why),
+    )  # fmt: skip
 
 
 def _part_path(out_dir: Path, shard: int) -> Path:

@@ -15,17 +15,18 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from favor.datagen.sample import (
     SampleConfig,
@@ -92,39 +93,59 @@ def _init_worker(config: SampleConfig) -> None:
     _worker_config = config
 
 
-def _run_one(seed: int, index: int, out_dir: str) -> SampleResult:
+def _run_one(seed: int, out_dir: str, index: int) -> SampleResult:
     return generate_sample(seed, index, Path(out_dir), _worker_config)
 
 
-def _results(pending: list[int], seed: int, out_dir: Path, jobs: int, config: SampleConfig) -> Iterator[SampleResult]:
-    """Each pending sample's result as it finishes.
+R = TypeVar("R")
 
-    A worker that dies (a crash, the OOM killer) breaks the pool: the samples not finished are
-    then reported as ``worker-crashed`` failures, which are not logged, so a rerun retries them.
+
+def map_samples(
+    work: Callable[[int], R],
+    pending: list[int],
+    jobs: int,
+    initializer: Callable[..., None],
+    initargs: tuple[Any, ...],
+    crashed: Callable[[int, str], R],
+) -> Iterator[R]:
+    """``work(i)`` for each pending sample index, each result as it finishes: in this process when ``jobs``
+    is 1, else in ``jobs`` spawned worker processes that each run ``initializer(*initargs)`` once
+    (``work`` must then be picklable: a module-level function or a ``functools.partial`` of one).
+
+    A worker that dies (a crash, the OOM killer) breaks the pool: the samples not finished are then
+    reported as ``crashed(index, reason)``, so the caller can leave them to a rerun.
     """
     if jobs <= 1:
-        _init_worker(config)
+        initializer(*initargs)
         for i in pending:
-            yield generate_sample(seed, i, out_dir, _worker_config)
+            yield work(i)
         return
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(config,))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=initializer, initargs=initargs)
     finished: set[int] = set()
     try:
-        futures = {pool.submit(_run_one, seed, i, str(out_dir)): i for i in pending}
+        futures = {pool.submit(work, i): i for i in pending}
         for f in as_completed(futures):
             try:
                 res = f.result()
             except BrokenProcessPool as e:
                 for i in pending:
                     if i not in finished:
-                        name = sample_name(seed, i)
-                        yield SampleResult(i, name, ok=False, problem=CRASHED, detail=f"a worker process died: {e}")
+                        yield crashed(i, f"a worker process died: {e}")
                 return
             finished.add(futures[f])
             yield res
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _results(pending: list[int], seed: int, out_dir: Path, jobs: int, config: SampleConfig) -> Iterator[SampleResult]:
+    """Each pending sample's result as it finishes (:func:`map_samples`; a dead worker's samples are
+    ``worker-crashed`` failures, which are not logged, so a rerun retries them)."""
+    return map_samples(
+        functools.partial(_run_one, seed, str(out_dir)), pending, jobs, _init_worker, (config,),
+        lambda i, why: SampleResult(i, sample_name(seed, i), ok=False, problem=CRASHED, detail=why),
+    )  # fmt: skip
 
 
 def _progress_bar(total: int, initial: int, enabled: bool) -> Any:

@@ -40,9 +40,7 @@ Rows without a key marked float32 are stored float16 when the shard is compact (
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -50,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from favor.dataset.sequence import write_npz_atomic
 from favor.errors import FavorError
 
 FORMAT_VERSION = 1
@@ -192,16 +191,7 @@ def write_shard(path: str | Path, table: KeyframeTable, samples: np.ndarray, dty
         "samples": np.asarray(sorted(set(int(s) for s in samples)), dtype=np.int32),
         "version": np.int64(FORMAT_VERSION),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_npz_atomic(path, arrays)
 
 
 def read_shard(path: str | Path) -> tuple[KeyframeTable, np.ndarray]:

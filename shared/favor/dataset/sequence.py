@@ -151,6 +151,13 @@ def write_sequence(path: str | Path, record: SequenceRecord, dtype: type = np.fl
         arrays["grounding"] = np.str_(json.dumps(record.grounding))
     if record.generator:
         arrays["generator"] = np.str_(json.dumps(record.generator))
+    return write_npz_atomic(path, arrays)
+
+
+def write_npz_atomic(path: str | Path, arrays: dict[str, Any]) -> Path:
+    """``np.savez_compressed`` to ``path`` through a temporary file and a rename: a reader sees the old file
+    or the whole new one, never a half-written one (a killed writer leaves at most a ``.npz.tmp``)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
     try:
