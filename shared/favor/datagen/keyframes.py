@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import json
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -52,7 +51,6 @@ STREAM = 1
 FAILURES_FILE = "failures.jsonl"
 SUMMARY_FILE = "keyframes.json"
 PARTS_DIR = "parts"
-MAX_COUNT = 1_000_000
 CRASHED = "worker-crashed"
 
 
@@ -296,19 +294,6 @@ def _done_samples(out_dir: Path, seed: int) -> set[int]:
     return done
 
 
-def _logged_failures(path: Path, seed: int) -> set[int]:
-    out: set[int] = set()
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                doc = json.loads(line)
-                if doc.get("seed") == seed:
-                    out.add(int(doc["index"]))
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                continue
-    return out
-
-
 def _sigterm_as_interrupt() -> Any:
     """SIGTERM raises KeyboardInterrupt in the run, so a ``kill`` packs the part files like Ctrl-C does (a
     shell's background job ignores SIGINT).  Returns the previous handler (None off the main thread)."""
@@ -340,12 +325,10 @@ def generate_keyframes(
     progress: bool = True,
 ) -> KeyframeRunSummary:
     """Make keyframe samples ``0 .. count-1`` of ``seed`` under ``out_dir`` (see the module docstring)."""
-    if not 1 <= count <= MAX_COUNT:
-        raise FavorError("invalid-request", f"count must be 1-{MAX_COUNT}, got {count}")
-    if not 1 <= jobs <= 64:
-        raise FavorError("invalid-request", f"jobs must be 1-64, got {jobs}")
-    if seed < 0:
-        raise FavorError("invalid-request", f"seed must be >= 0, got {seed}")
+    from favor.datagen.runner import check_run, progress_bar
+    from favor.datagen.sample import load_failures
+
+    check_run(count, jobs, seed)
     cfg = config or KeyframeSampleConfig()
     out_dir = Path(out_dir)
     (out_dir / PARTS_DIR).mkdir(parents=True, exist_ok=True)
@@ -355,17 +338,15 @@ def generate_keyframes(
     _repair_parts(out_dir)
     summary = KeyframeRunSummary(seed, count, jobs)
     failures_path = out_dir / FAILURES_FILE
-    done, failed = _done_samples(out_dir, seed), _logged_failures(failures_path, seed)
+    done = _done_samples(out_dir, seed)
+    failed = {i for i, doc in load_failures(failures_path).items() if doc.get("seed") == seed}
     pending = [i for i in range(count) if i not in done and i not in failed]
     summary.existing = sum(1 for i in range(count) if i in done)
     summary.skipped_failed = sum(1 for i in range(count) if i in failed and i not in done)
     remaining: Counter[int] = Counter(i // SHARD_SIZE for i in pending)
     problems: Counter[str] = Counter()
     stages: dict[str, float] = {}
-    from tqdm import tqdm
-
-    bar = tqdm(total=count, initial=count - len(pending), unit="sample", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True)  # fmt: skip
+    bar = progress_bar(count, count - len(pending), progress, unit="sample")
     t0 = time.perf_counter()
     previous = _sigterm_as_interrupt()
     try:

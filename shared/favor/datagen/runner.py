@@ -148,10 +148,21 @@ def _results(pending: list[int], seed: int, out_dir: Path, jobs: int, config: Sa
     )  # fmt: skip
 
 
-def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
+def progress_bar(total: int, initial: int, enabled: bool, unit: str = "seq") -> Any:
+    """The runs' tqdm bar on stderr (``enabled`` false: a silent one)."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="seq", file=sys.stderr, disable=not enabled, dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, unit=unit, file=sys.stderr, disable=not enabled, dynamic_ncols=True)
+
+
+def check_run(count: int, jobs: int, seed: int) -> None:
+    """A run's arguments, as ``invalid-request`` problems: 1 <= count <= MAX_COUNT, 1 <= jobs <= 64, seed >= 0."""
+    if not 1 <= count <= MAX_COUNT:
+        raise FavorError("invalid-request", f"count must be 1-{MAX_COUNT}, got {count}")
+    if not 1 <= jobs <= 64:
+        raise FavorError("invalid-request", f"jobs must be 1-64, got {jobs}")
+    if seed < 0:
+        raise FavorError("invalid-request", f"seed must be >= 0, got {seed}")
 
 
 def generate(
@@ -164,12 +175,7 @@ def generate(
     progress: bool = True,
 ) -> RunSummary:
     """Make samples ``0 .. count-1`` of ``seed`` under ``out_dir`` (see the module docstring)."""
-    if not 1 <= count <= MAX_COUNT:
-        raise FavorError("invalid-request", f"count must be 1-{MAX_COUNT}, got {count}")
-    if not 1 <= jobs <= 64:
-        raise FavorError("invalid-request", f"jobs must be 1-64, got {jobs}")
-    if seed < 0:
-        raise FavorError("invalid-request", f"seed must be >= 0, got {seed}")
+    check_run(count, jobs, seed)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = config or SampleConfig()
@@ -188,7 +194,7 @@ def generate(
     relations: Counter[str] = Counter()
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
-    bar = _progress_bar(count, count - len(pending), progress)
+    bar = progress_bar(count, count - len(pending), progress)
     try:
         with failures_path.open("a", encoding="utf-8") as log:
             for res in _results(pending, seed, out_dir, jobs, cfg):
