@@ -7,7 +7,10 @@ else.  ``T_a_b`` maps points from frame ``b`` into frame ``a``:
 ``p_a = T_a_b @ p_b`` (homogeneous), so ``T_world_object`` places an object.
 
 Functions accept numpy arrays (returned as float64 numpy) or torch tensors
-(returned as torch, same dtype and device, differentiable).
+(returned as torch, same dtype and device, differentiable).  Numpy inputs go
+through :class:`scipy.spatial.transform.Rotation` (a few microseconds where a
+round trip through torch costs a few hundred: placement, standing spots and
+bounds convert thousands of single poses per job); tensors through roma.
 """
 
 from __future__ import annotations
@@ -18,21 +21,12 @@ from typing import TYPE_CHECKING, TypeVar
 import numpy as np
 import roma
 import torch
+from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:
     from favor.schemas.scene import SceneObject
 
 ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
-
-
-def _as_torch(x: np.ndarray | torch.Tensor | Sequence[float]) -> tuple[torch.Tensor, bool]:
-    if isinstance(x, torch.Tensor):
-        return x, True
-    return torch.as_tensor(np.asarray(x, dtype=np.float64)), False
-
-
-def _back(x: torch.Tensor, was_torch: bool) -> np.ndarray | torch.Tensor:
-    return x if was_torch else x.detach().numpy()
 
 
 def quat_wxyz_to_xyzw(quat_wxyz: ArrayT) -> ArrayT:
@@ -54,19 +48,24 @@ def quat_xyzw_to_wxyz(quat_xyzw: ArrayT) -> ArrayT:
 def quat_wxyz_to_rotmat(quat_wxyz: np.ndarray | torch.Tensor | Sequence[float]) -> np.ndarray | torch.Tensor:
     """Unit quaternion(s) ``(..., 4)`` ``[w, x, y, z]`` → rotation matrices ``(..., 3, 3)``.
 
-    The quaternion is normalized first (the contract allows a norm of 1 ± 1e-3).
+    The quaternion is normalized first (the contract allows a norm of 1 ± 1e-3); a numpy zero
+    quaternion raises ``ValueError``.
     """
-    q, was_torch = _as_torch(quat_wxyz)
-    R = roma.unitquat_to_rotmat(roma.quat_normalize(roma.quat_wxyz_to_xyzw(q)))
-    return _back(R, was_torch)
+    if isinstance(quat_wxyz, torch.Tensor):
+        return roma.unitquat_to_rotmat(roma.quat_normalize(roma.quat_wxyz_to_xyzw(quat_wxyz)))
+    q = np.asarray(quat_wxyz, dtype=np.float64)
+    R = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix()
+    return R.reshape(*q.shape[:-1], 3, 3)
 
 
 def rotmat_to_quat_wxyz(R: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
     """Rotation matrices ``(..., 3, 3)`` → unit quaternions ``(..., 4)`` ``[w, x, y, z]`` with ``w >= 0``."""
-    Rt, was_torch = _as_torch(R)
-    q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(Rt))
-    q = torch.where(q[..., :1] < 0, -q, q)  # q and -q are the same rotation; pick one
-    return _back(q, was_torch)
+    if isinstance(R, torch.Tensor):
+        q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
+        return torch.where(q[..., :1] < 0, -q, q)  # q and -q are the same rotation; pick one
+    Rn = np.asarray(R, dtype=np.float64)
+    qn = Rotation.from_matrix(Rn.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(*Rn.shape[:-2], 4)
+    return np.where(qn[..., :1] < 0, -qn, qn)
 
 
 def yaw_to_quat_wxyz(yaw: float) -> np.ndarray:
