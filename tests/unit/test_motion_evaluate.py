@@ -157,3 +157,30 @@ def test_the_stage_fails_a_motion_that_breaks_a_bound_instead_of_returning_it(ca
     assert out.num_frames == motion.num_frames and len(plans) == 2
     assert out.generator is not None and out.generator.inbetween is not None
     assert (out.generator.inbetween.plan, out.generator.inbetween.fallback) == ("cautious", True)
+
+
+def test_report_counts_the_keyframe_engines_and_their_fallbacks(case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from favor.schemas.motion import Generator, KeyframeProvenance
+
+    scene, motion = case
+    made = Generator(
+        keyframes=[
+            KeyframeProvenance(step=0, kind="grasp", engine="knet"),
+            KeyframeProvenance(step=0, kind="place", engine="optimize", fallback=True),
+        ]
+    )
+    provenance = motion.model_copy(update={"generator": made})
+
+    def pipeline(s: Scene, instruction: str, options: Options) -> Motion:
+        if instruction.startswith("juggle"):
+            raise FavorError("unreachable", "the avatar cannot juggle")
+        return provenance
+
+    report = run_motion_eval(
+        _cases_file(tmp_path, scene), scenes_dir=tmp_path / "scenes", pipeline=pipeline, progress=False
+    )
+    assert report["keyframe_engines"] == {
+        "by_engine": {"knet": 1, "optimize": 1}, "keyframes": 2, "fallbacks": 1, "fallback_rate": 0.5,
+    }  # fmt: skip
+    assert [k["engine"] for k in report["results"][0]["keyframes"]] == ["knet", "optimize"]
+    assert report["results"][1]["keyframes"] == []  # the failed case made none

@@ -75,6 +75,10 @@ def register(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
         help="in-between engine to evaluate (ungated: inet's own motions; the report adds its fallback rate)",
     )  # fmt: skip
     m.add_argument(
+        "--keyframe-engine", choices=("knet", "optimize"), default=None,
+        help="keyframe engine of every case (default: the keyframe_engine setting); the report counts its fallbacks",
+    )  # fmt: skip
+    m.add_argument(
         "--report", type=Path, default=None, metavar="DIR",
         help="also write an HTML report here: metric distributions and a contact sheet per failing case",
     )  # fmt: skip
@@ -305,7 +309,7 @@ def cmd_eval_motion(args: argparse.Namespace) -> int:
     from favor.motion.evaluate import run_motion_eval, ungated_rearrange
     from favor.schemas.api import Options
 
-    opts = Options(inbetween_engine=args.engine)
+    opts = Options(inbetween_engine=args.engine, keyframe_engine=args.keyframe_engine)
     if args.report is None:
         report = run_motion_eval(args.cases, limit=args.limit, scenes_dir=args.scenes_dir, options=opts)
     else:

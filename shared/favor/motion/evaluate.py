@@ -66,6 +66,21 @@ def _engines(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _keyframe_engines(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Which engine made the keyframes (counted per keyframe), and how many fell back to the optimizer."""
+    rows = [k for r in results for k in r.get("keyframes", [])]
+    by: dict[str, int] = {}
+    for k in rows:
+        by[k["engine"]] = by.get(k["engine"], 0) + 1
+    fallback = sum(bool(k.get("fallback")) for k in rows)
+    return {
+        "by_engine": by,
+        "keyframes": len(rows),
+        "fallbacks": fallback,
+        "fallback_rate": fallback / len(rows) if rows else None,
+    }
+
+
 def ungated_rearrange() -> Pipeline:
     """The in-process pipeline with the stage's gate off: a broken bound is measured, not raised."""
     from favor.motion.stage import rearrange  # the whole in-process pipeline, imported on use
@@ -125,6 +140,7 @@ def run_motion_eval(
         checks: dict[str, dict[str, Any]] = {}
         frames: int | None = None
         made: dict[str, Any] = {}
+        keyframes: list[dict[str, Any]] = []
         try:
             motion = run(scene, case["instruction"], opts)
             seconds = time.perf_counter() - t0
@@ -132,13 +148,16 @@ def run_motion_eval(
             frames = motion.num_frames
             if motion.generator is not None and motion.generator.inbetween is not None:
                 made = motion.generator.inbetween.model_dump(exclude_none=True)
+            if motion.generator is not None:
+                keyframes = [k.model_dump(exclude_none=True) for k in motion.generator.keyframes]
         except FavorError as e:
             seconds = time.perf_counter() - t0
             error = f"{e.type}: {e.detail}"
         ok = error is None and all(c["passed"] for c in checks.values())
         results.append(
             {"id": case.get("id"), "scene": name, "instruction": case["instruction"], "passed": ok,
-             "error": error, "seconds": seconds, "num_frames": frames, "checks": checks, "inbetween": made}
+             "error": error, "seconds": seconds, "num_frames": frames, "checks": checks, "inbetween": made,
+             "keyframes": keyframes}
         )  # fmt: skip
         if progress:
             failed = [c for c, r in checks.items() if not r["passed"]]
@@ -173,5 +192,6 @@ def run_motion_eval(
         ],
         "engine": engine_for(opts.inbetween_engine),
         "engines": _engines(results),
+        "keyframe_engines": _keyframe_engines(results),
         "results": results,
     }
