@@ -96,7 +96,7 @@ DATA_JOBS ?= 2
 DATA_OUT ?= data/synth
 KF_COUNT ?= 200
 KF_OUT ?= data/keyframes
-data: data-sequences data-keyframes ## both kinds of training data (below); resumable; docs/dataset.md
+data: data-sequences data-keyframes data-sequence-keyframes ## all training data (below); resumable; docs/dataset.md
 
 data-sequences: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DATA_JOBS=2 DATA_SEED=0)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor data generate --count $(DATA_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(DATA_OUT)
@@ -105,14 +105,19 @@ data-sequences: setup ## synthetic sequences into data/synth (DATA_COUNT=200 DAT
 data-keyframes: setup ## KNET's keyframe samples into data/keyframes (KF_COUNT=200 DATA_JOBS=2 DATA_SEED=0)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor data keyframes --count $(KF_COUNT) --seed $(DATA_SEED) --jobs $(DATA_JOBS) -o $(KF_OUT)
 
-KNET_DATA ?= $(or $(DATA),data/keyframes-f16)
+SEQ_KF_DATA ?= data/synth-f16
+SEQ_KF_OUT ?= data/synth-keyframes-f16
+data-sequence-keyframes: setup ## the grasp and place keyframes of SEQ_KF_DATA's sequences (synthesized and ingested) into SEQ_KF_OUT
+	OMP_NUM_THREADS=1 $(VENV)/bin/favor data keyframes-from-sequences $(SEQ_KF_DATA) -o $(SEQ_KF_OUT)
+
+KNET_DATA ?= $(or $(DATA),data/keyframes-f16 data/synth-keyframes-f16)
 KNET_CKPT ?= models/knet
 KNET_OUT ?= shared/favor/weights/knet
 KNET_MINUTES ?= 45
 KNET_SEED ?= 0
 KNET_THREADS ?= 2
-train-knet: setup ## KNET cVAE on keyframes (KNET_DATA=data/keyframes-f16 KNET_MINUTES=45 -> KNET_CKPT=models/knet; resumable; docs/knet.md)
-	OMP_NUM_THREADS=$(KNET_THREADS) $(VENV)/bin/favor knet train --data "$(KNET_DATA)" -o "$(KNET_CKPT)" --minutes $(KNET_MINUTES) --seed $(KNET_SEED) --threads $(KNET_THREADS)
+train-knet: setup ## KNET cVAE on keyframe folders (KNET_DATA="data/keyframes-f16 data/synth-keyframes-f16" KNET_MINUTES=45 -> KNET_CKPT=models/knet; resumable; docs/knet.md)
+	OMP_NUM_THREADS=$(KNET_THREADS) $(VENV)/bin/favor knet train $(foreach d,$(KNET_DATA),--data "$(d)") -o "$(KNET_CKPT)" --minutes $(KNET_MINUTES) --seed $(KNET_SEED) --threads $(KNET_THREADS)
 
 export-knet: setup ## KNET decoder -> ONNX + card (KNET_CKPT=models/knet -> KNET_OUT=shared/favor/weights/knet)
 	OMP_NUM_THREADS=1 $(VENV)/bin/favor knet export "$(KNET_CKPT)" -o "$(KNET_OUT)"

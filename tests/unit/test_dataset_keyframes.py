@@ -175,3 +175,18 @@ def test_sigterm_packs_what_was_finished(tmp_path):
     assert signal.getsignal(signal.SIGTERM) is before  # the run's handler is gone again
     assert sorted(set(read_keyframes(tmp_path).sample.tolist())) == [0, 1]
     assert not list((tmp_path / PARTS_DIR).iterdir())
+
+
+def test_rows_are_named_and_a_shard_without_names_gets_the_generators(tmp_path):
+    from favor.dataset.index import sample_name
+
+    named = _row(2, GRASP) | {"name": "ezc3d-Vicon"}
+    table = KeyframeTable.from_rows([_row(1, GRASP), named], [_SCENE], seed=3)
+    assert table.name.tolist() == [sample_name(3, 1), "ezc3d-Vicon"]  # a row without a name is sample 1 of seed 3
+    path = write_shard(tmp_path / "keyframes-0000.npz", table, np.array([1, 2]))
+    assert read_shard(path)[0].name.tolist() == [sample_name(3, 1), "ezc3d-Vicon"]
+    # a shard written before the column existed
+    with np.load(path, allow_pickle=False) as z:
+        old = {k: z[k] for k in z.files if k != "name"}
+    np.savez_compressed(tmp_path / "keyframes-0001.npz", **old)
+    assert read_shard(tmp_path / "keyframes-0001.npz")[0].name.tolist() == [sample_name(3, 1), sample_name(3, 2)]

@@ -1,5 +1,6 @@
-"""``favor dataset build|stats DIR``, ``favor data generate`` and ``favor data keyframes``: the dataset index,
-the synthetic sequence generator and KNET's keyframe samples."""
+"""``favor dataset build|stats DIR``, ``favor data generate``, ``favor data keyframes`` and ``favor data
+keyframes-from-sequences``: the dataset index, the synthetic sequence generator and KNET's keyframe samples
+(generated, or read off a dataset's sequences)."""
 
 from __future__ import annotations
 
@@ -49,6 +50,18 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
     k.add_argument("--clutter", action="store_true", help="enrich the support with clutter first")
     k.add_argument("--quiet", action="store_true", help="no progress bar")
     k.set_defaults(handler=cmd_data_keyframes)
+    q = dsub.add_parser(
+        "keyframes-from-sequences",
+        help="grasp and place keyframes of a dataset's sequences (synthesized and ingested), in KNET's shard format",
+        description="Every sequence's grasp and release frames with the object, the standing spot fitted from the "
+        "soles, the approach and the gate measures; a rerun replaces the shards.",
+    )
+    q.add_argument("data", type=Path, help="dataset folder (sequence .npz files, e.g. data/synth-f16)")
+    q.add_argument("-o", "--out", type=Path, required=True, help="output folder (keyframes-XXXX.npz shards)")
+    q.add_argument("--limit", type=int, default=None, help="only the first N sequences (sorted by path)")
+    q.add_argument("--float32", action="store_true", help="store the pose columns as float32 (default float16)")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(handler=cmd_data_keyframes_from_sequences)
 
 
 def cmd_dataset_build(args: argparse.Namespace) -> int:
@@ -99,5 +112,30 @@ def cmd_data_keyframes(args: argparse.Namespace) -> int:
 
     config = KeyframeSampleConfig(clutter=args.clutter, dtype=np.float32 if args.float32 else np.float16)
     summary = generate_keyframes(args.out, args.count, args.seed, args.jobs, config, progress=not args.quiet)
+    emit(summary.as_dict())
+    return EXIT_OK
+
+
+def cmd_data_keyframes_from_sequences(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from favor.datagen.runner import progress_bar
+    from favor.datagen.sequence_keyframes import keyframes_from_sequences
+    from favor.errors import invalid_request
+
+    if args.limit is not None and args.limit < 1:
+        raise invalid_request(f"--limit must be >= 1, got {args.limit}")
+    bar = progress_bar(0, 0, not args.quiet, unit="seq")
+
+    def tick(done: int, total: int, _name: str) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        summary = keyframes_from_sequences(
+            args.data, args.out, dtype=np.float32 if args.float32 else np.float16, limit=args.limit, progress=tick
+        )
+    finally:
+        bar.close()
     emit(summary.as_dict())
     return EXIT_OK

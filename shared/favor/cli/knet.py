@@ -27,7 +27,10 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
         "CKPT_DIR/checkpoint.pt after every epoch; a folder with a checkpoint of the same data resumes. "
         "Prints validation metrics per epoch on stderr and the final state's summary JSON on stdout.",
     )
-    t.add_argument("--data", type=Path, required=True, help="keyframe folder (keyframes-XXXX.npz, parts/)")
+    t.add_argument(
+        "--data", type=Path, required=True, action="append",
+        help="keyframe folder (keyframes-XXXX.npz, parts/); repeat it to train on several together",
+    )  # fmt: skip
     t.add_argument("-o", "--out", type=Path, required=True, help="checkpoint folder (e.g. models/knet)")
     t.add_argument("--minutes", type=float, default=45.0, help="wall-clock budget of the run (default 45)")
     t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
@@ -72,12 +75,20 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise invalid_request(f"--seed must be >= 0, got {args.seed}")
     if args.epochs is not None and args.epochs < 1:
         raise invalid_request(f"--epochs must be >= 1, got {args.epochs}")
-    if not args.data.is_dir():
-        raise FavorError("invalid-keyframes", f"{args.data}: no such folder")
+    for folder in args.data:
+        if not folder.is_dir():
+            raise FavorError("invalid-keyframes", f"{folder}: no such folder")
     cfg = TrainConfig(minutes=args.minutes, seed=args.seed, threads=args.threads)
     if args.epochs is not None:
         cfg.max_epochs = args.epochs
-    state = train(args.data, args.out, cfg, cache=args.cache, progress=not args.no_progress, log=progress)
+    state = train(
+        args.data if len(args.data) > 1 else args.data[0],
+        args.out,
+        cfg,
+        cache=args.cache,
+        progress=not args.no_progress,
+        log=progress,
+    )
     emit({"checkpoint": str(args.out / "checkpoint.pt"), **state.get("summary", {}),
           "best_metrics": state.get("best_metrics", {})})  # fmt: skip
     return EXIT_OK

@@ -77,37 +77,70 @@ class KeyframeResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def _pose_rows(index: int, step_no: int, step: Any, scene_json: str, model: Any) -> list[dict[str, Any]]:
-    """The grasp and place rows of one solved step (:class:`favor.keyframes.StepKeyframes`)."""
+def keyframe_row(
+    *,
+    sample: int,
+    step: int,
+    kind: int,
+    hand: str,
+    spot: tuple[float, float, float],
+    params: Any,
+    T_world_object: np.ndarray,
+    obj: Any,
+    grasp_type: str,
+    hand_object_mm: float,
+    siv_cm3: float,
+    static_penetration_mm: float,
+    seconds: float = 0.0,
+    iterations: int = 0,
+    scene_index: int = 0,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """One row of :class:`favor.dataset.keyframes.KeyframeTable`: a body pose (``BodyParams``, batch 1) holding
+    ``obj`` (a scene object; posed here at ``T_world_object``) at a standing spot ``(x, y, yaw)``."""
     from favor.geometry.primitives import world_aabb
     from favor.geometry.transforms import pose_from_T
+
+    pos, quat = pose_from_T(T_world_object)
+    posed = obj.model_copy(update={"position": pos.tolist(), "rotation": quat.tolist()})
+    p = params.detach()
+    row = {
+        "sample": sample, "step": step, "kind": kind, "hand": RIGHT if hand == "right" else LEFT,
+        "spot": [float(v) for v in spot],
+        "betas": p.betas[0].tolist(), "global_orient": p.global_orient[0].tolist(), "transl": p.transl[0].tolist(),
+        "body_pose": p.body_pose[0].tolist(), "left_hand_pose": p.left_hand_pose[0].tolist(),
+        "right_hand_pose": p.right_hand_pose[0].tolist(), "object_pose": np.asarray(T_world_object).tolist(),
+        "support_height": float(world_aabb(posed)[0][2]), "grasp_type": grasp_type,
+        "object": posed.model_dump_json(exclude_none=True), "hand_object_mm": float(hand_object_mm),
+        "siv_cm3": float(siv_cm3), "static_penetration_mm": max(float(static_penetration_mm), 0.0),
+        "seconds": float(seconds), "iterations": int(iterations), "scene_index": scene_index,
+    }  # fmt: skip
+    if name is not None:
+        row["name"] = name
+    return row
+
+
+def _pose_rows(index: int, step_no: int, step: Any, scene_json: str, model: Any) -> list[dict[str, Any]]:
+    """The grasp and place rows of one solved step (:class:`favor.keyframes.StepKeyframes`)."""
     from favor.schemas.scene import Scene
 
-    scene = Scene.model_validate_json(scene_json)
-    obj = scene.object(step.object_id)
+    obj = Scene.model_validate_json(scene_json).object(step.object_id)
     m = step.metrics
-    rows = []
-    for kind, params, T, sol in (
-        (GRASP, step.grasp, step.T_world_object_start, step.grasp_solution),
-        (PLACE, step.place, step.T_world_object_target, step.place_solution),
-    ):
-        pos, quat = pose_from_T(T)
-        posed = obj.model_copy(update={"position": pos.tolist(), "rotation": quat.tolist()})
-        p = params.detach()
-        rows.append({
-            "sample": index, "step": step_no, "kind": kind, "hand": RIGHT if step.hand == "right" else LEFT,
-            "spot": [step.spot.x, step.spot.y, step.spot.yaw],
-            "betas": p.betas[0].tolist(), "global_orient": p.global_orient[0].tolist(), "transl": p.transl[0].tolist(),
-            "body_pose": p.body_pose[0].tolist(), "left_hand_pose": p.left_hand_pose[0].tolist(),
-            "right_hand_pose": p.right_hand_pose[0].tolist(), "object_pose": np.asarray(T).tolist(),
-            "support_height": float(world_aabb(posed)[0][2]), "grasp_type": step.grasp_type,
-            "object": posed.model_dump_json(exclude_none=True),
-            "hand_object_mm": m.hand_object_distance_mm if kind == GRASP else m.place_hand_object_distance_mm,
-            "siv_cm3": m.siv_cm3 if kind == GRASP else float("nan"),
-            "static_penetration_mm": max(m.static_penetration_mm, 0.0),
-            "seconds": sol.seconds, "iterations": sol.iterations, "scene_index": 0,
-        })  # fmt: skip
-    return rows
+    spot = (step.spot.x, step.spot.y, step.spot.yaw)
+    common = {"sample": index, "step": step_no, "hand": step.hand, "spot": spot, "obj": obj,
+              "grasp_type": step.grasp_type, "static_penetration_mm": m.static_penetration_mm}  # fmt: skip
+    return [
+        keyframe_row(
+            **common, kind=GRASP, params=step.grasp, T_world_object=step.T_world_object_start,
+            hand_object_mm=m.hand_object_distance_mm, siv_cm3=m.siv_cm3,
+            seconds=step.grasp_solution.seconds, iterations=step.grasp_solution.iterations,
+        ),
+        keyframe_row(
+            **common, kind=PLACE, params=step.place, T_world_object=step.T_world_object_target,
+            hand_object_mm=m.place_hand_object_distance_mm, siv_cm3=float("nan"),
+            seconds=step.place_solution.seconds, iterations=step.place_solution.iterations,
+        ),
+    ]  # fmt: skip
 
 
 def keyframe_sample(seed: int, index: int, config: KeyframeSampleConfig | None = None) -> KeyframeResult:

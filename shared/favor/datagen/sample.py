@@ -28,7 +28,7 @@ from favor.datagen.instructions import Paraphraser, make_instruction
 from favor.datagen.scenes import ScenePlan, is_reachable, object_centre, random_layout, reaches
 from favor.datagen.settle import settle_scene
 from favor.dataset.convert import record_from_motion
-from favor.dataset.index import write_json_atomic
+from favor.dataset.index import sample_name, write_json_atomic
 from favor.dataset.sequence import write_sequence
 from favor.errors import FavorError
 from favor.pipeline import StageInput
@@ -90,10 +90,6 @@ class SampleResult:
 
     def as_dict(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items()}
-
-
-def sample_name(seed: int, index: int) -> str:
-    return f"synth-s{seed}-{index:06d}"
 
 
 def sample_path(out_dir: Path, seed: int, index: int) -> Path:

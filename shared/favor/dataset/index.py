@@ -84,6 +84,11 @@ class DatasetIndex:
         }
 
 
+def sample_name(seed: int, index: int) -> str:
+    """The name of generator sample ``index`` of ``seed`` (sequences and keyframe samples alike)."""
+    return f"synth-s{seed}-{index:06d}"
+
+
 def split_of(name: str) -> str:
     """``train`` / ``val`` / ``test`` for a sequence name (8:1:1 over many names; see the module docstring)."""
     u = int(hashlib.sha256(name.encode("utf-8")).hexdigest()[:8], 16) / 2**32

@@ -28,6 +28,8 @@ key                        shape / type         meaning
 ``seconds``                ``(K,)`` float32     the optimizer's time for this keyframe
 ``iterations``             ``(K,)`` int32       the optimizer's iterations for this keyframe
 ``scene_index``            ``(K,)`` int32       row of ``scenes`` the keyframe was solved in
+``name``                   ``(K,)`` str         the sample's name, whose split it follows (optional: a shard
+                                                without it names its rows ``sample_name(seed, sample)``)
 ``scenes``                 ``(S,)`` str         the scenes (``favor.scene/v1`` JSON), objects at the sample's start
 ``seed``                   scalar int64         generator seed
 ``samples``                ``(N,)`` int32       every sample index of the shard that succeeded
@@ -48,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from favor.dataset.index import sample_name
 from favor.dataset.sequence import write_npz_atomic
 from favor.errors import FavorError
 
@@ -89,6 +92,7 @@ class KeyframeTable:
     seconds: np.ndarray
     iterations: np.ndarray
     scene_index: np.ndarray
+    name: np.ndarray
     scenes: np.ndarray
     seed: int = 0
 
@@ -110,7 +114,9 @@ class KeyframeTable:
 
     @classmethod
     def from_rows(cls, rows: list[dict[str, Any]], scenes: list[str], seed: int = 0) -> KeyframeTable:
-        """Rows as dicts of the row columns (``scene_index`` into ``scenes``)."""
+        """Rows as dicts of the row columns (``scene_index`` into ``scenes``; a row without ``name`` is
+        generator sample ``sample`` of ``seed``)."""
+        rows = [r if "name" in r else r | {"name": sample_name(seed, int(r["sample"]))} for r in rows]
         cols: dict[str, Any] = {}
         for name, (shape, dtype) in _COLUMNS.items():
             values = [np.asarray(r[name]) for r in rows]
@@ -148,6 +154,7 @@ _COLUMNS: dict[str, tuple[tuple[int, ...], Any]] = {
     "support_height": ((), np.float32), "grasp_type": ((), np.str_), "object": ((), np.str_),
     "hand_object_mm": ((), np.float32), "siv_cm3": ((), np.float32), "static_penetration_mm": ((), np.float32),
     "seconds": ((), np.float32), "iterations": ((), np.int32), "scene_index": ((), np.int32),
+    "name": ((), np.str_),
 }  # fmt: skip
 
 
@@ -202,6 +209,10 @@ def read_shard(path: str | Path) -> tuple[KeyframeTable, np.ndarray]:
             data = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
         raise FavorError("invalid-keyframes", f"{path.name}: not a readable keyframe shard ({e})") from e
+    if "name" not in data and "sample" in data:
+        data["name"] = np.asarray(
+            [sample_name(int(data.get("seed", 0)), int(i)) for i in data["sample"]], dtype=np.str_
+        )
     missing = [k for k in [*KeyframeTable.row_columns(), "scenes", "samples"] if k not in data]
     if missing:
         raise FavorError("invalid-keyframes", f"{path.name}: missing {', '.join(missing)}")

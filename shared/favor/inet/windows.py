@@ -20,7 +20,7 @@ The split is the dataset index's (by sequence name), never by window.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -45,6 +45,8 @@ class Segment:
     start: int
     goal: int
     side: str
+    object: str = ""
+    """The object grasped at ``goal`` (``0g``) or carried (``gp``); ``""`` when the sequence does not say."""
 
 
 def segments(record: SequenceRecord) -> list[Segment]:
@@ -60,17 +62,17 @@ def segments(record: SequenceRecord) -> list[Segment]:
             continue
         if kind == "grasp":
             if frame > start:
-                out.append(Segment("0g", start, frame, side))
+                out.append(Segment("0g", start, frame, side, str(e.get("object") or "")))
             pending[str(e.get("object"))] = (frame, side)
         elif kind == "release" and str(e.get("object")) in pending:
             g, side = pending.pop(str(e.get("object")))
             if frame > g:
-                out.append(Segment("gp", g, frame, side))
+                out.append(Segment("gp", g, frame, side, str(e.get("object") or "")))
             start = frame
     if not events and 0 < record.grasp_frame < record.release_frame:
         out = [
-            Segment("0g", 0, record.grasp_frame, "right"),
-            Segment("gp", record.grasp_frame, record.release_frame, "right"),
+            Segment("0g", 0, record.grasp_frame, "right", record.object_id),
+            Segment("gp", record.grasp_frame, record.release_frame, "right", record.object_id),
         ]
     return out
 
@@ -97,7 +99,7 @@ def sequence_windows(
     segs = segments(record)
     if mirror:
         params = mirror_params(params, normal=(0.0, 1.0, 0.0), model=model)
-        segs = [Segment(s.kind, s.start, s.goal, "left" if s.side == "right" else "right") for s in segs]
+        segs = [replace(s, side="left" if s.side == "right" else "right") for s in segs]
     kin = PoseKinematics(model, betas)
     sets = VertexSets.of(model)
     with torch.no_grad():

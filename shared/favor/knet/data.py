@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ OBJECT_POINTS = 1024
 """Surface samples per row for the contact and penetration losses."""
 OBJECT_POINTS_SEED = 1
 CACHE_VERSION = 1
+_SYNTH_NAME = re.compile(r"^synth-s(\d+)-\d+$")
 
 
 def read_all(folder: str | Path) -> KeyframeTable:
@@ -84,7 +86,9 @@ class KnetArrays:
     hand: np.ndarray
     """``(N,)`` int8 right 0 / left 1 (as solved; the arrays are all right-handed)"""
     sample: np.ndarray
-    """``(N,)`` int64 generator sample index"""
+    """``(N,)`` int64 generator sample index (of the row's source; the split follows its name)"""
+    name: np.ndarray
+    """``(N,)`` str the row's sample name"""
     split: np.ndarray
     """``(N,)`` str ``train`` | ``val`` | ``test``"""
 
@@ -107,10 +111,17 @@ class KnetArrays:
 
 def split_of_sample(seed: int, index: int) -> str:
     """The split of generator sample ``index`` of ``seed``: the dataset index's rule on its name."""
-    from favor.datagen.sample import sample_name
-    from favor.dataset.index import split_of
+    from favor.dataset.index import sample_name, split_of
 
     return split_of(sample_name(seed, index))
+
+
+def read_many(folders: list[str | Path] | tuple[str | Path, ...]) -> KeyframeTable:
+    """The rows of several keyframe folders as one table (:func:`read_all` of each; the rows' names keep
+    each sample's split, whatever seed or source it came from)."""
+    if not folders:
+        raise FavorError("invalid-keyframes", "no keyframe folder given")
+    return KeyframeTable.concat([read_all(f) for f in folders])
 
 
 def row_key(table: KeyframeTable, i: int) -> str:
@@ -206,8 +217,10 @@ def build_arrays(
             progress(n + 1, len(rows))
     if cache_path is not None and fresh:
         _save_cache(cache_path, cached)
-    seed = int(table.seed)
-    splits = {int(s): split_of_sample(seed, int(s)) for s in np.unique(table.sample[rows])}
+    from favor.dataset.index import split_of
+
+    names = table.name[rows]
+    splits = {str(n): split_of(str(n)) for n in np.unique(names)}
     return KnetArrays(
         conditions=np.stack([f["condition"] for f in feats]).astype(np.float32),
         poses=np.stack([f["pose"] for f in feats]).astype(np.float32),
@@ -218,7 +231,8 @@ def build_arrays(
         kind=table.kind[rows].astype(np.int8),
         hand=table.hand[rows].astype(np.int8),
         sample=table.sample[rows].astype(np.int64),
-        split=np.asarray([splits[int(s)] for s in table.sample[rows]]),
+        name=names.astype(np.str_),
+        split=np.asarray([splits[str(n)] for n in names]),
     )
 
 
@@ -236,9 +250,10 @@ def summary(table: KeyframeTable, arrays: KnetArrays, source: str | Path) -> dic
         "grasp": int((arrays.kind == GRASP).sum()),
         "place": int((arrays.kind != GRASP).sum()),
         "left": int((arrays.hand == LEFT).sum()),
-        "samples": len(np.unique(arrays.sample)),
+        "samples": len(np.unique(arrays.name)),
         "objects": len(objects),
-        "seeds": [int(table.seed)],
+        "seeds": sorted({int(m.group(1)) for n in np.unique(arrays.name) if (m := _SYNTH_NAME.match(str(n)))}),
+        "other_samples": int(sum(not _SYNTH_NAME.match(str(n)) for n in np.unique(arrays.name))),
         **counts,
         "hash": arrays.digest(),
         "generator_commit": _git_head(Path(source)),
@@ -257,4 +272,4 @@ def _git_head(path: Path) -> str:
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
 
 
-__all__ = ["OBJECT_POINTS", "KnetArrays", "build_arrays", "read_all", "split_of_sample", "summary"]
+__all__ = ["OBJECT_POINTS", "KnetArrays", "build_arrays", "read_all", "read_many", "split_of_sample", "summary"]

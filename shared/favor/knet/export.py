@@ -186,8 +186,9 @@ def model_card(meta: dict[str, Any]) -> str:
         "",
         "## Training data",
         "",
-        f"- source: `{Path(str(data.get('source', '?'))).name}` -- the product's own keyframe generator "
-        "(`favor data keyframes`):",
+        f"- source: {', '.join(f'`{Path(str(f)).name}`' for f in data.get('folders', [data.get('source', '?')]))} "
+        "-- the product's own keyframe generator (`favor data keyframes`; `favor data keyframes-from-sequences` "
+        "for the keyframes of dataset sequences):",
         "  random tabletop scenes, the template instruction grounded, the eq. 1-4 optimizer's grasp and place",
         "  keyframes; only rows within the gates (hand-object <= 5 mm, SIV <= 2 cm^3, static penetration <= 5 mm)",
         f"- keyframes: {data.get('rows', '?')} ({data.get('grasp', '?')} grasp, {data.get('place', '?')} place, "
@@ -195,7 +196,8 @@ def model_card(meta: dict[str, Any]) -> str:
         f"{data.get('objects', '?')} distinct objects",
         f"- split by sample (sha256 of the sample name, 8:1:1): train {data.get('train', '?')}, "
         f"val {data.get('val', '?')}, test {data.get('test', '?')} keyframes",
-        f"- generator seed(s): {data.get('seeds', '?')}; generator commit: {data.get('generator_commit', '?')} "
+        f"- generator seed(s): {data.get('seeds', '?')}, other samples (captures): {data.get('other_samples', 0)}; "
+        f"generator commit: {data.get('generator_commit', '?')} "
         "(HEAD of the repository holding the data when it was read)",
         f"- data hash (sha256 of the rows used): `{data.get('hash', '?')}`",
         f"- training: seed {tr.get('seed', '?')}, {tr.get('epochs', '?')} epochs, {tr.get('steps', '?')} steps, "

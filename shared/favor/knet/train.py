@@ -45,7 +45,7 @@ import torch
 
 from favor.body import BodyModel, BodyParams, get_body_model, standing_at
 from favor.errors import FavorError
-from favor.knet.data import KnetArrays, build_arrays, read_all, summary
+from favor.knet.data import KnetArrays, build_arrays, read_many, summary
 from favor.knet.features import POSE_SLICES, from_6d
 from favor.knet.model import CHECKPOINT_FILE, Knet, KnetConfig, kl_divergence, read_checkpoint, save_checkpoint
 from favor.knet.runtime import latents
@@ -398,7 +398,7 @@ def _bar(total: int, desc: str, enabled: bool) -> Any:
 
 
 def train(
-    data: str | Path | KnetArrays,
+    data: str | Path | list[str | Path] | KnetArrays,
     out_dir: str | Path,
     cfg: TrainConfig | None = None,
     *,
@@ -406,7 +406,8 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Train (or resume) KNET on a keyframe folder (or prepared arrays); the checkpoint's state is returned.
+    """Train (or resume) KNET on a keyframe folder, several (their rows together), or prepared arrays; the
+    checkpoint's state is returned.
 
     ``cache``: the feature cache file (default ``out_dir/features.npz``).
     """
@@ -420,7 +421,8 @@ def train(
     if isinstance(data, KnetArrays):
         arrays, data_summary = data, {"source": "arrays", "rows": len(data), "hash": data.digest()}
     else:
-        table = read_all(data)
+        folders = [data] if isinstance(data, (str, Path)) else list(data)
+        table = read_many(folders)
         bar = _bar(len(table), "features", progress)
 
         def tick(done: int, total: int) -> None:
@@ -429,7 +431,9 @@ def train(
 
         arrays = build_arrays(table, cache=cache or out_dir / "features.npz", progress=tick)
         bar.close()
-        data_summary = summary(table, arrays, data)
+        data_summary = summary(table, arrays, folders[0])
+        if len(folders) > 1:
+            data_summary["folders"] = [str(f) for f in folders]
     train_a, val_a = arrays.of_split("train"), arrays.of_split("val")
     if not len(train_a):
         raise FavorError("invalid-keyframes", f"no training rows among the {len(arrays)} keyframes")

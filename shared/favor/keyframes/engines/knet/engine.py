@@ -269,7 +269,7 @@ def _refined(terms: dict[str, torch.Tensor]) -> bool:
     )
 
 
-def _approach(obj: SceneObject, spot: StandingSpot, hand: str, T_carry: np.ndarray, options: KeyframeOptions) -> str:
+def approach_of(obj: SceneObject, spot: StandingSpot, hand: str, T_carry: np.ndarray, options: KeyframeOptions) -> str:
     """The grasp plan's type as the optimizer plans it (right-handed; a left problem mirrored first)."""
     mirrored = obj
     if hand != "right":
@@ -360,7 +360,7 @@ class KnetEngine(KeyframeEngine):
         betas_np = None if betas is None else betas.detach().double().numpy()
         T_carry = T_target @ invert_T(T_start)
         t0 = time.perf_counter()
-        approach = _approach(obj, spot, hand, T_carry, options)
+        approach = approach_of(obj, spot, hand, T_carry, options)
         grasp_problem = KeyframeProblem(obj, T_start, spot, hand, betas_np, approach)
         place_problem = KeyframeProblem(obj, T_target, spot, hand, betas_np, approach)
         conditions = np.stack([condition(grasp_problem), condition(place_problem)]).repeat(k, axis=0)
