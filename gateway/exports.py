@@ -1,6 +1,6 @@
-"""The motion in the formats AR apps and animation tools play, and the browser viewer (issue 17).
-
-Routes (installed by :func:`install`):
+"""The motion in the formats AR apps and animation tools play, and the browser viewer (issue 17):
+the conversion, its cache, and the viewer's page and files.  The routes are in
+:mod:`gateway.routes.exports`:
 
 - ``GET /jobs/{id}/motion.glb`` (``model/gltf-binary``), ``/motion.npz``, ``/motion.bvh`` and
   ``/motion.usdz`` (``model/vnd.usdz+zip``, when usd-core is installed): the job's motion (the same
@@ -30,21 +30,19 @@ import mimetypes
 import stat
 import threading
 from collections import OrderedDict
-from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
 
 import anyio
-from fastapi import FastAPI, Request, Response
+from fastapi import Request, Response
 from fastapi.responses import FileResponse
 from starlette.datastructures import Headers, QueryParams
 from starlette.staticfiles import NotModifiedResponse, StaticFiles
 from starlette.types import Scope
 
 from favor.errors import FavorError
-from favor.export import MEDIA_TYPES, WITH_SCENE
+from favor.export import MEDIA_TYPES
 from favor.schemas.scene import Scene
-from gateway.security import client_id
+from gateway.store import AsyncJobStore
 
 STATIC = Path(__file__).resolve().parent / "static"
 BUNDLE = "vendor/viewer.bundle.js"  # scripts/setup_web.sh builds it (and BUNDLE + ".gz")
@@ -54,8 +52,6 @@ YEAR_S = 365 * 24 * 3600
 MAX_DROPPED_BYTES = 64 * 1024 * 1024
 _TRUE = {"1", "true", "yes"}
 _FALSE = {"0", "false", "no", ""}
-
-MotionRoute = Callable[..., Awaitable[Response]]
 
 
 def _q_values(accept: str) -> dict[str, float]:
@@ -92,7 +88,8 @@ def wants_glb(request: Request) -> bool:
     return glb > 0 and glb > json_q
 
 
-def _flag(request: Request, name: str) -> bool:
+def flag(request: Request, name: str) -> bool:
+    """A ``true``/``false`` query parameter (absent: false); anything else is 400 ``invalid-query``."""
     raw = request.query_params.get(name)
     if raw is None or raw.lower() in _FALSE:
         return False
@@ -101,10 +98,10 @@ def _flag(request: Request, name: str) -> bool:
     raise FavorError("invalid-query", f"{name} must be true or false, got {raw[:32]!r}", 400)
 
 
-class _Exports:
+class Exports:
     """The export work of one app: the job's stored request, the conversion, a small cache."""
 
-    def __init__(self, store: Any) -> None:
+    def __init__(self, store: AsyncJobStore) -> None:
         self.store = store
         self._cache: OrderedDict[tuple[str, str, bool], bytes] = OrderedDict()
         self._lock = threading.Lock()
@@ -180,7 +177,7 @@ def _takes_gzip(accept_encoding: str) -> bool:
     return q.get("gzip", q.get("*", 0.0)) > 0
 
 
-class _Static(StaticFiles):
+class ViewerStatic(StaticFiles):
     """The viewer's files: a ``.gz`` copy beside a file is sent to clients that accept gzip
     (``Content-Encoding: gzip``; the bundle's is made at set-up); ``?v=`` (the page's versioned
     names) is cached for a year, anything else revalidated with its ETag."""
@@ -209,7 +206,7 @@ class _Static(StaticFiles):
         return response
 
 
-class _Page:
+class ViewerPage:
     """viewer.html with its files' content versions in their URLs (re-read when a file changes)."""
 
     def __init__(self) -> None:
@@ -235,57 +232,10 @@ class _Page:
         return self._html
 
 
-def install(app: FastAPI, job_motion: MotionRoute) -> None:
-    """Add the export and viewer routes; ``job_motion`` is the app's ``/jobs/{id}/motion`` route."""
-    exports = _Exports(app.state.store)
-    app.state.exports = exports
-
-    def export_route(fmt: str) -> Callable[[Request, str], Awaitable[Response]]:
-        async def route(request: Request, job_id: str) -> Response:
-            static = _flag(request, "scene")
-            if static and fmt not in WITH_SCENE:
-                raise FavorError("invalid-query", f"scene=true is for {' and '.join(WITH_SCENE)} only", 400)
-            answer = await job_motion(request, job_id)
-            if answer.status_code != 200:
-                return answer
-            extra = {k: v for k, v in answer.headers.items() if k.lower() == "preference-applied"}
-            return await exports.respond(job_id, fmt, bytes(answer.body), static, extra)
-
-        route.__name__ = f"job_motion_{fmt}"
-        return route
-
-    for fmt in MEDIA_TYPES:
-        app.add_api_route(
-            f"/jobs/{{job_id}}/motion.{fmt}",
-            export_route(fmt),
-            methods=["GET"],
-            responses={200: {"content": {MEDIA_TYPES[fmt]: {}}, "description": f"the motion as {fmt}"}},
-            summary=f"the job's motion as {fmt.upper()} (docs/export.md)",
-        )
-
-    @app.post("/exports/glb", include_in_schema=False)
-    async def export_dropped(request: Request) -> Response:
-        """A ``favor.motion/v1`` document (the body) as GLB, without objects' meshes (no scene)."""
-        await request.app.state.limiter.check(client_id(request, request.app.state.settings))
-        body = await request.body()
-        if len(body) > MAX_DROPPED_BYTES:
-            raise FavorError("payload-too-large", f"the motion is over {MAX_DROPPED_BYTES} bytes", 413)
-        data = await asyncio.to_thread(exports.convert, None, body, None, "")
-        return Response(data, media_type=MEDIA_TYPES["glb"])
-
-    page = _Page()
-
-    @app.get("/viewer", include_in_schema=False)
-    async def viewer() -> Response:
-        html = await asyncio.to_thread(page.html)
-        return Response(html, media_type="text/html", headers={"Cache-Control": "no-cache"})
-
-    app.mount("/viewer/static", _Static(directory=STATIC, check_dir=False), name="viewer-static")
-
-
-async def negotiated_glb(request: Request, job_id: str, motion_json: bytes, headers: dict[str, str] | None) -> Response:
+async def negotiated_glb(
+    request: Request, exports: Exports, job_id: str, motion_json: bytes, headers: dict[str, str]
+) -> Response:
     """``/jobs/{id}/motion`` answered as GLB (``Accept`` asked for it); ``Vary: Accept``."""
-    exports: _Exports = request.app.state.exports
-    response = await exports.respond(job_id, "glb", motion_json, _flag(request, "scene"), headers or {})
+    response = await exports.respond(job_id, "glb", motion_json, flag(request, "scene"), headers)
     response.headers["Vary"] = "Accept"
     return response

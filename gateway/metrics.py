@@ -6,6 +6,7 @@ so one scrape of the gateway shows every replica's stage times together.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -60,3 +61,32 @@ class GatewayMetrics:
             snap[stage] = await store.stage_histogram(stage)
         self._stage.snapshot = snap
         return generate_latest(self.registry)
+
+
+class ObserveRequests:
+    """Request count and latency per route (a plain ASGI middleware: Starlette's
+    ``BaseHTTPMiddleware`` costs a task and a memory stream per request, and per streamed chunk)."""
+
+    def __init__(self, app: Any, metrics: GatewayMetrics) -> None:
+        self.app, self.metrics = app, metrics
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def observe_send(message: Any) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, observe_send)
+        finally:
+            route = scope.get("route")
+            self.metrics.observe(
+                scope["method"], getattr(route, "path", "unmatched"), status, time.perf_counter() - started
+            )

@@ -37,6 +37,14 @@ class HeaderedProblem(FavorError):
     headers: dict[str, str] = field(default_factory=dict)
 
 
+class StoredProblem(Exception):
+    """A problem stored earlier (a failed job's ``error``): the answer is that problem, as it is."""
+
+    def __init__(self, problem: dict[str, Any], headers: dict[str, str] | None = None) -> None:
+        super().__init__(problem.get("detail", "failed"))
+        self.problem, self.headers = problem, headers or {}
+
+
 class ProblemResponse(JSONResponse):
     media_type = PROBLEM_JSON
 
@@ -51,25 +59,37 @@ def raw_problem_response(
     return ProblemResponse(problem, status_code=status or int(problem.get("status", 500)), headers=headers)
 
 
+async def _favor(request: Request, exc: FavorError) -> ProblemResponse:
+    return problem_response(exc, request, exc.headers if isinstance(exc, HeaderedProblem) else None)
+
+
+async def _stored(_: Request, exc: StoredProblem) -> ProblemResponse:
+    return raw_problem_response(exc.problem, headers=exc.headers or None)
+
+
+async def _validation(request: Request, exc: RequestValidationError) -> ProblemResponse:
+    errors = [FieldError(".".join(str(p) for p in e["loc"]), e["msg"]) for e in exc.errors()]
+    first = errors[0] if errors else FieldError("(root)", "invalid request")
+    err = FavorError("invalid-request", f"{first.loc}: {first.msg}", 422, "Invalid request", errors)
+    return problem_response(err, request)
+
+
+async def _redis(request: Request, exc: RedisError) -> ProblemResponse:
+    err = FavorError("unavailable", f"the job store is unavailable ({type(exc).__name__}); retry shortly", 503)
+    return problem_response(err, request, {"Retry-After": "1"})
+
+
+async def _http(request: Request, exc: StarletteHTTPException) -> ProblemResponse:
+    slug = _HTTP_TYPES.get(exc.status_code, "http-error")
+    err = FavorError(slug, str(exc.detail), exc.status_code)
+    return problem_response(err, request, dict(exc.headers) if exc.headers else None)
+
+
 def install(app: FastAPI) -> None:
-    @app.exception_handler(FavorError)
-    async def _favor(request: Request, exc: FavorError) -> ProblemResponse:
-        return problem_response(exc, request, exc.headers if isinstance(exc, HeaderedProblem) else None)
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError) -> ProblemResponse:
-        errors = [FieldError(".".join(str(p) for p in e["loc"]), e["msg"]) for e in exc.errors()]
-        first = errors[0] if errors else FieldError("(root)", "invalid request")
-        err = FavorError("invalid-request", f"{first.loc}: {first.msg}", 422, "Invalid request", errors)
-        return problem_response(err, request)
-
-    @app.exception_handler(RedisError)
-    async def _redis(request: Request, exc: RedisError) -> ProblemResponse:
-        err = FavorError("unavailable", f"the job store is unavailable ({type(exc).__name__}); retry shortly", 503)
-        return problem_response(err, request, {"Retry-After": "1"})
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> ProblemResponse:
-        slug = _HTTP_TYPES.get(exc.status_code, "http-error")
-        err = FavorError(slug, str(exc.detail), exc.status_code)
-        return problem_response(err, request, dict(exc.headers) if exc.headers else None)
+    """Answer every error as a problem: the library's, a stored one, FastAPI's validation,
+    Redis being away (503, ``Retry-After``) and Starlette's HTTP errors (404, 405...)."""
+    app.exception_handler(FavorError)(_favor)
+    app.exception_handler(StoredProblem)(_stored)
+    app.exception_handler(RequestValidationError)(_validation)
+    app.exception_handler(RedisError)(_redis)
+    app.exception_handler(StarletteHTTPException)(_http)

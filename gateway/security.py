@@ -9,9 +9,9 @@ import time
 from fastapi import Request
 
 from favor.queue.store import RateArgs
-from gateway.problems import HeaderedProblem
+from gateway.problems import HeaderedProblem, ProblemResponse, problem_response
 from gateway.settings import GatewaySettings
-from gateway.store import AsyncJobStore
+from gateway.store import AsyncJobStore, OverRateLimit
 
 API_KEY_HEADER = "X-API-Key"
 
@@ -100,3 +100,10 @@ class RateLimiter:
             429,
             headers={"Retry-After": str(retry)},
         )
+
+
+async def over_rate_limit(request: Request, exc: OverRateLimit) -> ProblemResponse:
+    """The exception handler of :class:`OverRateLimit` (a route's script found the caller over
+    its limit): 429 with ``Retry-After``, and the caller remembered by the app's limiter."""
+    err = request.app.state.limiter.refused(exc.rate)
+    return problem_response(err, request, err.headers)

@@ -74,6 +74,10 @@ class AsyncJobStore:
         """One Redis command on the shared client (its reply as redis-py parses it)."""
         return await self.r.execute_command(*args)
 
+    async def ping(self) -> None:
+        """One PING on the per-request client (``/readyz``); raises what redis-py raises."""
+        await self.r.ping()
+
     async def close(self) -> None:
         await self.r.aclose()
         if self.blocking is not self.r:

@@ -400,7 +400,7 @@ def test_a_pipeline_that_ends_before_the_motion_says_where_its_result_is(queue: 
 def test_sse_sends_stored_events_in_one_chunk_and_a_finished_job_closes_at_once(queue: QueueConfig) -> None:
     import redis.asyncio as aioredis
 
-    from gateway.app import _sse
+    from gateway.routes.jobs import _sse
     from gateway.store import AsyncJobStore
 
     async def go() -> None:
@@ -424,7 +424,7 @@ def test_sse_sends_stored_events_in_one_chunk_and_a_finished_job_closes_at_once(
 
 
 def test_motion_is_served_from_its_stored_span_without_decoding(queue: QueueConfig, monkeypatch: Any) -> None:
-    import gateway.app
+    import gateway.routes.jobs
 
     motion = {
         "schema": "favor.motion/v1",
@@ -449,7 +449,7 @@ def test_motion_is_served_from_its_stored_span_without_decoding(queue: QueueConf
             while any(w.step() for w in ws):
                 pass
             r.close()
-            monkeypatch.setattr(gateway.app, "_motion_document", refuse)
+            monkeypatch.setattr(gateway.routes.jobs, "_motion_document", refuse)
             got = await c.get(job["motion_url"])
             assert got.status_code == 200 and got.headers["content-type"] == "application/json"
             assert got.json() == motion
