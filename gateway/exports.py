@@ -109,7 +109,7 @@ class Exports:
 
     async def job_request(self, job_id: str) -> tuple[Scene | None, str]:
         """The job's scene and instruction from its stored request (None, "" when gone)."""
-        raw = await self.store.lean.call("GET", self.store.keys.request(job_id))
+        raw = await self.store.request_bytes(job_id)
         if raw is None:
             return None, ""
         obj = json.loads(raw)

@@ -65,15 +65,6 @@ class AsyncJobStore:
         self._create, self._result = Lua(scripts.CREATE), Lua(scripts.RESULT)
         self._status, self._events, self._hit = Lua(scripts.STATUS), Lua(scripts.EVENTS), Lua(scripts.HIT)
 
-    @property
-    def lean(self) -> AsyncJobStore:
-        """The store itself, for callers of the former lean connection's ``call`` (gateway/exports.py)."""
-        return self
-
-    async def call(self, *args: Any) -> Any:
-        """One Redis command on the shared client (its reply as redis-py parses it)."""
-        return await self.r.execute_command(*args)
-
     async def ping(self) -> None:
         """One PING on the per-request client (``/readyz``); raises what redis-py raises."""
         await self.r.ping()
@@ -169,6 +160,11 @@ class AsyncJobStore:
             raise OverRateLimit(rate)
         flat = reply[2:]
         return bool(reply[1]), [(i.decode(), d.decode()) for i, d in zip(flat[::2], flat[1::2], strict=True)]
+
+    async def request_bytes(self, job_id: str) -> bytes | None:
+        """The job's stored request (canonical JSON), ``None`` once it has expired."""
+        blob: bytes | None = await self.r.get(self.keys.request(job_id))
+        return blob
 
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
         blob: bytes | None = await self.r.get(self.keys.output(job_id, stage))
