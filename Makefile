@@ -57,7 +57,7 @@ down: ## stop everything `make up` started
 	$(PY) scripts/localrun.py down
 
 test-services: setup ## queue, gateway, services and e2e tests (no slow ones)
-	$(VENV)/bin/pytest tests/unit/test_queue_streams.py tests/unit/test_gateway_api.py tests/unit/test_gateway_captures.py tests/unit/test_pipeline_registry.py tests/integration tests/e2e -m "not slow"
+	$(VENV)/bin/pytest tests/unit/test_gateway_api.py tests/unit/test_gateway_captures.py tests/unit/test_pipeline_registry.py tests/integration tests/e2e -m "not slow"
 
 test-faults: setup ## kill -9 / restart / poison / 500 POSTs / schemathesis
 	$(VENV)/bin/pytest tests/integration tests/e2e -m slow

@@ -1,4 +1,4 @@
-"""Asynchronous job access for the gateway (the twin of :class:`favor.queue.JobStore`).
+"""Asynchronous job access for the gateway: the job routes' Redis work, one round trip each.
 
 The routes' reads count the request against the caller's rate limit in the same script
 (:class:`favor.queue.store.RateArgs`): one round trip per request for the count and the work.

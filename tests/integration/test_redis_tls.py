@@ -22,8 +22,9 @@ import redis
 from pydantic import ValidationError
 
 from favor.errors import FavorError
-from favor.queue import JobStore, QueueConfig, StageWorker
+from favor.queue import QueueConfig, StageWorker
 from favor.queue.connection import RedisSettings, async_client, check, explain, sync_client
+from tests.integration.job_store import JobStore
 
 pytestmark = pytest.mark.integration
 

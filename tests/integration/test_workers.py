@@ -15,8 +15,9 @@ import pytest
 import redis
 
 from favor import pipeline
-from favor.queue import JobStore, QueueConfig
+from favor.queue import QueueConfig
 from services.runtime import EX_CONFIG, load_stage
+from tests.integration.job_store import JobStore
 from tests.integration.payloads import body
 from tests.integration.stack import ROOT, free_port, wait_for
 

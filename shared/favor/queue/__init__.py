@@ -11,7 +11,7 @@ This package imports redis; the science in the rest of :mod:`favor` does not.
 
 from favor.queue.config import QueueConfig
 from favor.queue.keys import Keys
-from favor.queue.store import CreateResult, JobStore
+from favor.queue.store import CreateResult
 from favor.queue.worker import StageWorker
 
-__all__ = ["CreateResult", "JobStore", "Keys", "QueueConfig", "StageWorker"]
+__all__ = ["CreateResult", "Keys", "QueueConfig", "StageWorker"]

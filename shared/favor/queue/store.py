@@ -1,8 +1,9 @@
-"""Job records, requests and stage outputs in Redis (synchronous client).
+"""Job records, requests and stage outputs in Redis: the script arguments and the reply parsers.
 
-The gateway's asynchronous twin (``gateway/store.py``, over ``redis.asyncio``)
-builds its script arguments and parses replies with the helpers here, so the
-two cannot drift apart.
+The gateway's store (``gateway/store.py``, over ``redis.asyncio``), the workers
+(:mod:`favor.queue.worker`) and the tests' synchronous store
+(``tests/integration/job_store.py``) build their script arguments and parse replies with the
+helpers here, so they cannot drift apart.
 """
 
 from __future__ import annotations
@@ -15,11 +16,9 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Literal
 
-import redis
 from pydantic_core import to_json
 
 from favor.errors import PROBLEM_BASE
-from favor.queue import scripts
 from favor.queue.config import QueueConfig
 from favor.queue.keys import Keys
 from favor.schemas.api import JobStatus, StageStatus
@@ -229,79 +228,3 @@ def stream_stats(info_groups: list[dict[Any, Any]]) -> tuple[int, int]:
         lag += int(g.get("lag") or 0)
         pending += int(g.get("pending") or 0)
     return lag, pending
-
-
-class JobStore:
-    """Synchronous access to jobs: used by workers, the CLI-side tools and tests."""
-
-    def __init__(self, client: redis.Redis, cfg: QueueConfig | None = None) -> None:
-        # redis-py's reply types are unions over decode modes; replies are parsed at this boundary
-        self.r: Any = client
-        self.cfg = cfg or QueueConfig()
-        self.keys = Keys(self.cfg.prefix)
-        self._create = client.register_script(scripts.CREATE)
-
-    def create(
-        self,
-        request_obj: Any,
-        stages: Sequence[str],
-        idempotency: str | None = None,
-        job_id: str | None = None,
-        pipeline: str = "rearrange",
-        payload: bytes | None = None,
-    ) -> CreateResult:
-        job_id = job_id or new_job_id()
-        body = canonical_json(request_obj)
-        k, a = create_args(
-            self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, None, pipeline, payload
-        )
-        outcome, jid = self._create(keys=k, args=a)
-        return CreateResult(_s(outcome), _s(jid))  # type: ignore[arg-type]
-
-    def status(self, job_id: str) -> JobStatus | None:
-        return status_from_hash(self.r.hgetall(self.keys.job(job_id)))
-
-    def request(self, job_id: str) -> Any | None:
-        raw = self.r.get(self.keys.request(job_id))
-        return None if raw is None else json.loads(raw)
-
-    def pipeline(self, job_id: str) -> str | None:
-        """The job's pipeline name (``rearrange`` for records older than named pipelines); ``None``
-        when there is no such job."""
-        name, exists = self.r.hmget(self.keys.job(job_id), "pipeline", "job_id")
-        if exists is None:
-            return None
-        return _s(name) if name else "rearrange"
-
-    def payload(self, job_id: str) -> bytes | None:
-        blob: bytes | None = self.r.get(self.keys.payload(job_id))
-        return blob
-
-    def output(self, job_id: str, stage: str) -> Any | None:
-        raw = self.r.get(self.keys.output(job_id, stage))
-        return None if raw is None else json.loads(raw)
-
-    def events(self, job_id: str, after: str = "0-0") -> list[tuple[str, dict[str, Any]]]:
-        out = self.r.xrange(self.keys.events(job_id), min=f"({after}" if after != "0-0" else "-")
-        return [(_s(i), json.loads(f[b"data"])) for i, f in out]
-
-    def dead_letters(self) -> list[dict[str, str]]:
-        return [{_s(k): _s(v) for k, v in f.items()} for _, f in self.r.xrange(self.keys.dead_letter)]
-
-    def lag(self, stage: str) -> tuple[int, int]:
-        try:
-            return stream_stats(self.r.xinfo_groups(self.keys.stream(stage)))
-        except redis.ResponseError:
-            return 0, 0
-
-    def wait(self, job_id: str, timeout_s: float, poll_s: float = 0.05) -> JobStatus | None:
-        """Poll until the job ends (tests and benchmarks); ``None`` on timeout."""
-        import time
-
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            st = self.status(job_id)
-            if st is not None and st.status in ("succeeded", "failed"):
-                return st
-            time.sleep(poll_s)
-        return None

@@ -17,9 +17,10 @@ from typing import Any
 import pytest
 import redis
 
-from favor.queue import JobStore, QueueConfig, StageWorker
+from favor.queue import QueueConfig, StageWorker
 from favor.queue.store import encode_output, motion_slice
 from favor.queue.worker import HANDBACK_CONSUMER
+from tests.integration.job_store import JobStore
 
 pytestmark = pytest.mark.integration
 
