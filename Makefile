@@ -36,7 +36,7 @@ test: setup ## run the test suite (unit + integration + e2e; Redis on 127.0.0.1:
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
 
 test-unit: setup ## unit tests only (no Redis, no processes)
-	$(VENV)/bin/pytest -m unit $(PYTEST_ARGS)
+	$(VENV)/bin/pytest tests/unit -m unit $(PYTEST_ARGS)
 
 lint: setup ## ruff (lint + format check) and mypy on the library, the gateway and the workers
 	$(VENV)/bin/ruff check .
@@ -57,7 +57,7 @@ down: ## stop everything `make up` started
 	$(PY) scripts/localrun.py down
 
 test-services: setup ## queue, gateway, services and e2e tests (no slow ones)
-	$(VENV)/bin/pytest tests/unit/test_gateway_api.py tests/unit/test_gateway_captures.py tests/unit/test_pipeline_registry.py tests/integration tests/e2e -m "not slow"
+	$(VENV)/bin/pytest tests/unit/test_pipeline_registry.py tests/integration tests/e2e -m "not slow"
 
 test-faults: setup ## kill -9 / restart / poison / 500 POSTs / schemathesis
 	$(VENV)/bin/pytest tests/integration tests/e2e -m slow
