@@ -1,4 +1,4 @@
-# The whole stack: Redis, the gateway and one service per pipeline stage (DESIGN §2).
+# The whole stack: Redis, the gateway and one service per pipeline stage (docs/contracts.md#services).
 #   docker compose up --build            (gateway on 127.0.0.1:${FAVOR_GATEWAY_PORT:-8000})
 #   docker compose up --scale keyframe=3
 # `make up` runs the same commands and environment as local processes (scripts/localrun.py reads

@@ -58,7 +58,7 @@ def create_app(
     app = FastAPI(
         title="FAVORITE as a service",
         version=favor.__version__,
-        summary="Instruction-guided full-body object rearrangement motion (DESIGN §4)",
+        summary="Instruction-guided full-body object rearrangement motion (docs/contracts.md#http-api)",
         lifespan=_lifespan,
     )
     app.state.settings, app.state.store, app.state.metrics = settings, store, metrics

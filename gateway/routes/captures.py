@@ -1,4 +1,5 @@
-"""The capture routes (DESIGN §4, issue 18): upload a capture, follow its ingest, fetch the results.
+"""The capture resource (docs/contracts.md#capture-routes-issue-18): upload a capture, follow its
+ingest, fetch the results.
 
 - ``POST /captures`` (multipart: ``file`` + optional JSON ``options``, :mod:`gateway.multipart`)
   → 202 :class:`CaptureAccepted` with ``Location``; a job of the ``ingest`` pipeline
@@ -7,7 +8,8 @@
   route: the same key on ``/rearrange`` is another key).
 - ``GET /captures/{id}``: :class:`CaptureStatus`, the ``favor.ingest-report/v1`` once done, the
   job's problem (``error``) when it failed.
-- ``GET /captures/{id}/sequence.npz``: the DESIGN §6 sequence (``application/octet-stream``).
+- ``GET /captures/{id}/sequence.npz``: the dataset sequence (docs/contracts.md#dataset-sequence),
+  ``application/octet-stream``.
 - ``GET /captures/{id}/motion``: the favor.motion/v1 document (served by its byte span).
   Both: 409 ``job-not-finished`` while queued or running, the job's problem when it failed;
   ``Prefer: wait=N`` (RFC 7240) holds the request until the job ends, as on ``/jobs/{id}/motion``.
@@ -205,7 +207,10 @@ async def get_capture(
 @router.get(
     "/captures/{capture_id}/sequence.npz",
     responses={
-        200: {"description": "the DESIGN §6 sequence", "content": {SEQUENCE_MEDIA_TYPE: {}}},
+        200: {
+            "description": "the dataset sequence (docs/contracts.md#dataset-sequence)",
+            "content": {SEQUENCE_MEDIA_TYPE: {}},
+        },
         **problem_responses(401, 404, 409, 422, 429),
     },
     openapi_extra=documented("Prefer"),

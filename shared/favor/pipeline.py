@@ -1,7 +1,7 @@
 """The pipelines and their stages as plain functions over JSON-able payloads.
 
 A :class:`Pipeline` is a name, the model of its request, and its stages in order.  Two are
-defined (DESIGN §2, §4):
+defined (docs/contracts.md#services, #http-api):
 
 - ``rearrange`` (``POST /rearrange``, :class:`RearrangeRequest`): ``grounding`` → ``keyframe`` →
   ``inbetween``; each stage takes a :class:`StageInput` (the validated request plus the outputs of

@@ -1,4 +1,4 @@
-"""The gateway's HTTP contract (DESIGN §4) in-process over ASGI, on a real Redis (DB 12).
+"""The gateway's HTTP contract (docs/contracts.md#http-api) in-process over ASGI, on a real Redis (DB 12).
 
 Stage work is done by in-process :class:`StageWorker`s around fake stage functions.
 """

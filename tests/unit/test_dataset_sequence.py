@@ -1,4 +1,4 @@
-"""The dataset sequence file (DESIGN §6): round trip, validation, atomic writes."""
+"""The dataset sequence file (docs/contracts.md#dataset-sequence): round trip, validation, atomic writes."""
 
 from __future__ import annotations
 

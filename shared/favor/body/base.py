@@ -1,6 +1,6 @@
 """Body parameters, body outputs and the :class:`BodyModel` interface.
 
-Conventions (DESIGN §5):
+Conventions (docs/contracts.md#motion):
 
 - Pose parameters are SMPL-X axis-angle vectors (radians), one per joint, in the
   joint's parent frame.  ``global_orient`` rotates the whole body about the

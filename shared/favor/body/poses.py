@@ -1,6 +1,6 @@
 """Standard poses in the z-up world frame, placing a body on the floor, and left/right mirroring.
 
-World frame (DESIGN §3, §5): right-handed, z up, metres, floor at z = 0; yaw about z with
+World frame (docs/contracts.md#scene, #motion): right-handed, z up, metres, floor at z = 0; yaw about z with
 yaw 0 = facing +x.  The body model's canonical frame is y up, facing +z, left = +x, so the
 world ``global_orient`` folds in the y-up -> z-up rotation as AMASS does:
 

@@ -1,4 +1,5 @@
-"""Capture ingest: motion-capture recordings in, fitted body sequences out (DESIGN §1.4, §6).
+"""Capture ingest: motion-capture recordings in, fitted body sequences out
+(docs/contracts.md#pipeline, #dataset-sequence).
 
 The pipeline, one module per step: a reader (:mod:`favor.capture.readers`) turns a file into a
 :class:`~favor.capture.types.MarkerCapture` (or, for AMASS / favor.motion files, body parameters

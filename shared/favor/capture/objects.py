@@ -11,7 +11,7 @@ name (case-insensitive).  Tracking:
    and the fit redone (a swapped or ghost marker), as long as 3 remain.
 3. Frames with fewer than 3 markers are gaps: positions interpolated linearly and rotations by slerp
    between the neighbouring tracked frames, held constant before the first and after the last.
-4. The object frame (DESIGN §3): with a given scene object, its scene pose is the pose of the first
+4. The object frame (docs/contracts.md#scene): with a given scene object, its scene pose is the pose of the first
    tracked frame (the capture starts where the scene says); otherwise the axes are world z and the
    principal horizontal axes of the layout in the first frame that sees every marker, and the origin
    is the bottom centre of the markers' extent.  The shape is that extent less the marker radius

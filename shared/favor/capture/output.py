@@ -1,8 +1,8 @@
 """What ingest hands out: the dataset sequence, the ``favor.motion/v1`` document, the scene it implies.
 
-The sequence (DESIGN §6) and the motion document carry the same frames; a sequence read back can be
-turned into a motion document again (:func:`record_motion`), which is how ``favor render-motion``
-shows an ingested ``.npz``.
+The sequence (docs/contracts.md#dataset-sequence) and the motion document carry the same frames;
+a sequence read back can be turned into a motion document again (:func:`record_motion`), which
+is how ``favor render-motion`` shows an ingested ``.npz``.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ loading the pipeline registry stays cheap.  The output (:mod:`favor.schemas.capt
                                               # gateway serves it by its byte span
      "report": <favor.ingest-report/v1>,
      "sequence": {"media_type": "application/octet-stream", "encoding": "base64",
-                  "bytes": <n>, "data": <base64 of the DESIGN §6 .npz>}}
+                  "bytes": <n>, "data": <base64 of the dataset sequence .npz>}}
 
 Limits, checked before any fitting: the capture's frames (a C3D header's count) against the
 worker's ``max_frames``; the file's size is the gateway's limit; the library refuses more than
@@ -96,8 +96,9 @@ def check_markers(inp: CaptureInput) -> None:
 
 
 def sequence_bytes(result: IngestResult) -> bytes:
-    """The result's sequence as the DESIGN §6 ``.npz`` file's bytes (written by the dataset's own
-    atomic writer into a private temporary folder, then read back)."""
+    """The result's sequence as the dataset sequence ``.npz`` file's bytes
+    (docs/contracts.md#dataset-sequence; written by the dataset's own atomic writer into a private
+    temporary folder, then read back)."""
     with tempfile.TemporaryDirectory(prefix="favor-ingest-") as tmp:
         path = write_sequence(Path(tmp) / "sequence.npz", result.sequence)
         return path.read_bytes()

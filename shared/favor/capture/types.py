@@ -125,7 +125,7 @@ class TrackedObject:
     Attributes:
         object_id: the name given on the command line (``--object boite=box``).
         shape: a ``favor.scene/v1`` shape dict (``{"type": "box", "size": [...]}``), from the markers'
-            extent or the given scene object; the object's origin is its bottom centre (DESIGN §3).
+            extent or the given scene object; the object's origin is its bottom centre (docs/contracts.md#scene).
         poses: ``(T, 4, 4)`` float64 ``T_world_object`` per frame (gaps filled).
         marker_labels: the group's labels.
         visible_fraction: share of frames in which at least 3 of its markers were seen.
@@ -157,7 +157,8 @@ class IngestResult:
 
     Attributes:
         report: the ``favor.ingest-report/v1`` (printed by the CLI, served at ``GET /captures/{id}``).
-        sequence: the dataset sequence (DESIGN §6), ready for :func:`favor.dataset.sequence.write_sequence`.
+        sequence: the dataset sequence (docs/contracts.md#dataset-sequence), ready for
+            :func:`favor.dataset.sequence.write_sequence`.
         motion: the same as a ``favor.motion/v1`` document (a dict), or None when not asked for.
     """
 

@@ -15,7 +15,8 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
     p = sub.add_parser(
         "ingest",
         help="a motion capture (C3D, AMASS .npz, favor.motion/v1) -> a fitted dataset sequence + report",
-        description="Writes DIR/<name>.npz (DESIGN §6), optionally the favor.motion/v1 JSON, and prints the "
+        description="Writes DIR/<name>.npz (a dataset sequence, docs/contracts.md#dataset-sequence), optionally the "
+        "favor.motion/v1 JSON, and prints the "
         "favor.ingest-report/v1 JSON on stdout; exit 2 with a problem JSON on failure (nothing written).",
     )
     p.add_argument("capture", type=Path, help="capture file: .c3d, AMASS-style .npz or favor.motion/v1 .json")

@@ -1,6 +1,6 @@
 """Instructions for a generated task: templates over every relation, then a paraphrase.
 
-:data:`TEMPLATES` holds several phrasings per relation of DESIGN §3 (``{obj}``, ``{ref}``,
+:data:`TEMPLATES` holds several phrasings per relation of docs/contracts.md#relations (``{obj}``, ``{ref}``,
 ``{region}``, ``{support}`` are noun phrases).  A :class:`Paraphraser` rewrites the filled
 template: :class:`RuleParaphraser` (the default, offline) swaps the verb, adds or drops a polite
 frame and names an object by one of its asset-library synonyms that maps back to the same asset

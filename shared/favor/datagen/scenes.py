@@ -3,7 +3,7 @@
 A scene is a table or a kitchen counter (a static box), 0-2 pieces of furniture at its back, and
 2-8 small assets on its top with non-overlapping footprints (at least :data:`GAP_M` apart), each
 at a random yaw and a scale near 1.  The avatar stands in front of the support, facing it.  The
-relation is drawn first (uniformly over DESIGN §3's vocabulary) and the scene is made so that it
+relation is drawn first (uniformly over the relations of docs/contracts.md#relations) and the scene is made so that it
 can hold: a flat object for ``on``, a container for ``in``, another object for the directional
 ones, a region of the support for ``at``.  Everything is then settled with MuJoCo
 (:mod:`favor.datagen.settle`) and the moved object must be reachable from a standing spot

@@ -1,4 +1,4 @@
-"""The dataset of DESIGN §6: one AMASS-style ``.npz`` per sequence plus an index with the split.
+"""The dataset (docs/contracts.md#dataset-sequence): one AMASS-style ``.npz`` per sequence plus an index with the split.
 
 Capture ingest (:mod:`favor.capture`) and the synthetic generator write sequences with
 :func:`favor.dataset.sequence.write_sequence`; training reads them with

@@ -1,4 +1,4 @@
-"""A ``favor.motion/v1`` document -> a dataset sequence (DESIGN §5 -> §6).
+"""A ``favor.motion/v1`` document -> a dataset sequence (docs/contracts.md#motion -> #dataset-sequence).
 
 The motion's per-frame columns become AMASS ``poses`` in the SMPL-X joint order of
 :meth:`favor.body.base.BodyParams.full_pose` (global_orient, 21 body joints, jaw, left eye, right

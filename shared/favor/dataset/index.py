@@ -38,7 +38,7 @@ SPLIT_RULE = "u = int(sha256(name)[:8], 16) / 2**32; train if u < 0.8, val if u 
 
 @dataclass(frozen=True)
 class RelationInfo:
-    """One placement of a sequence: the moved object, the relation of DESIGN §3, its reference/region."""
+    """One placement of a sequence: the moved object, its relation (docs/contracts.md#relations), reference/region."""
 
     object: str
     relation: str

@@ -1,4 +1,4 @@
-"""One dataset sequence (DESIGN §6): AMASS / SMPL-X layout plus the moved object and key frames.
+"""One dataset sequence (docs/contracts.md#dataset-sequence): AMASS / SMPL-X layout, the moved object, key frames.
 
 File layout (``np.savez_compressed``, no pickles):
 

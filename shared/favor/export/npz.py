@@ -1,4 +1,4 @@
-"""AMASS / SMPL-X npz of a ``favor.motion/v1``, in the dataset's sequence layout (DESIGN §6).
+"""AMASS / SMPL-X npz of a ``favor.motion/v1``, in the dataset's sequence layout (docs/contracts.md#dataset-sequence).
 
 ``poses (T, 165)`` are the 55 SMPL-X joints' axis-angle in AMASS order with *absolute* hand poses
 (AMASS's convention, a flat-hand SMPL-X model reads them as they are): the motion's hand columns

@@ -1,6 +1,6 @@
 """Geometry: poses, shape meshes, hostile mesh input, the asset library, SDFs, BPS, voxels, supports.
 
-Conventions (DESIGN §3): world z up, metres; quaternions ``[w, x, y, z]``;
+Conventions (docs/contracts.md#scene): world z up, metres; quaternions ``[w, x, y, z]``;
 box, cylinder, sphere and asset shapes have their origin at the centre of their
 bottom; a mesh keeps its file's frame.  SDFs are positive outside.
 

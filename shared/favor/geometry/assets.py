@@ -1,7 +1,7 @@
 """The built-in asset library: procedural tabletop objects named by ``asset`` shapes.
 
 Every asset is one watertight solid in its object frame: metres, z up, the
-origin at the centre of the bottom of its bounding box (DESIGN §3), extents
+origin at the centre of the bottom of its bounding box (docs/contracts.md#scene), extents
 exactly :attr:`AssetSpec.size` at scale 1.  Containers (``is_container``) are
 open vessels with a floor and walls; :func:`container_floor_z` says where
 their floor is.  Meshes are built on first use and cached.

@@ -1,6 +1,6 @@
 """Triangle meshes for scene shapes, in the object frame or the world.
 
-Object frame (DESIGN §3): for box, cylinder, sphere and asset shapes the origin
+Object frame (docs/contracts.md#scene): for box, cylinder, sphere and asset shapes the origin
 is the centre of the shape's bottom, z up, so the mesh spans ``z ∈ [0, height]``;
 a ``mesh`` shape keeps its file's frame, times its scale.  Primitive meshes are
 watertight (closed, consistently oriented) so volumes, containment and winding

@@ -2,7 +2,7 @@
 
 A glass placed 150 degrees turned about its axis rests exactly as one placed unturned; a hand that
 carries it rigidly need not turn it.  :func:`z_turns` says which turns about the object frame's z
-axis (through its origin, the centre of the bottom of its bounding box, DESIGN §3) map the shape
+axis (through its origin, the centre of the bottom of its bounding box, docs/contracts.md#scene) map the shape
 onto itself, and :func:`least_turn` picks, among the target poses that differ by such a turn, the
 one nearest to the start pose's rotation.
 """

@@ -1,6 +1,6 @@
 """Rigid poses: unit quaternions ``[w, x, y, z]`` ↔ rotation matrices, 4×4 homogeneous transforms.
 
-Conventions (DESIGN §3): world frame right-handed, z up, metres.  Quaternions in
+Conventions (docs/contracts.md#scene): world frame right-handed, z up, metres.  Quaternions in
 the contract are scalar-first ``[w, x, y, z]``; roma works scalar-last
 ``[x, y, z, w]``, so every call into roma converts explicitly here and nowhere
 else.  ``T_a_b`` maps points from frame ``b`` into frame ``a``:
@@ -107,7 +107,7 @@ def T_world_object(obj: SceneObject) -> np.ndarray:
     """The object's pose: ``(4, 4)`` float64 mapping object-frame points (metres) into the world.
 
     For box, cylinder, sphere and asset shapes the object frame's origin is the
-    centre of the shape's bottom; a mesh keeps its file's frame (DESIGN §3).
+    centre of the shape's bottom; a mesh keeps its file's frame (docs/contracts.md#scene).
     """
     return T_from_pose(obj.position, obj.rotation)
 

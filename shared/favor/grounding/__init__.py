@@ -1,4 +1,4 @@
-"""Scene-language grounding: instruction → locate() program → start and target poses (DESIGN §1.1).
+"""Scene-language grounding: instruction → locate() program → start and target poses (docs/contracts.md#pipeline).
 
 Public API::
 

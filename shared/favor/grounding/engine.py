@@ -251,7 +251,7 @@ def warm_up(settings: GroundingSettings | None = None) -> None:
 
 
 def ground(scene: Scene, instruction: str, options: GroundingOptions | None = None) -> Grounding:
-    """The ``grounding`` object of DESIGN §5 for ``instruction`` over ``scene``.
+    """The ``grounding`` object of docs/contracts.md#motion for ``instruction`` over ``scene``.
 
     Raises :class:`favor.errors.FavorError` with type ``invalid-instruction``,
     ``object-not-found``, ``ambiguous-reference``, ``static-object``,

@@ -1,12 +1,12 @@
 """Named parts of objects: "the back compartment of the caddy", "the top shelf", "the second drawer".
 
-An object's parts come from the scene (``SceneObject.parts``, DESIGN §3, second version) or, when
+An object's parts come from the scene (``SceneObject.parts``, docs/contracts.md#scene, second version) or, when
 the scene declares none, from its library asset (:attr:`favor.geometry.assets.AssetSpec.parts`).
 Each is a box in the object's frame with the relation it supports (``in`` or ``on``); here it
 becomes a world footprint and height range (:class:`WorldPart`), and its surface is the object's
 top surface inside that box (:func:`part_surface`).
 
-A part phrase is resolved in the avatar's frame, like everything else (DESIGN §3): the kind is its
+A part phrase is resolved in the avatar's frame, like everything else (docs/contracts.md#scene): the kind is its
 last noun ("compartment", "shelf", "drawer"; plural and synonyms allowed), position words choose
 among the parts of that kind — top / upper / highest and bottom / lower by height; left, right,
 front, back, near, far by the avatar's frame; middle by both — and ordinals count from the top

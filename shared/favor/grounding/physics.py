@@ -1,4 +1,4 @@
-"""Is a placement stable?  A MuJoCo drop test, and the contract checks of DESIGN §3.
+"""Is a placement stable?  A MuJoCo drop test, and the contract checks of docs/contracts.md#scene.
 
 The drop test builds a small MJCF world (every other object nearby fixed, the
 placed object free), lifts the object by :data:`DROP_M`, simulates
@@ -122,7 +122,7 @@ class MujocoCheck:
 
 
 def _verify_between(world: World, oid: str, reference: str | None, second: str | None) -> list[str]:
-    """DESIGN §3 ``between`` X and Y: on their common support, the centre within 3 cm of the segment
+    """docs/contracts.md#relations ``between`` X and Y: on their common support, the centre within 3 cm of the segment
     between their centres and strictly between them (footprints apart: the contact check above)."""
     if reference is None:
         return ["'between' has no reference"]

@@ -1,4 +1,4 @@
-"""Target poses for every relation of DESIGN §3: candidates, constraints, the naturalness score.
+"""Target poses for every relation of docs/contracts.md#relations: candidates, constraints, the naturalness score.
 
 For one step the solver (1) picks the surface the object will rest on (the
 reference's top for ``on``, its floor for ``in``, the reference's support for
@@ -39,7 +39,8 @@ from favor.keyframes.standing import SHOULDER_OFFSET as KEY_SHOULDER_OFFSET
 STABILITY_MARGIN = 0.005
 GAP_LIMIT = {"next_to": 0.15, "left_of": 0.30, "right_of": 0.30, "in_front_of": 0.30, "behind": 0.30}
 BETWEEN_LINE_M = 0.03
-"""DESIGN §3: the centre of an object put between X and Y is within this of the line between their centres."""
+"""The centre of an object put between X and Y is within this of the line between their centres
+(docs/contracts.md#relations)."""
 HAND_ROOM_M = 0.03
 """A hand sets the object down and lets go beside its reference: fingers wrapped round the object
 reach ~2 cm past its surface, so a gap narrower than this is taken only when no wider one fits."""

@@ -1,6 +1,6 @@
 """The scene as the placement solver sees it: world footprints, heights, tops, and the avatar's frame.
 
-World frame of DESIGN §3 (z up, metres).  Box, cylinder and sphere are exact and
+World frame of docs/contracts.md#scene (z up, metres).  Box, cylinder and sphere are exact and
 cheap (computed here); mesh and asset shapes come from :mod:`favor.geometry`.
 Every object is treated as a vertical prism ``footprint × [z_min, z_max]`` for
 clearance checks: exact for upright boxes and cylinders, conservative for the
@@ -335,7 +335,7 @@ class World:
         h = self.scene.human
         if h is not None:
             return AvatarFrame(np.asarray(h.position, dtype=np.float64), float(h.yaw))
-        # DESIGN §3: no human → stand in front of the largest table, facing it (its local -y side)
+        # docs/contracts.md#scene: no human → stand in front of the largest table, facing it (its local -y side)
         table = self.main_support()
         c = table.centroid
         n = -table.R[:2, 1]

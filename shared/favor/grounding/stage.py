@@ -1,4 +1,5 @@
-"""The ``grounding`` pipeline stage: request → ``{"grounding": <DESIGN §5 grounding object>}``."""
+"""The ``grounding`` pipeline stage: request → ``{"grounding": <the motion's grounding object>}``
+(docs/contracts.md#motion)."""
 
 from __future__ import annotations
 

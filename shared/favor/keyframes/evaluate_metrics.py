@@ -1,4 +1,4 @@
-"""Measures of one step's keyframes (DESIGN §7), in the original (unmirrored) scene.
+"""Measures of one step's keyframes (docs/contracts.md#quality-measures), in the original (unmirrored) scene.
 
 Contact (5 mm, hand vertices), hand-object distance, solid intersection volume (object voxels
 inside the body), hand penetration depth into the object, body penetration depth into the

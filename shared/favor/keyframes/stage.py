@@ -1,6 +1,6 @@
 """The ``keyframe`` pipeline stage: grounding in, the keyframe motion document out.
 
-Input: ``previous["grounding"]["grounding"]`` (a DESIGN §5 grounding object).  Output:
+Input: ``previous["grounding"]["grounding"]`` (the motion's grounding object, docs/contracts.md#motion).  Output:
 ``{"motion": <favor.motion/v1 with three frames per step>}``, its ``generator.keyframes`` filled.
 The engine is the request's ``options.keyframe_engine``, else ``FAVOR_KEYFRAME_ENGINE``
 (:mod:`favor.keyframes.engines`).  Deterministic for a given request (fixed seed) but for the

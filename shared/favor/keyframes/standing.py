@@ -4,7 +4,7 @@ The avatar does not walk during a step, so one floor spot must reach both the gr
 place point of a step.  :class:`ReachModel` says what a spot reaches: the grasping shoulder swept
 by a forward bend at the hips (deeper over a low support), plus the arm.
 
-``scene.human`` is where the avatar *starts* (DESIGN §3).  The step is taken from the reachable
+``scene.human`` is where the avatar *starts* (docs/contracts.md#scene).  The step is taken from the reachable
 spot cheapest to get to from there: walking (the start itself costs nothing, the spot straight
 ahead at the table edge, or any spot along a side of the supports) plus bending forward, so a
 far object is reached by stepping up to the table or around it rather than by a deep bow.  The

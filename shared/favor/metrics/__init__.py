@@ -1,4 +1,4 @@
-"""Quality measures, as the FAVOR paper defines them (DESIGN.md section 7).
+"""Quality measures, as the FAVOR paper defines them (docs/contracts.md#quality-measures).
 
 Plain functions on plain arrays (metres, seconds, z-up world) and trimesh-like meshes, so they work
 with any body model:

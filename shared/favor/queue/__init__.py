@@ -1,4 +1,4 @@
-"""The Redis Streams layer between the gateway and the stage workers (DESIGN §2).
+"""The Redis Streams layer between the gateway and the stage workers (docs/contracts.md#services).
 
 One stream per stage (``<prefix>:stream:<stage>``), one consumer group per
 service, one consumer per replica.  Every state change of a job — create,

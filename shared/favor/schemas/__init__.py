@@ -1,4 +1,4 @@
-"""Pydantic v2 models of the fixed JSON contracts (DESIGN §3–5)."""
+"""Pydantic v2 models of the fixed JSON contracts (docs/contracts.md: scene, HTTP API, motion)."""
 
 from favor.schemas.api import JobAccepted, JobStatus, Options, Problem, RearrangeRequest, StageStatus
 from favor.schemas.common import Pose, StrictModel

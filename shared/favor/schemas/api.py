@@ -1,4 +1,4 @@
-"""Request, job and problem models of the HTTP API (DESIGN §4)."""
+"""Request, job and problem models of the HTTP API (docs/contracts.md#http-api)."""
 
 from __future__ import annotations
 

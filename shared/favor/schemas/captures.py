@@ -54,7 +54,7 @@ class CaptureAccepted(StrictModel):
 
 
 class EncodedSequence(StrictModel):
-    """The DESIGN §6 ``.npz`` inside the ``ingest`` stage's JSON output."""
+    """The dataset sequence ``.npz`` (docs/contracts.md#dataset-sequence) inside the ``ingest`` stage's JSON output."""
 
     media_type: Literal["application/octet-stream"] = SEQUENCE_MEDIA_TYPE
     encoding: Literal["base64"] = "base64"

@@ -13,9 +13,9 @@ from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
 
 SCHEMA_FILES: dict[str, tuple[type[BaseModel], str]] = {
-    "favor.scene.v1.json": (Scene, "favor.scene/v1 — the scene contract (DESIGN §3)"),
-    "favor.motion.v1.json": (Motion, "favor.motion/v1 — the motion contract (DESIGN §5)"),
-    "rearrange-request.json": (RearrangeRequest, "POST /rearrange body (DESIGN §4)"),
+    "favor.scene.v1.json": (Scene, "favor.scene/v1 — the scene contract (docs/contracts.md#scene)"),
+    "favor.motion.v1.json": (Motion, "favor.motion/v1 — the motion contract (docs/contracts.md#motion)"),
+    "rearrange-request.json": (RearrangeRequest, "POST /rearrange body (docs/contracts.md#http-api)"),
     "job-accepted.json": (JobAccepted, "202 answer of POST /rearrange"),
     "job-status.json": (JobStatus, "GET /jobs/{id}"),
     "problem.json": (Problem, "RFC 9457 problem details"),

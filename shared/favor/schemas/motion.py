@@ -1,4 +1,4 @@
-"""``favor.motion/v1``: the motion contract of DESIGN §5.
+"""``favor.motion/v1``: the motion contract of docs/contracts.md#motion.
 
 Per-frame arrays are columns (one list per channel, one entry per frame), in
 SMPL-X axis-angle layout expressed in the z-up world frame.

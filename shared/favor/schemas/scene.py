@@ -1,4 +1,4 @@
-"""``favor.scene/v1``: the scene contract of DESIGN §3.
+"""``favor.scene/v1``: the scene contract of docs/contracts.md#scene.
 
 World frame: right-handed, z up, metres, floor at z = 0.  For box, cylinder,
 sphere and asset shapes the local origin is the centre of the bottom.
