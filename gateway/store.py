@@ -26,7 +26,6 @@ from favor.queue.store import (
     RateArgs,
     canonical_json,
     create_args,
-    fingerprint,
     fingerprint_of,
     histogram_from_hash,
     new_job_id,
@@ -229,4 +228,4 @@ class AsyncJobStore:
         return int(await self._hit.run_async(self.r, [key], []))
 
 
-__all__ = ["AsyncJobStore", "OverRateLimit", "fingerprint", "is_terminal"]
+__all__ = ["AsyncJobStore", "OverRateLimit", "is_terminal"]

@@ -159,17 +159,6 @@ def check(client: redis.Redis) -> None:
         raise
 
 
-async def check_async(client: redis.asyncio.Redis) -> None:
-    """:func:`check` for asyncio."""
-    try:
-        await client.ping()
-    except redis.RedisError as e:
-        problem = explain(e)
-        if problem is not None:
-            raise problem from e
-        raise
-
-
 class Lua:
     """A Lua script called by SHA1 (``EVALSHA``) and loaded on ``NOSCRIPT``."""
 

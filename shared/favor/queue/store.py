@@ -65,13 +65,9 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
-def fingerprint(obj: Any) -> str:
-    """SHA-256 of the canonical JSON of a request body (key order and spacing do not matter)."""
-    return fingerprint_of(canonical_json(obj))
-
-
 def fingerprint_of(canon: str) -> str:
-    """:func:`fingerprint` of an already canonical JSON text (:func:`canonical_json`)."""
+    """SHA-256 of a request body's canonical JSON (:func:`canonical_json`: key order and spacing
+    do not matter), the fingerprint an Idempotency-Key is checked against."""
     return hashlib.sha256(canon.encode()).hexdigest()
 
 
