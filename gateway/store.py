@@ -1,4 +1,4 @@
-"""Asynchronous job access for the gateway (the twin of :class:`favor.queue.JobStore`).
+"""Asynchronous job access for the gateway: the job routes' Redis work, one round trip each.
 
 The routes' reads count the request against the caller's rate limit in the same script
 (:class:`favor.queue.store.RateArgs`): one round trip per request for the count and the work.
@@ -26,7 +26,6 @@ from favor.queue.store import (
     RateArgs,
     canonical_json,
     create_args,
-    fingerprint,
     fingerprint_of,
     histogram_from_hash,
     new_job_id,
@@ -65,14 +64,9 @@ class AsyncJobStore:
         self._create, self._result = Lua(scripts.CREATE), Lua(scripts.RESULT)
         self._status, self._events, self._hit = Lua(scripts.STATUS), Lua(scripts.EVENTS), Lua(scripts.HIT)
 
-    @property
-    def lean(self) -> AsyncJobStore:
-        """The store itself, for callers of the former lean connection's ``call`` (gateway/exports.py)."""
-        return self
-
-    async def call(self, *args: Any) -> Any:
-        """One Redis command on the shared client (its reply as redis-py parses it)."""
-        return await self.r.execute_command(*args)
+    async def ping(self) -> None:
+        """One PING on the per-request client (``/readyz``); raises what redis-py raises."""
+        await self.r.ping()
 
     async def close(self) -> None:
         await self.r.aclose()
@@ -166,6 +160,11 @@ class AsyncJobStore:
         flat = reply[2:]
         return bool(reply[1]), [(i.decode(), d.decode()) for i, d in zip(flat[::2], flat[1::2], strict=True)]
 
+    async def request_bytes(self, job_id: str) -> bytes | None:
+        """The job's stored request (canonical JSON), ``None`` once it has expired."""
+        blob: bytes | None = await self.r.get(self.keys.request(job_id))
+        return blob
+
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
         blob: bytes | None = await self.r.get(self.keys.output(job_id, stage))
         return blob
@@ -229,4 +228,4 @@ class AsyncJobStore:
         return int(await self._hit.run_async(self.r, [key], []))
 
 
-__all__ = ["AsyncJobStore", "OverRateLimit", "fingerprint", "is_terminal"]
+__all__ = ["AsyncJobStore", "OverRateLimit", "is_terminal"]
