@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction, evaluations: argparse._SubParsersA
         help="an ingested capture (favor ingest); PSKL-J against it over the upper body; repeatable",
     )  # fmt: skip
     v.add_argument("--cache", type=Path, default=Path("out/eval-inbetween"), help="cached keyframe stage outputs")
+    v.add_argument(
+        "--on-sequences", action="store_true",
+        help="the paper's protocol: in-between the --data split's own keyframes and compare with those sequences "
+        "(--cases, --scenes-dir, --real and --cache are not used; --limit counts sequences)",
+    )  # fmt: skip
     v.set_defaults(handler=cmd_eval_inbetween)
 
 
@@ -83,6 +88,16 @@ def cmd_eval_inbetween(args: argparse.Namespace) -> int:
     unknown = [e for e in engines if e not in inbetween_engine_names()]
     if not engines or unknown:
         raise invalid_request(f"--engines: unknown {unknown}; choices: {', '.join(inbetween_engine_names())}")
+    if args.on_sequences:
+        from favor.eval.inbetween import run_sequence_eval
+
+        if args.data is None:
+            raise invalid_request("--on-sequences needs --data (a dataset folder with index.json)")
+        report = run_sequence_eval(engines, args.data, split=args.split, limit=args.limit)
+        for name, r in report["engines"].items():
+            progress(f"{name}: pass {r['passed']}/{r['total']} fallback {r['fallback_rate']} pskl_j {r['pskl_j']}")
+        emit(report)
+        return EXIT_OK
     report = run_inbetween_eval(
         engines, cases=args.cases, scenes_dir=args.scenes_dir, limit=args.limit, data=args.data, split=args.split,
         cache=args.cache, real=args.real or None,

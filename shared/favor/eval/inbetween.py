@@ -11,12 +11,24 @@ to the grasp event) and ``gp`` (grasp to release), over the 22 body joints, gene
 the reference set -- a dataset split's sequences (:mod:`favor.inet.windows` cuts them the same way).
 Segments of a set are padded to one length by holding their last frame (no acceleration), so the
 spectra share one frequency grid.
+
+Two protocols (``favor eval inbetween`` without / with ``--on-sequences``):
+
+- **cases** (:func:`run_inbetween_eval`): the motions of the grounding cases (their own scenes and
+  keyframes), against the reference split's sequences -- two different sets of tasks, so even the
+  synthesizer that made the reference scores far from zero;
+- **sequences** (:func:`run_sequence_eval`, the paper's protocol): each engine in-betweens the reference
+  split's *own* keyframes (the start at the standing spot fitted from the soles, the grasp and release
+  frames; :func:`sequence_keyframes`) in the sequence's scene, and its segments are compared with the
+  sequences' -- like against like.  The synthesizer made those sequences from the same keyframes, so
+  its score is a floor (the code may have moved since the data was made), not a competitor's.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -199,3 +211,142 @@ def _ms(motions: list[Motion]) -> dict[str, float | None]:
     if not ms:
         return {"p50": None, "max": None}
     return {"p50": float(np.percentile(ms, 50)), "max": float(max(ms))}
+
+
+def sequence_keyframes(record: Any, model: Any) -> tuple[Scene, dict[str, Any], Motion] | None:
+    """``(scene, grounding, keyframe document)`` of a dataset sequence: per step the rest pose at the spot
+    fitted from the soles at the grasp, the grasp frame's pose and the release frame's pose; None when the
+    sequence has no scene, grounding or grasp and release per grounding step."""
+    from favor.body.poses import standing_at
+    from favor.datagen.sequence_keyframes import fit_spot
+    from favor.inet.windows import segments
+    from favor.motion.examples import keyframe_document
+
+    if not record.scene or not record.grounding or not record.grounding.get("steps"):
+        return None
+    steps = record.grounding["steps"]
+    pairs = [s for s in segments(record) if s.kind == "gp"]
+    if len(pairs) != len(steps) or any(p.object != st["object"] for p, st in zip(pairs, steps, strict=True)):
+        return None
+    betas = torch.as_tensor(np.asarray(record.betas, dtype=np.float32))
+    poses = torch.as_tensor(np.asarray(record.poses, dtype=np.float32))
+    trans = torch.as_tensor(np.asarray(record.trans, dtype=np.float32))
+
+    def at(frame: int) -> BodyParams:
+        return BodyParams.from_full_pose(poses[frame : frame + 1], trans[frame : frame + 1], betas)
+
+    frames: list[BodyParams] = []
+    for p in pairs:
+        grasp = at(p.start)
+        spot = fit_spot(model, grasp, betas)
+        frames += [standing_at(model, betas, spot.x, spot.y, spot.yaw), grasp, at(p.goal)]
+    doc = keyframe_document(frames, record.grounding, [(p.object, p.side) for p in pairs])
+    doc = doc.model_copy(update={"body": doc.body.model_copy(update={"betas": [float(b) for b in record.betas]})})
+    return Scene.model_validate_json(record.scene), dict(record.grounding), doc
+
+
+def run_sequence_eval(
+    engines: tuple[str, ...],
+    data: Path,
+    *,
+    split: str = "test",
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Per engine: the in-between of ``data``'s ``split`` sequences' own keyframes -- the Motion I checks,
+    fallback rate and PSKL-J (see the module docstring).
+
+    PSKL-J is reported twice: ``pskl_j`` against the stored sequences, and ``pskl_j_resynth`` against the
+    synthesizer's motions on the same keyframes (float32).  A float16 dataset's joints carry a ~1 mm
+    quantization noise whose accelerations fill the high frequencies: rounding a motion's poses to float16
+    alone scores ~0.4 / 0.1 against the motion itself, a floor no engine can pass against the stored set.
+    """
+    from favor.dataset.index import load_index
+    from favor.dataset.sequence import read_sequence
+    from favor.motion.bounds import check_motion
+    from favor.motion.stage import _engine_motion
+    from favor.pipeline import StageInput
+
+    model = get_body_model()
+    entries = [e for e in load_index(data)["sequences"] if e.get("split") == split][:limit]
+    inputs: list[tuple[str, Scene, dict[str, Any], Motion]] = []
+    skipped: list[str] = []
+    for e in entries:
+        record = read_sequence(Path(data) / e["path"])
+        got = sequence_keyframes(record, model)
+        if got is None:
+            skipped.append(record.name)
+            continue
+        inputs.append((record.name, *got))
+    ref = sequence_segments([Path(data) / e["path"] for e in entries if Path(e["path"]).stem not in skipped])
+    report: dict[str, Any] = {
+        "protocol": "sequences", "reference": {"data": str(data), "split": split, "sequences": len(inputs),
+                                               "segments": {k: len(v) for k, v in ref.items()}},
+        "skipped": skipped, "engines": {},
+    }  # fmt: skip
+    motions: dict[str, list[Motion | None]] = {}
+    for engine in dict.fromkeys(("synth", *engines)):  # the synthesizer first: its motions are the float32 reference
+        t0 = time.perf_counter()
+        made: list[Motion | None] = []
+        for k, (name, scene, grounding, doc) in enumerate(inputs):
+            inp = StageInput(scene, "", Options(inbetween_engine=engine))  # type: ignore[arg-type]
+            inp.previous = {
+                "grounding": {"grounding": grounding},
+                "keyframe": {"motion": doc.model_dump(by_alias=True)},
+            }
+            try:
+                made.append(_engine_motion(inp, enforce=False))
+            except FavorError as err:
+                made.append(None)
+                sys.stderr.write(f"[{engine} {k + 1}/{len(inputs)}] {name} {err.type}: {err.detail}\n")
+                continue
+            if progress:
+                sys.stderr.write(f"[{engine} {k + 1}/{len(inputs)}] {name}\n")
+        motions[engine] = made
+        if engine in engines:
+            report["engines"][engine] = _sequence_entry(inputs, made, ref, motions["synth"], check_motion)
+            report["engines"][engine]["wall_s"] = round(time.perf_counter() - t0, 1)
+    return report
+
+
+def _sequence_entry(
+    inputs: list[tuple[str, Scene, dict[str, Any], Motion]],
+    made: list[Motion | None],
+    ref: dict[str, list[np.ndarray]],
+    resynth: list[Motion | None],
+    check: Callable[[Scene, Motion], dict[str, dict[str, Any]]],
+) -> dict[str, Any]:
+    """One engine's line of :func:`run_sequence_eval`: checks, fallbacks (an ungated learned motion that breaks
+    a bound would be replaced in the product), milliseconds and PSKL-J against both references."""
+    pred: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
+    floor: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
+    passed, fallbacks, ms = 0, 0, []
+    failures: list[dict[str, Any]] = []
+    for (name, scene, _g, _doc), motion, base in zip(inputs, made, resynth, strict=True):
+        if motion is None:
+            failures.append({"sequence": name, "error": "no motion"})
+            continue
+        checks = check(scene, motion)
+        ok = all(c["passed"] for c in checks.values())
+        passed += ok
+        if not ok:
+            failures.append(
+                {"sequence": name, "reasons": {c: v["reason"] for c, v in checks.items() if not v["passed"]}}
+            )
+        info = motion.generator.inbetween if motion.generator is not None else None
+        learned = info is not None and info.engine != "synth"
+        fallbacks += bool(info is not None and (info.fallback or (learned and not ok)))
+        if info is not None and info.ms:
+            ms.append(info.ms)
+        for kind, v in motion_segments(motion).items():
+            pred[kind].append(v)
+        if base is not None:
+            for kind, v in motion_segments(base).items():
+                floor[kind].append(v)
+    n = len(inputs)
+    return {
+        "total": n, "passed": passed, "pass_rate": passed / n if n else 0.0,
+        "fallback_rate": fallbacks / n if n else None, "failures": failures,
+        "inbetween_ms": {"p50": float(np.median(ms)) if ms else None, "max": float(max(ms)) if ms else None},
+        "pskl_j": pskl_sets(pred, ref, 30.0), "pskl_j_resynth": pskl_sets(pred, floor, 30.0),
+    }  # fmt: skip
