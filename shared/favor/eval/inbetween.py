@@ -289,7 +289,7 @@ def run_sequence_eval(
         t0 = time.perf_counter()
         made: list[Motion | None] = []
         for k, (name, scene, grounding, doc) in enumerate(inputs):
-            inp = StageInput(scene, "", Options(inbetween_engine=engine))  # type: ignore[arg-type]
+            inp = StageInput(scene, "", Options(inbetween_engine=engine))
             inp.previous = {
                 "grounding": {"grounding": grounding},
                 "keyframe": {"motion": doc.model_dump(by_alias=True)},
