@@ -53,3 +53,28 @@ def test_the_synthesizer_on_its_own_keyframes_is_the_float32_reference(tmp_path:
     assert floor["0g"]["gt_to_pred"] == pytest.approx(0.0, abs=1e-9)  # the reference is these very motions
     stored = synth["pskl_j"]["0g"]
     assert stored["n_pred"] == stored["n_ref"] == 1 and stored["gt_to_pred"] > 0.0  # float16 storage is not
+
+
+SHORT = ROOT / "data" / "synth-f16" / "shard-0001" / "synth-s0-000131.npz"
+
+
+@pytest.mark.skipif(not SHORT.is_file(), reason="data/synth-f16 lacks synth-s0-000131")
+def test_a_rollout_that_arrives_at_once_still_gives_every_phase_a_frame() -> None:
+    """synth-s0-000131's carry is so short that INET arrived within two frames; the place phase was empty
+    and the object's landing ramp raised IndexError."""
+    from favor.motion.stage import _engine_motion
+    from favor.pipeline import StageInput
+    from favor.schemas.api import Options
+
+    got = sequence_keyframes(read_sequence(SHORT), get_body_model())
+    assert got is not None
+    scene, grounding, doc = got
+    inp = StageInput(scene, "", Options(inbetween_engine="inet"))
+    inp.previous = {"grounding": {"grounding": grounding}, "keyframe": {"motion": doc.model_dump(by_alias=True)}}
+    motion = _engine_motion(inp, enforce=False)
+    assert motion.generator is not None and motion.generator.inbetween is not None
+    assert motion.generator.inbetween.engine == "inet"
+    release = next(e.frame for e in motion.events if e.type == "release")
+    track = motion.objects[grounding["steps"][0]["object"]]
+    target = grounding["steps"][0]["target_pose"]["position"]
+    np.testing.assert_allclose(track.position[release], target, atol=1e-6)  # it lands on its target

@@ -105,6 +105,11 @@ class InetHook:
             self.chunks += r.chunks
             self.reached.append(r.reached)
             self.avoided_frames += r.avoided_frames
+            phases = 2 if p.name == "reach" else 3
+            if len(r.transl) < phases:  # arrived at once (a keyframe within the tolerance): hold it, a frame a phase
+                hold = phases - len(r.transl)
+                r.local = torch.cat([r.local, r.local[-1:].expand(hold, *r.local.shape[1:])])
+                r.transl = torch.cat([r.transl, r.transl[-1:].expand(hold, -1)])
             n = len(r.transl)
             src = np.arange(p.first, last + 1)
             fingers = _resample(np.stack(tl.fingers[p.first : last + 1]), n)
