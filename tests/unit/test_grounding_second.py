@@ -381,3 +381,68 @@ def test_reach_check_is_the_keyframes_reach_model() -> None:
                 want[k] = np.isfinite(rm.lean_needed(spot, np.array([p[0], p[1], top + 0.05]), "right", top))
     # the model is sampled at the same 31 bends: the two agree but for points on the boundary
     assert np.mean(got == want) > 0.98 and got.any() and not got.all()
+
+
+# --- drawers, and parts picked out by nearness ------------------------------------------------
+
+
+def test_the_drawer_unit_declares_its_open_drawers() -> None:
+    from favor.geometry.assets import SPECS, asset_mesh
+
+    spec = SPECS["drawer_unit"]
+    assert [p.name for p in spec.parts] == ["bottom drawer", "middle drawer", "top drawer"]
+    assert all(p.relation == "in" for p in spec.parts) and not spec.graspable
+    mesh = asset_mesh("drawer_unit")
+    assert mesh.is_watertight and len(mesh.split()) == 1
+    assert np.allclose(mesh.extents, spec.size, atol=1e-6)
+    # each drawer's part is open from above: a ray straight down over it first meets that drawer's floor
+    for p in spec.parts:
+        x, y, z = p.center
+        origin = np.array([[x, y, spec.size[2] + 0.05]])
+        hits, _, _ = mesh.ray.intersects_location(origin, np.array([[0.0, 0.0, -1.0]]))
+        assert len(hits) and abs(hits[:, 2].max() - z) < 1e-6, p.name
+    # ... and the drawers step out towards the front (-y), the bottom one furthest
+    fronts = [p.center[1] - p.size[1] / 2 for p in spec.parts]
+    assert fronts[0] < fronts[1] < fronts[2]
+
+
+@pytest.mark.parametrize(
+    "text, part",
+    [
+        ("put the spoon in the second drawer", "middle drawer"),
+        ("put the remote in the top drawer", "top drawer"),
+        ("put the apple in the third drawer", "bottom drawer"),
+        ("put the spoon in the drawer closest to me", "bottom drawer"),
+        ("put the remote in the drawer that is furthest from me", "top drawer"),
+        ("put the spoon in the drawer unit's top drawer", "top drawer"),
+    ],
+)
+def test_drawers_are_targeted_in_the_avatar_frame(text: str, part: str) -> None:
+    r = ground_detailed(scene("desk_drawers"), text, OFF)
+    step = r.grounding.steps[0]
+    assert (step.reference, step.relation, step.part) == ("drawers", "in", part)
+    ref = r.world["drawers"]
+    assert ref.part(part).footprint.buffer(1e-3).contains(r.world[step.object].footprint)
+    assert verify_step(r.world, step.object, "in", "drawers", None, part=part) == []
+
+
+def test_a_position_after_the_part_word_picks_the_part() -> None:
+    assert program("put the fork in the compartment closest to me").endswith(
+        'place(fork, inside(compartment, "near compartment"))'
+    )
+    assert steps("kitchen_caddy", "put the fork in the compartment farthest from me")[0][4] == "right compartment"
+    assert steps("kitchen_caddy", "put the fork in the compartment nearest to me")[0][4] == "left compartment"
+    # shelves right above one another: nearness is to the shoulder (a table-top shelf's top board)
+    assert steps("kitchen_caddy", "put the book on the shelf nearest to me")[0][4] == "top shelf"
+    assert steps("kitchen_caddy", "put the candle on the shelf farthest from me")[0][4] == "bottom shelf"
+
+
+def test_an_ordinal_past_the_last_part_is_not_found() -> None:
+    with pytest.raises(FavorError) as e:
+        ground_detailed(scene("desk_drawers"), "put the spoon in the fourth drawer", OFF)
+    assert e.value.type == "object-not-found" and "3 drawers" in e.value.detail
+
+
+def test_a_generic_noun_picked_out_by_place_is_the_object_there() -> None:
+    assert steps("desk_drawers", "put the thing nearest to me in the top drawer")[0][0] == "stapler"
+    assert steps("desk_drawers", "put the leftmost object on the book")[0][0] == "sponge"

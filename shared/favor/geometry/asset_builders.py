@@ -260,6 +260,59 @@ def _shelf(sx: float, sy: float, sz: float) -> trimesh.Trimesh:
     return union(*sides, back, *boards)
 
 
+Box = tuple[tuple[float, float, float], tuple[float, float, float]]
+"""A box: (centre of its bottom face, extents), metres."""
+
+
+def drawer_unit_layout(sx: float, sy: float, sz: float) -> dict[str, list[Box]]:
+    """The drawer unit's boxes, front at -y: a carcass (two sides, a back, four boards) and three
+    open-topped drawers pulled out in a staircase (the bottom one furthest), so each drawer's front
+    strip is open from above.
+
+    ``"carcass"``: its boards and panels; ``"drawers"``: each drawer's floor and four walls, bottom
+    drawer first, five boxes each (the bottom drawer's floor down to z = 0, so it rests on the table);
+    ``"open"``: bottom drawer first, the box over each drawer's floor that nothing covers — from the
+    inside of its front wall to the front of the drawer (or board) above, wall to wall, floor to
+    rim: where things can be put *in* the drawer.
+    """
+    t, wall = 0.012, 0.006
+    carcass_depth = 0.46 * sy
+    pulls = (sy - carcass_depth, 2 * (sy - carcass_depth) / 3, (sy - carcass_depth) / 3)
+    depth = sy - carcass_depth + 0.01  # the bottom drawer still 1 cm inside the carcass
+    y_front = sy / 2 - carcass_depth
+    pitch = (sz - t) / 3
+    carcass: list[Box] = [
+        ((s * (sx / 2 - t / 2), y_front + carcass_depth / 2, 0.0), (t, carcass_depth, sz)) for s in (-1, 1)
+    ]
+    carcass.append(((0.0, sy / 2 - t / 2, 0.0), (sx, t, sz)))
+    carcass += [((0.0, y_front + carcass_depth / 2, k * pitch), (sx, carcass_depth, t)) for k in range(4)]
+    drawers: list[Box] = []
+    open_parts: list[Box] = []
+    width = sx - 2 * t - 0.004
+    for k, pull in enumerate(pulls):
+        z0 = k * pitch + t - 0.001  # resting on the board below (1 mm into it, so the solid is one piece)
+        h = pitch - t - 0.006
+        front = y_front - pull
+        cy = front + depth / 2
+        floor0 = 0.0 if k == 0 else z0  # the bottom drawer's floor reaches down to the table, like a plinth
+        drawers += [
+            ((0.0, cy, floor0), (width, depth, z0 + wall - floor0)),
+            ((0.0, front + wall / 2, z0), (width, wall, h)),
+            ((0.0, front + depth - wall / 2, z0), (width, wall, h)),
+            *[((s * (width / 2 - wall / 2), cy, z0), (wall, depth, h)) for s in (-1, 1)],
+        ]
+        above = y_front - pulls[k + 1] if k + 1 < len(pulls) else y_front
+        y0 = front + wall
+        open_parts.append(((0.0, (y0 + above) / 2, z0 + wall), (width - 2 * wall, above - y0, h - wall)))
+    return {"carcass": carcass, "drawers": drawers, "open": open_parts}
+
+
+@builder("drawer_unit")
+def _drawer_unit(sx: float, sy: float, sz: float) -> trimesh.Trimesh:
+    layout = drawer_unit_layout(sx, sy, sz)
+    return union(*[slab(e, x=c[0], y=c[1], z0=c[2]) for c, e in layout["carcass"] + layout["drawers"]])
+
+
 @builder("vase")
 def _vase(sx: float, sy: float, sz: float) -> trimesh.Trimesh:
     R = sx / 2

@@ -17,7 +17,7 @@ from functools import cache, lru_cache
 import numpy as np
 import trimesh
 
-from favor.geometry.asset_builders import BUILDERS
+from favor.geometry.asset_builders import BUILDERS, drawer_unit_layout
 
 Vec3 = tuple[float, float, float]
 
@@ -89,6 +89,14 @@ def _shelves(sx: float, sy: float, boards: tuple[float, ...], above: float) -> t
     return tuple(parts)
 
 
+def _drawers(sx: float, sy: float, sz: float) -> tuple[AssetPart, ...]:
+    """The drawer unit's three drawers, as ``in`` parts over the open strip of each (bottom, middle, top)."""
+    names = ("bottom drawer", "middle drawer", "top drawer")
+    return tuple(
+        AssetPart(name, "in", c, e) for name, (c, e) in zip(names, drawer_unit_layout(sx, sy, sz)["open"], strict=True)
+    )
+
+
 SPECS: dict[str, AssetSpec] = {
     s.name: s
     for s in [
@@ -153,6 +161,16 @@ SPECS: dict[str, AssetSpec] = {
             (0.6, 0.45, 0.3),
             "bookshelf, shelves, shelving, bookcase",
             parts=_shelves(0.60 - 0.036, 0.25 - 0.008, (0.0, 0.241, 0.482), 0.35),
+            **_FURNITURE,
+        ),
+        _a(
+            "drawer_unit",
+            (0.36, 0.56, 0.30),
+            (0.85, 0.8, 0.7),
+            "drawer unit, chest of drawers, set of drawers, drawer organizer, drawer cabinet, drawers",
+            is_container=True,
+            cavity_xy=drawer_unit_layout(0.36, 0.56, 0.30)["open"][0][0][:2],
+            parts=_drawers(0.36, 0.56, 0.30),
             **_FURNITURE,
         ),
         _a("vase", (0.12, 0.12, 0.25), (0.3, 0.45, 0.7), "flower vase"),
@@ -229,6 +247,11 @@ PROXIES["shelf"] = lambda sx, sy, sz: [
     *[((s * (sx / 2 - 0.009), 0.0, sz / 2), (0.018, sy, sz)) for s in (1, -1)],
     ((0.0, sy / 2 - 0.004, sz / 2), (sx, 0.008, sz)),
     *[((0.0, 0.0, z + 0.009), (sx, sy, 0.018)) for z in (0.0, sz / 2 - 0.009, sz - 0.018)],
+]
+
+PROXIES["drawer_unit"] = lambda sx, sy, sz: [
+    ((c[0], c[1], c[2] + e[2] / 2), e)
+    for c, e in drawer_unit_layout(sx, sy, sz)["carcass"] + drawer_unit_layout(sx, sy, sz)["drawers"]
 ]
 
 

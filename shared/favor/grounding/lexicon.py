@@ -158,7 +158,7 @@ PRONOUNS = _words("it one ones that them these they this those")
 OBJECT_PRONOUNS = _words("it that them these they this those")
 SELF_WORDS = _words("me myself person us user you yourself")
 QUANTIFIERS = {"both": "both", "all": "all", "each": "all", "every": "all", "two": "both"}
-ORDINALS = {"first": 0, "second": 1, "third": 2, "last": -1}
+ORDINALS = {"first": 0, "second": 1, "third": 2, "fourth": 3, "fifth": 4, "last": -1}
 OTHER_WORDS = _words("another different else other remaining")
 STOPWORDS = _words(
     """

@@ -183,11 +183,31 @@ def _noun_colour(tokens: list[str]) -> bool:
     return len(words) == 1 and words[0] in lx.COLOR_NOUNS
 
 
+def _part_position_first(toks: list[str], kinds: dict[str, str]) -> list[str]:
+    """ "the drawer closest to me", "the compartment that is furthest from you", "the shelf on the left
+    of the rack" → "the near drawer", "the far compartment", "the left shelf of the rack": a position
+    after the part word moves before it."""
+    from favor.grounding.phrase import _spatial_post
+
+    for j, t in enumerate(toks):
+        if lx.lemma(t) not in kinds or j == 0:
+            continue
+        k = j + 1
+        while k < len(toks) and toks[k] in ("that", "which", "is", "'s", "sits", "lies"):
+            k += 1
+        post = _spatial_post(toks[k:])
+        if post is None or (k + post[1] < len(toks) and toks[k + post[1]] != "of"):
+            return list(toks)
+        word, n = post
+        return [*toks[:j], word, t, *toks[k + n :]]
+    return list(toks)
+
+
 def _part_destination(relation: str, ref_toks: list[str]) -> Destination | None:
     """ "in the back compartment of the caddy", "on the top shelf", "in the caddy's left compartment"."""
     from favor.grounding.parts import PART_KINDS, VERTICAL_WORDS
 
-    toks = [t for t in ref_toks]
+    toks = _part_position_first(ref_toks, PART_KINDS)
     owner: list[str] | None = None
     if "of" in toks:
         j = toks.index("of")
@@ -203,7 +223,7 @@ def _part_destination(relation: str, ref_toks: list[str]) -> Destination | None:
         return None  # "the shelf", "the wall shelf": the object itself
     if owner is None and lead and not any(w in lx.COLOR_WORDS or w in lx.MATERIALS for w in lead):
         owner = ["the", *lead]  # "the caddy's left compartment" → owner "the caddy"
-        words = [w for w in words if w not in lead]
+        words = [*[w for w in words[:-1] if w not in lead], words[-1]]
     part = " ".join(words)
     owner_np = parse_np(owner) if owner else parse_np(["the", words[-1]])
     if owner_np is None or owner_np.quantity != "one" or owner_np.self_ref:

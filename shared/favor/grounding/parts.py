@@ -9,7 +9,9 @@ top surface inside that box (:func:`part_surface`).
 A part phrase is resolved in the avatar's frame, like everything else (DESIGN §3): the kind is its
 last noun ("compartment", "shelf", "drawer"; plural and synonyms allowed), position words choose
 among the parts of that kind — top / upper / highest and bottom / lower by height; left, right,
-front, back, near, far by the avatar's frame; middle by both — and ordinals count from the top
+front, back, near, far by the avatar's frame (near and far along the floor, or from the avatar's
+shoulder for parts right above one another: "the shelf nearest to me" on a bookcase is the one at
+shoulder height); middle by both — and ordinals count from the top
 for parts stacked one above another (shelves, drawers) and from the left otherwise.  A declared
 name is the fallback when no position word decides ("the utensil compartment").  A tie is
 ``ambiguous-reference`` with the part names as ``candidates``.
@@ -25,6 +27,7 @@ from shapely.geometry import Polygon
 
 from favor.errors import FavorError
 from favor.grounding import lexicon as lx
+from favor.keyframes.standing import SHOULDER_HEIGHT
 
 PART_KINDS: dict[str, str] = {
     "compartment": "compartment",
@@ -185,21 +188,31 @@ def resolve_part(parts: list[WorldPart], phrase: str, owner: str, avatar) -> Wor
         if w in lx.ORDINALS:
             order = np.argsort(-zs) if vertical else np.argsort(uv[:, 0])
             k = lx.ORDINALS[w]
-            if -len(pool) <= k < len(pool):
-                score[int(order[k])] += 1.0
+            if not -len(pool) <= k < len(pool):
+                raise FavorError(
+                    "object-not-found",
+                    f"'{owner}' has {len(pool)} {kind or 'part'}s, no {w} one ('{phrase}')",
+                    422,
+                    "Object not found",
+                )
+            score[int(order[k])] += 1.0
             continue
         value = VERTICAL_WORDS.get(w)
         if value is not None:
             v = value * zs
         else:
             word = _POSITION[w]
+            dist = np.linalg.norm(uv, axis=1)
+            if float(np.ptp(dist)) <= 0.02:
+                # shelves one above another: nearness is to the avatar's shoulder, not along the floor
+                dist = np.hypot(dist, zs - SHOULDER_HEIGHT)
             found = {
                 "left": -uv[:, 0],
                 "right": uv[:, 0],
                 "front": -uv[:, 1],
-                "near": -np.linalg.norm(uv, axis=1),
+                "near": -dist,
                 "back": uv[:, 1],
-                "far": np.linalg.norm(uv, axis=1),
+                "far": dist,
             }.get(word)
             if found is not None:
                 v = found

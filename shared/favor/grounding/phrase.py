@@ -274,6 +274,19 @@ def _spatial_post(tokens: list[str]) -> tuple[str, int] | None:
     return None
 
 
+_GENERIC_HEADS = {
+    "one": False,
+    "ones": True,
+    "thing": False,
+    "things": True,
+    "object": False,
+    "objects": True,
+    "item": False,
+    "items": True,
+}
+"""Nouns that name no kind ("the one nearest to me", "the thing on the left"), → plural."""
+
+
 def _attribute(t: str) -> bool:
     """A colour or material word: "yellow and white mug" coordinates attributes of one object."""
     return t in lx.COLOR_WORDS or t in lx.COLOR_CANON or t in lx.MATERIALS
@@ -343,10 +356,12 @@ def _parse_pre(pre: list[str], np: NounPhrase) -> bool:
             np.sizes.append(lx.SIZE_WORDS[t])
         elif t in lx.SPATIAL_WORDS and not last and t not in ("center", "centre"):
             np.spatial.append(lx.SPATIAL_WORDS[t])
-        elif t in ("one", "ones"):
+        elif t in _GENERIC_HEADS:
             if not last:
-                return False
-            if t == "ones":
+                if t in ("one", "ones"):
+                    return False
+                continue  # "the object box": not a head here
+            if _GENERIC_HEADS[t]:
                 np.quantity = "all" if np.quantity == "one" else np.quantity
         elif t in lx.STOPWORDS or t in lx.DETERMINERS or t.isdigit():
             continue
@@ -361,7 +376,7 @@ def _parse_pre(pre: list[str], np: NounPhrase) -> bool:
             np.quantity = "all"
         np.words = [lx.lemma(w) for w in content[:-1]]
     # a noun phrase needs a noun: "the red one" and "the other" are fine, "the left" is a region
-    return bool(np.head) or pre[-1:] in (["one"], ["ones"]) or (pre[-1:] == ["other"] and len(pre) >= 1)
+    return bool(np.head) or (bool(pre) and pre[-1] in _GENERIC_HEADS) or (pre[-1:] == ["other"] and len(pre) >= 1)
 
 
 def _parse_post(post: list[str], np: NounPhrase, depth: int) -> bool:
