@@ -41,6 +41,10 @@ class Settings(BaseSettings):
     knet_samples: int = Field(8, ge=1, le=64, description="knet engine: latent samples decoded per keyframe")
     knet_weights: Path | None = Field(None, description="KNET weights folder (knet.onnx, knet.json); shipped when None")
     knet_threads: int = Field(1, ge=1, le=64, description="onnxruntime intra-op threads of the KNET decoder")
+    cache_dir: Path | None = Field(
+        None, description="on-disk cache of derived geometry (object voxels); ~/.cache/favor when None"
+    )
+    disk_cache: bool = Field(True, description="read and fill the on-disk cache (FAVOR_DISK_CACHE=0: never touch it)")
 
 
 @lru_cache(maxsize=1)

@@ -198,3 +198,89 @@ def test_a_turned_target_turns_the_grasp_approach_back_by_half() -> None:
     turned = plan_grasp(box, shoulder, "right", T_carry=T_carry)
     angle = math.atan2(np.cross(straight.hand_axis, turned.hand_axis)[2], straight.hand_axis @ turned.hand_axis)
     assert angle == pytest.approx(-turn / 2, abs=1e-6)
+
+
+def test_a_regrasp_approach_takes_the_whole_turn_up_to_its_cap() -> None:
+    """``fraction`` 1 puts the whole carry turn on the grasp approach (at most MAX_REGRASP_DEG), 0.5 half
+    of it (at most MAX_SPLIT_DEG), 0 none."""
+    from favor.geometry.transforms import T_from_pose
+    from favor.keyframes.grasp_choice import MAX_REGRASP_DEG, MAX_SPLIT_DEG, place_twist
+
+    box = SceneObject.model_validate({
+        "id": "box", "category": "box", "shape": {"type": "box", "size": [0.12, 0.12, 0.06]},
+        "position": [0.5, 0.0, 0.8],
+    })  # fmt: skip
+    shoulder = np.array([0.0, -0.16, 1.38])
+
+    def carry(deg: float) -> np.ndarray:
+        t = math.radians(deg)
+        return T_from_pose([0.0, 0.2, 0.0], [math.cos(t / 2), 0.0, 0.0, math.sin(t / 2)])
+
+    c = _centre(box)
+    assert place_twist(c, shoulder, carry(80.0), 1.0) == pytest.approx(math.radians(-80.0))
+    assert place_twist(c, shoulder, carry(80.0), 0.0) == pytest.approx(0.0)
+    assert place_twist(c, shoulder, carry(150.0), 1.0) == pytest.approx(-math.radians(MAX_REGRASP_DEG))
+    assert place_twist(c, shoulder, carry(150.0), 0.5) == pytest.approx(-math.radians(MAX_SPLIT_DEG))
+    whole = plan_grasp(box, shoulder, "right", T_carry=carry(80.0), twist_fraction=1.0)
+    straight = plan_grasp(box, shoulder, "right")
+    angle = math.atan2(np.cross(straight.hand_axis, whole.hand_axis)[2], straight.hand_axis @ whole.hand_axis)
+    assert angle == pytest.approx(math.radians(-80.0), abs=1e-6)
+
+
+def test_place_fit_orders_clear_then_on_target_then_the_rotation_misfit() -> None:
+    from favor.keyframes.optimize import Solution
+    from favor.keyframes.solve import _place_fit, _turns
+
+    def sol(collision: float, position: float, rotation: float) -> Solution:
+        terms = {"place_collision_mm": collision, "place_position_mm": position, "place_rotation_deg": rotation}
+        return Solution(None, 0, 0.0, 0.0, terms)  # type: ignore[arg-type]
+
+    ranked = sorted([sol(0, 0.1, 40), sol(3, 0.1, 1), sol(0, 5, 2), sol(0, 0.2, 12)], key=_place_fit)
+    assert [s.terms["place_rotation_deg"] for s in ranked] == [12, 40, 2, 1]
+    from favor.geometry.transforms import T_from_pose
+
+    assert _turns(T_from_pose([0.1, 0, 0], [math.cos(0.4), 0.0, 0.0, math.sin(0.4)]))
+    assert not _turns(T_from_pose([0.1, 0, 0], [1.0, 0.0, 0.0, 0.0]))
+
+
+def test_wrist_misfit_reads_the_turn_after_the_shape_symmetry() -> None:
+    from favor.keyframes.wrist_misfit import distribution, yaw_turn_deg
+
+    book = {"type": "box", "size": [0.15, 0.22, 0.03]}
+    can = {"type": "cylinder", "radius": 0.03, "height": 0.1}
+    q90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]
+    q180 = [0.0, 0.0, 0.0, 1.0]
+    start = ([0.0, 0.0, 0.75], [1.0, 0.0, 0.0, 0.0])
+
+    obj = SceneObject.model_validate({"id": "b", "category": "book", "shape": book, "position": [0, 0, 0.75]})
+    cyl = SceneObject.model_validate({"id": "c", "category": "can", "shape": can, "position": [0, 0, 0.75]})
+    assert yaw_turn_deg(obj.shape, start, ([0.2, 0.0, 0.75], q90)) == pytest.approx(90.0, abs=1e-6)
+    assert yaw_turn_deg(obj.shape, start, ([0.2, 0.0, 0.75], q180)) == pytest.approx(0.0, abs=1e-6)  # a box's half turn
+    assert yaw_turn_deg(cyl.shape, start, ([0.2, 0.0, 0.75], q90)) == pytest.approx(0.0, abs=1e-6)
+    assert distribution([1.0, 2.0, 3.0, 10.0]) == {"p50": 2.5, "p90": 7.9, "max": 10.0, "n": 4}
+    assert distribution([])["n"] == 0
+
+
+@pytest.mark.slow
+def test_a_place_past_the_wrist_range_is_regrasped_and_never_worse() -> None:
+    """of-07: the red book turned a quarter to the right of the cup.  With the grasp split (half the turn at
+    each keyframe) the place wrist still leaves its range; the regrasp takes the whole turn at the
+    grasp and keeps whichever place fits better, so it is never worse than the plain choice."""
+    from favor.body import get_body_model
+    from favor.grounding import GroundingOptions, ground_detailed
+    from favor.keyframes.config import KeyframeOptions
+    from favor.keyframes.solve import solve_step
+    from favor.keyframes.wrist_misfit import measure_step
+
+    scene = _scene("office_desk.json")
+    step = ground_detailed(
+        scene, "put the hardcover to the right of the cup", GroundingOptions(base_dir=EXAMPLES, visual="off")
+    ).grounding.steps[0]
+    model = get_body_model()
+    plain = measure_step(model, solve_step(model, scene, step, KeyframeOptions(regrasp=False)), 90.0)
+    regrasped_step = solve_step(model, scene, step, KeyframeOptions())
+    regrasped = measure_step(model, regrasped_step, 90.0)
+    assert plain.regrasps == 0 and plain.follow_deg > KeyframeOptions().regrasp_deg
+    assert regrasped.regrasps >= 1
+    assert regrasped.follow_deg <= plain.follow_deg + 1e-6
+    assert regrasped_step.metrics.contact

@@ -3,7 +3,8 @@
 Everything here is computed from the model's bind-pose data (:attr:`BodyModel.template_vertices`,
 ``template_joints`` and ``skin_weights``: neutral shape, zero pose, flat hands, SMPL-X
 canonical frame with y up and the body facing +z), so it is a property of the topology
-and is cached in memory once per :attr:`BodyModel.cache_key` (it takes well under a second).
+and is cached in memory once per :attr:`BodyModel.cache_key` (it takes well under a second; the
+collision sample, most of it, is also kept on disk by content: :mod:`favor.geometry.disk_cache`).
 
 - Hand sets: vertices whose skin weight summed over the wrist and the 15 finger joints of
   that side exceeds 0.5 (the mannequin's zero-length hand joints count as the wrist).
@@ -200,6 +201,25 @@ def _sole(side: Side, verts: np.ndarray, weights: np.ndarray, cell: float = 0.01
     return foot[keep].astype(np.int64)
 
 
+COLLISION_DISK_KIND = "collision-sample-v1"
+"""The on-disk cache's folder for collision samples (:mod:`favor.geometry.disk_cache`)."""
+
+
+def _collision_sample(verts: np.ndarray, n: int) -> np.ndarray:
+    """:func:`farthest_point_sample` of the bind-pose skin, reused from the on-disk cache by content."""
+    import hashlib
+
+    from favor.geometry import disk_cache
+
+    key = f"{hashlib.sha256(np.ascontiguousarray(verts, dtype=np.float64).tobytes()).hexdigest()}-{n}"
+    stored = disk_cache.load(COLLISION_DISK_KIND, key)
+    if stored is not None and stored["ids"].shape == (min(n, len(verts)),) and stored["ids"].dtype == np.int64:
+        return stored["ids"]
+    ids = farthest_point_sample(verts, n)
+    disk_cache.store(COLLISION_DISK_KIND, key, {"ids": np.asarray(ids)})
+    return ids
+
+
 def compute_regions(
     template_vertices: np.ndarray,
     template_joints: np.ndarray,
@@ -221,7 +241,7 @@ def compute_regions(
     return BodyRegions(
         right_hand=_hand_regions("right", verts, joints, weights),
         left_hand=_hand_regions("left", verts, joints, weights),
-        collision_vertices=farthest_point_sample(verts, num_collision),
+        collision_vertices=_collision_sample(verts, num_collision),
         right_sole=_sole("right", verts, weights),
         left_sole=_sole("left", verts, weights),
     )

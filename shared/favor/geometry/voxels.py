@@ -27,12 +27,16 @@ import numpy as np
 import torch
 import trimesh
 
+from favor.geometry import disk_cache
+
 if TYPE_CHECKING:
     from favor.schemas.scene import SceneObject
 
 DEFAULT_PITCH = 0.002
 """Voxel edge, metres (2 mm)."""
 _CACHE_SIZE = 64
+DISK_KIND = "voxels-v1"
+"""The on-disk cache's folder for voxels (bump the version when :func:`_fill` changes what it returns)."""
 _cache: OrderedDict[tuple[str, float], ObjectVoxels] = OrderedDict()
 _lock = threading.Lock()
 
@@ -127,7 +131,9 @@ def _fill(mesh: trimesh.Trimesh, pitch: float) -> tuple[np.ndarray, bool]:
 def voxelize(mesh: trimesh.Trimesh, pitch: float = DEFAULT_PITCH, use_cache: bool = True) -> ObjectVoxels:
     """Filled voxels of ``mesh`` (its own frame, metres) at ``pitch``; cached per (mesh hash, pitch).
 
-    ``use_cache=False`` neither reads nor fills the cache (benchmarks, one-off meshes).
+    Cached in memory and on disk (:mod:`favor.geometry.disk_cache`), so a new process reuses an
+    earlier one's voxels.  ``use_cache=False`` neither reads nor fills either cache (benchmarks,
+    one-off meshes).
     """
     if not pitch > 0:
         raise ValueError(f"pitch must be positive metres, got {pitch}")
@@ -138,7 +144,13 @@ def voxelize(mesh: trimesh.Trimesh, pitch: float = DEFAULT_PITCH, use_cache: boo
         if use_cache and key in _cache:
             _cache.move_to_end(key)
             return _cache[key]
-    centres, closed = _fill(mesh, float(pitch))
+    stored = disk_cache.load(DISK_KIND, f"{key[0]}-{key[1]:.6g}") if use_cache else None
+    if stored is not None and stored["centres"].ndim == 2 and stored["centres"].shape[1:] == (3,):
+        centres, closed = stored["centres"].astype(np.float64), bool(stored["closed"])
+    else:
+        centres, closed = _fill(mesh, float(pitch))
+        if use_cache:
+            disk_cache.store(DISK_KIND, f"{key[0]}-{key[1]:.6g}", {"centres": centres, "closed": np.array(closed)})
     centres.flags.writeable = False
     vox = ObjectVoxels(centres, float(pitch), closed)
     if not use_cache:

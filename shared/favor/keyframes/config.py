@@ -81,6 +81,13 @@ class KeyframeOptions:
     split_turn: bool = True
     """When the target turns the object, approach the grasp turned by half of the turn the place would need
     (:func:`favor.keyframes.grasp_choice.place_twist`), so neither keyframe's wrist leaves its range."""
+    regrasp: bool = True
+    """When the place still leaves the wrist's range by more than ``regrasp_deg`` (the carry turns the object
+    more than the trunk, arm and wrist give), solve the grasp again with the approach taking the whole turn
+    (:data:`favor.keyframes.solve.REGRASP_FRACTIONS`) and keep the grasp whose place fits best: the grasp is
+    chosen for both keyframes."""
+    regrasp_deg: float = 10.0
+    """The place rotation misfit inside the joint limits (degrees) above which ``regrasp`` tries other grasps."""
     spot_attempts: int = 2
     """Standing spots a step may be solved from: another is tried when the place cannot hold the object."""
     palm_candidates: int = 4

@@ -99,7 +99,11 @@ def _signed_angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arctan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1]))
 
 
-def place_twist(centre: np.ndarray, shoulder: np.ndarray, T_carry: np.ndarray) -> float:
+MAX_REGRASP_DEG = 90.0
+"""Largest turn of the grasp approach when it takes over the whole of the carry's turn (``fraction`` 1), degrees."""
+
+
+def place_twist(centre: np.ndarray, shoulder: np.ndarray, T_carry: np.ndarray, fraction: float = 0.5) -> float:
     """Turn (radians, about +z) of the grasp approach that splits the carry's turn with the place.
 
     The object is held rigidly, so the hand arrives at the place turned as the carry ``T_carry``
@@ -108,14 +112,17 @@ def place_twist(centre: np.ndarray, shoulder: np.ndarray, T_carry: np.ndarray) -
     turn, which the forearm and the wrist must give.  Approaching the grasp turned back by half of
     it leaves half to each keyframe (at most :data:`MAX_SPLIT_DEG`).  The change of reach direction
     between the two points is not split: the trunk turns with the arm for that.
+
+    ``fraction``: the share of the turn the grasp takes (0.5 by default; 1.0 — the whole turn at the
+    grasp, at most :data:`MAX_REGRASP_DEG` — is a regrasp for a place that leaves the wrist's range).
     """
     reach = np.array([centre[0] - shoulder[0], centre[1] - shoulder[1], 0.0])
     carried = T_carry[:3, :3] @ _unit(reach)
     if np.linalg.norm(reach) < 1e-6 or np.linalg.norm(carried[:2]) < 1e-6:
         return 0.0
     extra = _signed_angle(carried, reach)
-    limit = np.radians(MAX_SPLIT_DEG)
-    return float(np.clip(0.5 * extra, -limit, limit))
+    limit = np.radians(MAX_SPLIT_DEG if fraction <= 0.5 else MAX_REGRASP_DEG)
+    return float(np.clip(fraction * extra, -limit, limit))
 
 
 def plan_grasp(
@@ -126,6 +133,7 @@ def plan_grasp(
     jitter: float = 0.0,
     seed: int = 0,
     T_carry: np.ndarray | None = None,
+    twist_fraction: float = 0.5,
 ) -> GraspPlan:
     """Grasp plan for ``obj`` reached from the ``shoulder`` (world point) of the grasping ``side``.
 
@@ -136,7 +144,8 @@ def plan_grasp(
     approach turned around a side-grasped object or the fingers turned over a top-grasped one,
     the palm higher or lower, shifted on the top), for diverse seeds.  ``T_carry`` ``(4, 4)``: the
     object's move to its target; the approach is turned by :func:`place_twist` so that the place
-    needs no more wrist turn than the grasp.  ``jitter`` (metres) adds
+    needs no more wrist turn than the grasp (``twist_fraction``: the share of the turn the grasp
+    takes, see :func:`place_twist`).  ``jitter`` (metres) adds
     a small random move of the palm target drawn from ``rng``.  Left-hand plans mirror the
     right-hand directions about the body's sagittal plane.
     """
@@ -150,7 +159,9 @@ def plan_grasp(
     medial = 1.0 if side == "right" else -1.0
     noise = rng.uniform(-1.0, 1.0, 3) * jitter if rng is not None and jitter > 0 else np.zeros(3)
     var = Variation.of_seed(seed)
-    twist = 0.0 if T_carry is None else place_twist(centre, shoulder, np.asarray(T_carry, dtype=np.float64))
+    twist = (
+        0.0 if T_carry is None else place_twist(centre, shoulder, np.asarray(T_carry, dtype=np.float64), twist_fraction)
+    )
     if kind == "side":
         # palm facing medially-forward, fingers wrapping forward, thumb up
         f = _turn(f, medial * var.turn + twist)
@@ -182,12 +193,17 @@ def grasp_candidates(
     seed: int = 0,
     count: int = 4,
     T_carry: np.ndarray | None = None,
+    twist_fraction: float = 0.5,
 ) -> list[GraspPlan]:
     """``count`` palm-pose candidates for ``seed``: :func:`plan_grasp` with variations
     ``seed * count .. seed * count + count - 1``, so seed 0 holds the canonical plan and every
     seed its own, disjoint set (the optimizer keeps the best of a set; seeds stay diverse).
-    ``T_carry``: the object's move to the place (see :func:`plan_grasp`)."""
-    return [plan_grasp(obj, shoulder, side, seed=seed * count + j, T_carry=T_carry) for j in range(max(count, 1))]
+    ``T_carry``, ``twist_fraction``: the object's move to the place and the share of its turn the
+    grasp takes (see :func:`plan_grasp`)."""
+    return [
+        plan_grasp(obj, shoulder, side, seed=seed * count + j, T_carry=T_carry, twist_fraction=twist_fraction)
+        for j in range(max(count, 1))
+    ]
 
 
 def preshape(kind: GraspType, hand_mean: np.ndarray, side: str) -> torch.Tensor:

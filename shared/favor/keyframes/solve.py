@@ -9,6 +9,7 @@ the place keyframe, and measure the result.  Left hands are solved mirrored
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
@@ -176,10 +177,11 @@ def _solve_right(
     # the object's SDF and eq. 2's samples per grasp type: a turned and a plain grasp share them
     prepared: dict[str, tuple[SdfFn, torch.Tensor]] = {}
 
-    def grasp_with(turned: bool) -> tuple[list[GraspPlan], Solution, float]:
+    def grasp_with(turned: bool, fraction: float = 0.5) -> tuple[list[GraspPlan], Solution, float]:
         plans = grasp_candidates(
-            obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None
-        )
+            obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None,
+            fraction,
+        )  # fmt: skip
         centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
         kind = plans[0].type
         if kind not in prepared:
@@ -195,23 +197,73 @@ def _solve_right(
         return plans, solution, gap
 
     plans, grasp, gap = grasp_with(options.split_turn)
+    fraction = 0.5 if options.split_turn else 0.0
     if options.split_turn and gap > TURNED_MISS_M:
         # the approach turned for the place could not be reached at the grasp: the plain one instead
         plain_plans, plain, plain_gap = grasp_with(False)
         if plain_gap < gap:
             plain.seconds += grasp.seconds
             plain.iterations += grasp.iterations
-            plans, grasp = plain_plans, plain
-    plan = plans[grasp.candidate]
-    T_object_wrist = invert_T(T_obj) @ wrist_pose(model, grasp.params, "right")
-    target_centre = torch.as_tensor(
-        T_target[:3, :3] @ (invert_T(T_obj)[:3, :3] @ plan.object_centre + invert_T(T_obj)[:3, 3]) + T_target[:3, 3],
-        dtype=torch.float32,
-    )
-    place = solve_place(
-        model, rest, grasp.params, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
-    )
+            plans, grasp, fraction = plain_plans, plain, 0.0
+
+    def place_for(plans: list[GraspPlan], grasp: Solution) -> tuple[GraspPlan, Solution]:
+        plan = plans[grasp.candidate]
+        T_object_wrist = invert_T(T_obj) @ wrist_pose(model, grasp.params, "right")
+        target_centre = torch.as_tensor(
+            T_target[:3, :3] @ (invert_T(T_obj)[:3, :3] @ plan.object_centre + invert_T(T_obj)[:3, 3])
+            + T_target[:3, 3],
+            dtype=torch.float32,
+        )
+        place = solve_place(
+            model, rest, grasp.params, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
+        )
+        return plan, place
+
+    plan, place = place_for(plans, grasp)
+    tried, extra_grasp_s, extra_place_s = 0, 0.0, 0.0
+    if options.regrasp and place.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg and _turns(T_carry):
+        # the place leaves the wrist's range: the grasp is chosen for both keyframes, so grasp again with
+        # the approach taking the whole turn, and keep the grasp whose place fits best
+        for other in REGRASP_FRACTIONS:
+            if other == fraction:
+                continue
+            tried += 1
+            o_plans, o_grasp, o_gap = grasp_with(other > 0.0, other)
+            if o_gap > TURNED_MISS_M:  # the hand does not reach the object with that approach
+                extra_grasp_s += o_grasp.seconds
+                continue
+            o_plan, o_place = place_for(o_plans, o_grasp)
+            if _place_fit(o_place) < _place_fit(place):
+                (plan, grasp, place, fraction), (o_grasp, o_place) = (o_plan, o_grasp, o_place, other), (grasp, place)
+            extra_grasp_s += o_grasp.seconds  # the solutions not kept still cost their time
+            extra_place_s += o_place.seconds
+            if place.terms.get("place_rotation_deg", 0.0) <= options.regrasp_deg:
+                break
+    grasp.seconds += extra_grasp_s
+    place.seconds += extra_place_s
+    place.terms["regrasps"] = float(tried)
+    place.terms["grasp_twist_fraction"] = fraction
     return plan, rest, grasp, place
+
+
+REGRASP_FRACTIONS = (1.0,)
+"""Shares of the carry's turn a regrasp's approach takes (:func:`favor.keyframes.grasp_choice.place_twist`),
+in the order tried: the whole turn at the grasp (none at the grasp only moves the misfit to the place)."""
+
+
+def _turns(T_carry: np.ndarray, min_deg: float = 1.0) -> bool:
+    """Whether the carry turns the object about the vertical by more than ``min_deg``."""
+    return abs(math.degrees(math.atan2(T_carry[1, 0], T_carry[0, 0]))) > min_deg
+
+
+def _place_fit(place: Solution) -> tuple[bool, bool, float]:
+    """Order of place solutions for one step: clear of the static objects, on target, then the rotation misfit."""
+    t = place.terms
+    return (
+        t.get("place_collision_mm", 0.0) >= CLEAR_MM,
+        t.get("place_position_mm", 0.0) >= PLACE_MISS_MM,
+        t.get("place_rotation_deg", 0.0),
+    )
 
 
 SHELL_DEPTH_M = 0.001

@@ -1,0 +1,120 @@
+"""Cold ``favor rearrange`` process vs a warm job, side by side (issue 16 item 5: gap ≤ 4 s).
+
+    .venv/bin/python bench/bench_cold.py [--repeat 5] [--trees /work/main,.]
+
+Each round runs, for every checkout in ``--trees`` one after the other (so all see the same load):
+
+- **cold**: one ``favor rearrange examples/kitchen_counter.json "please put the wine bottle on top of
+  the rack" -o OUT`` process, wall time from spawn to exit, and its CPU seconds (user + system of
+  the child, much less inflated than the wall time on a busy machine);
+- **warm**: one ``favor rearrange --batch JOBS.jsonl -o DIR`` process with the same job twice; the
+  second job's ``seconds`` (``results.jsonl``) is the warm time.
+
+Prints one JSON line per checkout: cold and warm medians, their gap (cold − warm), cold CPU, and
+the load average before and after.  ``PYTHONPATH`` is set to each checkout's ``shared`` and root, so
+the same virtual environment runs either tree's code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = "examples/kitchen_counter.json"
+INSTRUCTION = "please put the wine bottle on top of the rack"
+FAVOR = [sys.executable, "-m", "favor.cli"]
+
+
+def _env(tree: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = f"{tree / 'shared'}{os.pathsep}{tree}"
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+def _child_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def cold(tree: Path) -> tuple[float, float]:
+    """Wall and CPU seconds of one cold ``favor rearrange`` process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        c0, t0 = _child_cpu(), time.perf_counter()
+        subprocess.run(
+            [*FAVOR, "rearrange", SCENE, INSTRUCTION, "-o", f"{tmp}/m.json"],
+            cwd=tree,
+            env=_env(tree),
+            check=True,
+            capture_output=True,
+        )
+        return time.perf_counter() - t0, _child_cpu() - c0
+
+
+def warm(tree: Path) -> float:
+    """Seconds of the second of two identical jobs in one ``favor rearrange --batch`` process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        jobs = Path(tmp) / "jobs.jsonl"
+        scene = str((tree / SCENE).resolve())
+        jobs.write_text(
+            "".join(json.dumps({"id": f"j{k}", "scene": scene, "instruction": INSTRUCTION}) + "\n" for k in range(2))
+        )
+        subprocess.run(
+            [*FAVOR, "rearrange", "--batch", str(jobs), "-o", f"{tmp}/out"],
+            cwd=tree,
+            env=_env(tree),
+            check=True,
+            capture_output=True,
+        )
+        rows = [json.loads(line) for line in (Path(tmp) / "out" / "results.jsonl").read_text().splitlines()]
+        return float(rows[-1]["seconds"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--trees", default=".", help="comma-separated checkouts to compare (default: this one)")
+    args = ap.parse_args()
+    trees = [Path(t).resolve() if t != "." else ROOT for t in args.trees.split(",")]
+    load0 = os.getloadavg()
+    runs: dict[Path, dict[str, list[float]]] = {t: {"cold": [], "cold_cpu": [], "warm": []} for t in trees}
+    for _ in range(args.repeat):
+        for t in trees:  # interleaved, so every checkout sees the same load
+            wall, cpu = cold(t)
+            runs[t]["cold"].append(wall)
+            runs[t]["cold_cpu"].append(cpu)
+            runs[t]["warm"].append(warm(t))
+    load1 = os.getloadavg()
+    for t in trees:
+        r = {k: round(statistics.median(v), 2) for k, v in runs[t].items()}
+        print(
+            json.dumps(
+                {
+                    "bench": "cold",
+                    "tree": str(t),
+                    "cold_s_p50": r["cold"],
+                    "cold_cpu_s_p50": r["cold_cpu"],
+                    "warm_s_p50": r["warm"],
+                    "gap_s": round(r["cold"] - r["warm"], 2),
+                    "target_gap_s": 4.0,
+                    "runs": args.repeat,
+                    "cold_s": [round(x, 2) for x in runs[t]["cold"]],
+                    "warm_s": [round(x, 2) for x in runs[t]["warm"]],
+                    "load_before": [round(x, 2) for x in load0],
+                    "load_after": [round(x, 2) for x in load1],
+                }
+            )
+        )
+
+
+if __name__ == "__main__":
+    main()
