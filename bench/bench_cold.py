@@ -8,7 +8,11 @@ Each round runs, for every checkout in ``--trees`` one after the other (so all s
   the rack" -o OUT`` process, wall time from spawn to exit, and its CPU seconds (user + system of
   the child, much less inflated than the wall time on a busy machine);
 - **warm**: one ``favor rearrange --batch JOBS.jsonl -o DIR`` process with the same job twice; the
-  second job's ``seconds`` (``results.jsonl``) is the warm time.
+  second job's ``seconds`` (``results.jsonl``) is the warm time, and the batch process's CPU
+  seconds less the cold process's are the warm job's CPU seconds.
+
+On a loaded machine the wall times swell several times over; ``gap_cpu_s`` (cold CPU − warm CPU)
+is the steadier measure of what a cold start costs.
 
 Prints one JSON line per checkout: cold and warm medians, their gap (cold − warm), cold CPU, and
 the load average before and after.  ``PYTHONPATH`` is set to each checkout's ``shared`` and root, so
@@ -60,9 +64,11 @@ def cold(tree: Path) -> tuple[float, float]:
         return time.perf_counter() - t0, _child_cpu() - c0
 
 
-def warm(tree: Path) -> float:
-    """Seconds of the second of two identical jobs in one ``favor rearrange --batch`` process."""
+def warm(tree: Path) -> tuple[float, float]:
+    """Seconds of the second of two identical jobs in one ``favor rearrange --batch`` process, and the
+    CPU seconds of that whole process (imports, the first job and the second)."""
     with tempfile.TemporaryDirectory() as tmp:
+        c0 = _child_cpu()
         jobs = Path(tmp) / "jobs.jsonl"
         scene = str((tree / SCENE).resolve())
         jobs.write_text(
@@ -75,8 +81,9 @@ def warm(tree: Path) -> float:
             check=True,
             capture_output=True,
         )
+        cpu = _child_cpu() - c0
         rows = [json.loads(line) for line in (Path(tmp) / "out" / "results.jsonl").read_text().splitlines()]
-        return float(rows[-1]["seconds"])
+        return float(rows[-1]["seconds"]), cpu
 
 
 def main() -> None:
@@ -86,13 +93,17 @@ def main() -> None:
     args = ap.parse_args()
     trees = [Path(t).resolve() if t != "." else ROOT for t in args.trees.split(",")]
     load0 = os.getloadavg()
-    runs: dict[Path, dict[str, list[float]]] = {t: {"cold": [], "cold_cpu": [], "warm": []} for t in trees}
+    runs: dict[Path, dict[str, list[float]]] = {
+        t: {"cold": [], "cold_cpu": [], "warm": [], "warm_cpu": []} for t in trees
+    }
     for _ in range(args.repeat):
         for t in trees:  # interleaved, so every checkout sees the same load
             wall, cpu = cold(t)
             runs[t]["cold"].append(wall)
             runs[t]["cold_cpu"].append(cpu)
-            runs[t]["warm"].append(warm(t))
+            seconds, batch_cpu = warm(t)
+            runs[t]["warm"].append(seconds)
+            runs[t]["warm_cpu"].append(batch_cpu - cpu)  # the batch's second job: its CPU beyond a cold run
     load1 = os.getloadavg()
     for t in trees:
         r = {k: round(statistics.median(v), 2) for k, v in runs[t].items()}
@@ -104,7 +115,9 @@ def main() -> None:
                     "cold_s_p50": r["cold"],
                     "cold_cpu_s_p50": r["cold_cpu"],
                     "warm_s_p50": r["warm"],
+                    "warm_cpu_s_p50": r["warm_cpu"],
                     "gap_s": round(r["cold"] - r["warm"], 2),
+                    "gap_cpu_s": round(r["cold_cpu"] - r["warm_cpu"], 2),
                     "target_gap_s": 4.0,
                     "runs": args.repeat,
                     "cold_s": [round(x, 2) for x in runs[t]["cold"]],

@@ -235,8 +235,8 @@ def test_place_fit_orders_clear_then_on_target_then_the_rotation_misfit() -> Non
         terms = {"place_collision_mm": collision, "place_position_mm": position, "place_rotation_deg": rotation}
         return Solution(None, 0, 0.0, 0.0, terms)  # type: ignore[arg-type]
 
-    ranked = sorted([sol(0, 0.1, 40), sol(3, 0.1, 1), sol(0, 5, 2), sol(0, 0.2, 12)], key=_place_fit)
-    assert [s.terms["place_rotation_deg"] for s in ranked] == [12, 40, 2, 1]
+    ranked = sorted([sol(0, 0.1, 40), sol(3, 0.1, 1), sol(0, 5, 2), sol(0, 0.2, 12), sol(0, 9, 0)], key=_place_fit)
+    assert [s.terms["place_rotation_deg"] for s in ranked] == [12, 40, 2, 0, 1]  # both missing: the nearer first
     from favor.geometry.transforms import T_from_pose
 
     assert _turns(T_from_pose([0.1, 0, 0], [math.cos(0.4), 0.0, 0.0, math.sin(0.4)]))

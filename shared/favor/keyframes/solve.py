@@ -257,12 +257,14 @@ def _turns(T_carry: np.ndarray, min_deg: float = 1.0) -> bool:
 
 
 def _place_fit(place: Solution) -> tuple[bool, bool, float]:
-    """Order of place solutions for one step: clear of the static objects, on target, then the rotation misfit."""
+    """Order of place solutions for one step: clear of the static objects, on target, then the rotation
+    misfit (the smaller position miss when both miss their target)."""
     t = place.terms
+    miss = t.get("place_position_mm", 0.0)
     return (
         t.get("place_collision_mm", 0.0) >= CLEAR_MM,
-        t.get("place_position_mm", 0.0) >= PLACE_MISS_MM,
-        t.get("place_rotation_deg", 0.0),
+        miss >= PLACE_MISS_MM,
+        miss if miss >= PLACE_MISS_MM else t.get("place_rotation_deg", 0.0),
     )
 
 
