@@ -262,6 +262,7 @@ def test_wrist_misfit_reads_the_turn_after_the_shape_symmetry() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_a_place_past_the_wrist_range_is_regrasped_and_never_worse() -> None:
     """of-07: the red book turned a quarter to the right of the cup.  With the grasp split (half the turn at
     each keyframe) the place wrist still leaves its range; the regrasp takes the whole turn at the
