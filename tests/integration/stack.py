@@ -102,7 +102,7 @@ class Stack:
         replica has joined its stage's consumer group (it does so with its first read)."""
         r = self.redis()
         # a checkout older than the ingest service (a benchmark's baseline) runs three workers
-        stages = ("grounding", "keyframe", "inbetween")
+        stages: tuple[str, ...] = ("grounding", "keyframe", "inbetween")
         if (self.root / "services" / "ingest" / "app.py").is_file():
             stages = (*stages, "ingest")
 
