@@ -1,56 +1,26 @@
 """Fault and load tests on real processes (slow): kill -9, Redis and gateway restarts, poison, 500 POSTs.
 
-Each test keeps a ledger — jobs the gateway accepted (enqueue), stage commits seen in each job's
-event log (ack) and stored outputs — and checks that no accepted job was lost or done twice.
+Each test keeps a ledger (:mod:`tests.integration.ledger`) — jobs the gateway accepted (enqueue),
+stage commits seen in each job's event log (ack) and stored outputs — and checks that no accepted
+job was lost or done twice.  These run the fake stages (cheap, every stage, any timing); the same
+kill -9 on real keyframe and in-between workers computing a real job is in
+tests/e2e/test_real_stages.py.
 """
 
 from __future__ import annotations
 
 import asyncio
-import itertools
-import json
 import signal
-from typing import Any
 
 import httpx
 import pytest
 
 from tests.integration.fake_stages import reference
+from tests.integration.ledger import STAGES, assert_exactly_once, ledger
 from tests.integration.payloads import body, without_job_id
 from tests.integration.stack import Stack, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-
-STAGES = ("grounding", "keyframe", "inbetween")
-
-
-def ledger(stack: Stack, job_ids: list[str]) -> dict[str, Any]:
-    """Per job: final status, commits per stage (from the event log) and whether outputs exist."""
-    r = stack.redis()
-    out: dict[str, Any] = {}
-    for job in job_ids:
-        events = [json.loads(f[b"data"]) for _, f in r.xrange(f"favor:job:{job}:events")]
-        commits = {
-            s: sum(
-                1
-                for a, b in itertools.pairwise(events)
-                if a["stages"][s]["status"] != "succeeded" and b["stages"][s]["status"] == "succeeded"
-            )
-            for s in STAGES
-        }
-        outputs = {s: bool(r.exists(f"favor:job:{job}:out:{s}")) for s in STAGES}
-        out[job] = {"status": events[-1]["status"] if events else None, "commits": commits, "outputs": outputs}
-    r.close()
-    return out
-
-
-def assert_exactly_once(book: dict[str, Any]) -> None:
-    bad = {
-        j: e
-        for j, e in book.items()
-        if e["status"] != "succeeded" or set(e["commits"].values()) != {1} or not all(e["outputs"].values())
-    }
-    assert not bad, f"{len(bad)} jobs lost or done twice: {dict(list(bad.items())[:3])}"
 
 
 @pytest.mark.parametrize("stage", STAGES)
