@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
-from typing import Any
+from typing import Any, cast
 
 from tests.integration.stack import Stack
 
@@ -21,7 +21,8 @@ def ledger(stack: Stack, job_ids: list[str], stages: tuple[str, ...] = STAGES) -
     r = stack.redis()
     out: dict[str, Any] = {}
     for job in job_ids:
-        events = [json.loads(f[b"data"]) for _, f in r.xrange(f"favor:job:{job}:events")]
+        entries = cast(list[tuple[bytes, dict[bytes, bytes]]], r.xrange(f"favor:job:{job}:events"))
+        events = [json.loads(f[b"data"]) for _, f in entries]
         commits = {
             s: sum(
                 1

@@ -106,18 +106,24 @@ class Stack:
         if (self.root / "services" / "ingest" / "app.py").is_file():
             stages = (*stages, "ingest")
 
-        def joined() -> bool:
+        def missing() -> list[str]:
+            out: list[str] = []
             for stage in stages:
+                want = [f"{stage}-{n}" for n in range(1, self.scale.get(stage, 1) + 1)]
                 try:
                     names = {c["name"].decode() for c in r.xinfo_consumers(f"favor:stream:{stage}", f"{stage}-svc")}
                 except redis.ResponseError:
-                    return False
-                if not {f"{stage}-{n}" for n in range(1, self.scale.get(stage, 1) + 1)} <= names:
-                    return False
-            return True
+                    names = set()
+                out += [w for w in want if w not in names]
+            return out
 
         try:
-            wait_for(joined, timeout, "every worker replica to join its group", poll=0.2)
+            wait_for(lambda: not missing(), timeout, "every worker replica to join its group", poll=0.2)
+        except TimeoutError as e:
+            # a worker that refused to start (exit 78: a stage or a required capability missing)
+            # says why in its log; show it rather than only the timeout
+            tails = "\n".join(f"--- {n}.log:\n{self.log(n)[-1500:]}" for n in missing())
+            raise TimeoutError(f"{e}; not joined:\n{tails}") from None
         finally:
             r.close()
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import signal
+from typing import cast
 
 import httpx
 import pytest
@@ -104,6 +105,7 @@ def test_poison_payload_goes_to_dead_letter_and_fails_the_job(stack: Stack) -> N
         ok = stack.submit(c, body(seed=32))
         assert stack.wait_done(c, ok["job_id"], timeout=60)["status"] == "succeeded"
     r = stack.redis()
-    dead = [{k.decode(): v.decode() for k, v in f.items()} for _, f in r.xrange("favor:dead-letter")]
+    entries = cast(list[tuple[bytes, dict[bytes, bytes]]], r.xrange("favor:dead-letter"))
+    dead = [{k.decode(): v.decode() for k, v in f.items()} for _, f in entries]
     r.close()
     assert [d["job_id"] for d in dead] == [job["job_id"]] and dead[0]["stage"] == "keyframe"
