@@ -16,7 +16,7 @@ workers run the library's own stage functions (no fake plugged in), the way ``ma
 The stages are deterministic for a fixed request and seed except for wall-clock provenance: the
 milliseconds each keyframe and the in-betweening took (``generator.keyframes[].ms``,
 ``generator.inbetween.ms``) and the keyframe stage's ``metrics.keyframe_seconds_max``.  Those are
-compared for presence only (:func:`comparable`); everything else must be equal to the bit.
+compared for presence only (:func:`tests.integration.payloads.comparable`); everything else must be equal to the bit.
 
 Each worker is told to refuse to start without the capabilities its stage uses
 (``FAVOR_<STAGE>_REQUIRE``: renderer and embeddings for grounding, the body model for the others),
@@ -27,7 +27,6 @@ Set ``FAVOR_TEST_DATA_DIR`` to use a data folder other than ``../shared/data``.
 from __future__ import annotations
 
 import base64
-import contextlib
 import copy
 import hashlib
 import json
@@ -40,13 +39,12 @@ from typing import Any
 import pytest
 
 from tests.integration.ledger import assert_exactly_once, ledger
+from tests.integration.payloads import EXAMPLE, as_json, comparable, example_body, torch_threads
 from tests.integration.stack import ROOT, Stack
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(600)]
 
-SCENE_FILE = ROOT / "examples" / "office_desk.json"
-INSTRUCTION = "put the cup on the desk"
-SEED = 5
+SCENE_FILE = ROOT / "examples" / f"{EXAMPLE[0]}.json"
 DATA = Path(os.environ.get("FAVOR_TEST_DATA_DIR") or ROOT.parent / "shared" / "data") / "c3d"
 CAPTURE = DATA / "ezc3d-Qualisys.c3d"
 CAPTURE_OPTIONS = {"fps": 30, "markers": "auto"}
@@ -60,25 +58,9 @@ REQUIRE = {
 WORKER_THREADS = 1
 """Torch threads of each worker (docker-compose.yml's OMP_NUM_THREADS); the in-process run uses the same."""
 
-WALL_CLOCK_METRICS = ("keyframe_seconds_max",)
-
 
 def request_body() -> dict[str, Any]:
-    scene = json.loads(SCENE_FILE.read_text())
-    return {"scene": scene, "instruction": INSTRUCTION, "options": {"fps": 30, "seed": SEED}}
-
-
-def comparable(obj: Any, in_generator: bool = False) -> Any:
-    """``obj`` without the job's id and the wall-clock fields (see the module docstring)."""
-    if isinstance(obj, dict):
-        return {
-            k: comparable(v, in_generator or k == "generator")
-            for k, v in obj.items()
-            if k != "job_id" and k not in WALL_CLOCK_METRICS and not (in_generator and k == "ms")
-        }
-    if isinstance(obj, list):
-        return [comparable(v, in_generator) for v in obj]
-    return obj
+    return example_body(seed=5)
 
 
 def assert_timed(motion: dict[str, Any]) -> None:
@@ -86,23 +68,6 @@ def assert_timed(motion: dict[str, Any]) -> None:
     gen = motion["generator"]
     assert gen["keyframes"] and all(k["ms"] > 0 for k in gen["keyframes"]), gen
     assert gen["inbetween"]["ms"] > 0, gen
-
-
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-def as_json(obj: Any) -> Any:
-    """What a stage's output reads as once stored and fetched (tuples become lists ...)."""
-    return json.loads(json.dumps(obj))
 
 
 @pytest.fixture(scope="module")
