@@ -17,30 +17,39 @@ client's own CPU (it shares the machine with the stack) stays small, as a native
 ``httpx`` is the usual Python client (several times the client CPU per job).  The client's CPU per
 job is reported either way, next to the stack's.
 
-- overhead per job (target ≤ 5 ms in total): job by job, the same stage functions with the same
+- overhead per job (target ≤ 10 ms, issue 15): job by job, the same stage functions with the same
   request called in-process, then through the stack; medians of both side by side, the median of
   the per-job differences, and the CPU time per job of every process (the client's included), for
   a small result and a realistic one (``--profile``);
+- the share of a real job's compute that overhead is (``--real-jobs``, default 3): the real stages
+  (no fake) on the example request of tests/integration/payloads.py (examples/office_desk.json),
+  job by job in-process (torch on one thread, as a worker) and through a real-stage stack of this
+  checkout; each stack motion must equal the in-process one (wall-clock provenance aside);
 - latency p50/p95 at 1, 4 and 16 concurrent clients (instant stages);
 - throughput (jobs/s) with 1 and 2 replicas per stage, each stage sleeping ``--stage-ms``.
 
-``--root /path/to/other/checkout`` runs the latency and throughput measurements on that checkout's
-stack (with this client).  ``--overhead-only --variant before=/path/to/other/checkout --variant
-after=.`` measures only the overhead, the variants' stacks up at once and taking turns job by job.
-A variant is ``NAME=ROOT[:EXTRA_PYTHONPATH...][@FLOW]`` (flow ``sse``, the default, or ``wait``);
-it runs its own checkout's fake stages.  Every loop is bounded by a job count and a deadline; the
-load average is recorded with each measurement.
+Side by side: ``--variant NAME=ROOT[:EXTRA_PYTHONPATH...][@FLOW]`` (repeatable; flow ``sse``, the
+default, or ``wait``) names the checkouts to compare, e.g. ``--variant before=/path/to/baseline
+--variant after=.``; without one, this checkout alone.  Every variant's stack is up at once and
+each measurement takes turns (``--turns`` rounds of variant after variant; the overhead job by
+job), so each pair shares the machine's load of that moment.  A variant runs its own checkout's
+fake stages.  ``--root DIR`` is ``--variant this=DIR``.  ``--overhead-only`` skips latency,
+throughput and the real jobs.  Every loop is bounded by a job count and a deadline; the load
+average is recorded with each measurement.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
+import signal
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +58,7 @@ import httpx
 from pydantic_core import from_json, to_json
 
 from tests.integration.fake_stages import reference
-from tests.integration.payloads import body, without_job_id
+from tests.integration.payloads import as_json, body, comparable, example_body, torch_threads, without_job_id
 from tests.integration.stack import Stack
 
 
@@ -161,16 +170,6 @@ async def run_load(
     return latencies, time.perf_counter() - t0
 
 
-def with_stack(scale: dict[str, int], fn: Any, root: Path | None = None) -> Any:
-    with tempfile.TemporaryDirectory() as d:
-        stack = Stack(Path(d), scale=scale, root=root or Path(__file__).resolve().parents[1], **PRODUCTION_ENV)
-        stack.up()
-        try:
-            return fn(stack)
-        finally:
-            stack.down()
-
-
 FLOWS = ("sse", "wait")
 Variant = tuple[str, Path, tuple[str, ...], str]
 
@@ -240,69 +239,61 @@ async def client_job(c: Client, b: dict[str, Any], flow: str = "sse") -> tuple[f
 
 
 def overhead_side_by_side(
-    variants: list[Variant], rounds: int, batch: int, profile: str, kind: str = "lean"
+    variants: list[Variant], stacks: dict[str, Stack], rounds: int, batch: int, profile: str, kind: str = "lean"
 ) -> dict[str, Any]:
     """Per variant: what a job costs through gateway + Redis + workers over the same stage functions
     called in-process, job by job.
 
-    Every stack is up at once; job ``i`` runs in-process, then through each stack in turn (same
-    body, same fakes), so each pair shares the machine's load of that moment.  Both sides end with the
-    motion in hand as Python objects: in-process the stage outputs, through the stack the decoded
-    ``GET /motion`` (so fetching and decoding the result counts, as it does for a client).  The
-    in-process side validates the request once and runs the three stage functions (what
+    Every stack is up at once (``stacks``, by variant); job ``i`` runs in-process, then through each
+    stack in turn (same body, same fakes), so each pair shares the machine's load of that moment.
+    Both sides end with the motion in hand as Python objects: in-process the stage outputs, through
+    the stack the decoded ``GET /motion`` (so fetching and decoding the result counts, as it does
+    for a client).  The in-process side validates the request once and runs the three stage functions (what
     ``favor rearrange`` does); building the request body is outside both timings.
     """
     instruction = PROFILES[profile]
-    stacks: dict[str, Stack] = {}
     flows = {name: flow for name, _, _, flow in variants}
     load = {"start": loadavg()}
-    with tempfile.TemporaryDirectory() as d:
+    base: list[float] = []
+    base_cpu = 0.0
+    lat: dict[str, list[float]] = {n: [] for n in stacks}
+    post: dict[str, list[float]] = {n: [] for n in stacks}
+    paired: dict[str, list[float]] = {n: [] for n in stacks}
+    cpu: dict[str, dict[str, float]] = {n: {} for n in stacks}
+    client_cpu = dict.fromkeys(stacks, 0.0)
+
+    async def go(warm: bool) -> None:
+        nonlocal base_cpu
+        clients = {n: CLIENTS[kind](s.url) for n, s in stacks.items()}
         try:
-            for name, root, extra, _ in variants:
-                stacks[name] = Stack(Path(d) / name, root=root, pythonpath=extra, **PRODUCTION_ENV).up()
-            base: list[float] = []
-            base_cpu = 0.0
-            lat: dict[str, list[float]] = {n: [] for n in stacks}
-            post: dict[str, list[float]] = {n: [] for n in stacks}
-            paired: dict[str, list[float]] = {n: [] for n in stacks}
-            cpu: dict[str, dict[str, float]] = {n: {} for n in stacks}
-            client_cpu = dict.fromkeys(stacks, 0.0)
-
-            async def go(warm: bool) -> None:
-                nonlocal base_cpu
-                clients = {n: CLIENTS[kind](s.url) for n, s in stacks.items()}
-                try:
-                    for i in range(batch if warm else rounds * batch):
-                        b = body(instruction, seed=i)
-                        c0, t0 = time.process_time(), time.perf_counter()
-                        want = reference(b)["inbetween"]
-                        t_in = time.perf_counter() - t0
-                        if not warm:
-                            base.append(t_in)
-                            base_cpu += time.process_time() - c0
-                        for n, s in stacks.items():
-                            before = cpu_seconds(s)
-                            c0 = time.process_time()
-                            t_all, t_post, got = await client_job(clients[n], b, flows[n])
-                            if warm:
-                                continue
-                            client_cpu[n] += time.process_time() - c0
-                            for proc, sec in cpu_seconds(s).items():
-                                cpu[n][proc] = cpu[n].get(proc, 0.0) + sec - before.get(proc, sec)
-                            if without_job_id(got) != without_job_id(want.get("motion", want)):
-                                raise SystemExit(f"{n}: the stack's motion differs from the in-process one")
-                            lat[n].append(t_all)
-                            post[n].append(t_post)
-                            paired[n].append(t_all - t_in)
-                finally:
-                    for c in clients.values():
-                        await c.aclose()
-
-            asyncio.run(go(warm=True))
-            asyncio.run(go(warm=False))
+            for i in range(batch if warm else rounds * batch):
+                b = body(instruction, seed=i)
+                c0, t0 = time.process_time(), time.perf_counter()
+                want = reference(b)["inbetween"]
+                t_in = time.perf_counter() - t0
+                if not warm:
+                    base.append(t_in)
+                    base_cpu += time.process_time() - c0
+                for n, s in stacks.items():
+                    before = cpu_seconds(s)
+                    c0 = time.process_time()
+                    t_all, t_post, got = await client_job(clients[n], b, flows[n])
+                    if warm:
+                        continue
+                    client_cpu[n] += time.process_time() - c0
+                    for proc, sec in cpu_seconds(s).items():
+                        cpu[n][proc] = cpu[n].get(proc, 0.0) + sec - before.get(proc, sec)
+                    if without_job_id(got) != without_job_id(want.get("motion", want)):
+                        raise SystemExit(f"{n}: the stack's motion differs from the in-process one")
+                    lat[n].append(t_all)
+                    post[n].append(t_post)
+                    paired[n].append(t_all - t_in)
         finally:
-            for s in stacks.values():
-                s.down()
+            for c in clients.values():
+                await c.aclose()
+
+    asyncio.run(go(warm=True))
+    asyncio.run(go(warm=False))
     load["end"] = loadavg()
     jobs = len(base)
     base_ms = pct(base, 0.5) * 1000
@@ -356,66 +347,204 @@ def cpu_seconds(stack: Stack) -> dict[str, float]:
     return out
 
 
+@contextlib.contextmanager
+def stacks_up(variants: list[Variant], scale: dict[str, int] | None = None) -> Iterator[dict[str, Stack]]:
+    """Every variant's stack up at once (with ``scale``), in a temporary run folder; all stopped after."""
+    with tempfile.TemporaryDirectory() as d:
+        stacks: dict[str, Stack] = {}
+        try:
+            for name, root, extra, _ in variants:
+                stack = Stack(Path(d) / name, scale=scale, root=root, pythonpath=extra, environ=PRODUCTION_ENV)
+                stacks[name] = stack
+                stack.up()
+            yield stacks
+        finally:
+            for s in stacks.values():
+                s.down()
+
+
+def side_by_side(
+    variants: list[Variant],
+    stacks: dict[str, Stack],
+    clients: int,
+    jobs: int,
+    instruction: str,
+    turns: int,
+    kind: str,
+) -> dict[str, Any]:
+    """``jobs`` client flows at ``clients`` concurrent clients on each variant's stack, in ``turns``
+    rounds of variant after variant; per variant p50 / p95, jobs/s (its jobs over the wall time of
+    its own turns) and the 1-minute load average before and after each turn."""
+    lat: dict[str, list[float]] = {v[0]: [] for v in variants}
+    wall = dict.fromkeys(lat, 0.0)
+    loads: dict[str, list[list[float]]] = {n: [] for n in lat}
+    per_turn = max(1, jobs // turns)
+    for _ in range(turns):
+        for name, _, _, flow in variants:
+            before = loadavg()
+            url = stacks[name].url
+            got, seconds = asyncio.run(run_load(url, clients, per_turn, instruction, 300, flow, kind))
+            lat[name] += got
+            wall[name] += seconds
+            loads[name].append([before[0], loadavg()[0]])
+    out: dict[str, Any] = {}
+    for name, xs in lat.items():
+        out[name] = {
+            "p50_ms": round(pct(xs, 0.5) * 1000, 2),
+            "p95_ms": round(pct(xs, 0.95) * 1000, 2),
+            "jobs_per_s": round(len(xs) / wall[name], 2),
+            "n": len(xs),
+            "loadavg_1min_per_turn": loads[name],
+        }
+    first = variants[0][0]
+    for name in list(lat)[1:]:
+        out[name][f"jobs_per_s_ratio_to_{first}"] = round(out[name]["jobs_per_s"] / out[first]["jobs_per_s"], 3)
+    return out
+
+
+def real_jobs(jobs: int, kind: str, flow: str) -> dict[str, Any]:
+    """The real stages on the example request, job by job in-process and through a real-stage
+    stack of this checkout: the job's compute, what the stack adds to it, and the stack's CPU."""
+    from favor import pipeline
+    from favor.schemas.validate import request_from_obj
+
+    b = example_body()
+
+    def in_process() -> tuple[float, float, dict[str, float], Any]:
+        c0, t0 = time.process_time(), time.perf_counter()
+        inp = pipeline.StageInput.from_request(request_from_obj(b))
+        stages: dict[str, float] = {}
+        for name in pipeline.stage_names():
+            s0 = time.perf_counter()
+            inp.previous[name] = pipeline.get_stage(name)(inp)
+            stages[name] = time.perf_counter() - s0
+        out = inp.previous["inbetween"]
+        return time.perf_counter() - t0, time.process_time() - c0, stages, as_json(out.get("motion", out))
+
+    root = Path(__file__).resolve().parents[1]
+    load = {"start": loadavg()}
+    base: list[float] = []
+    base_cpu: list[float] = []
+    stage_s: dict[str, list[float]] = {}
+    e2e: list[float] = []
+    paired: list[float] = []
+    cpu: dict[str, float] = {}
+    client_cpu = 0.0
+    with torch_threads(1), tempfile.TemporaryDirectory() as d:
+        in_process()  # warm: imports, models, caches
+        stack = Stack(Path(d), root=root, environ={**PRODUCTION_ENV, "FAVOR_STAGE_MODULES": ""}).up()
+        try:
+
+            async def go() -> None:
+                nonlocal client_cpu
+                c = CLIENTS[kind](stack.url)
+                try:
+                    await client_job(c, b, flow)  # warm: each worker's first call
+                    for _ in range(jobs):
+                        t_in, c_in, stages, want = in_process()
+                        before = cpu_seconds(stack)
+                        c0 = time.process_time()
+                        t_all, _, got = await client_job(c, b, flow)
+                        client_cpu += time.process_time() - c0
+                        for proc, sec in cpu_seconds(stack).items():
+                            cpu[proc] = cpu.get(proc, 0.0) + sec - before.get(proc, sec)
+                        if comparable(got) != comparable(want):
+                            raise SystemExit("the real stack's motion differs from the in-process one")
+                        base.append(t_in)
+                        base_cpu.append(c_in)
+                        for k, v in stages.items():
+                            stage_s.setdefault(k, []).append(v)
+                        e2e.append(t_all)
+                        paired.append(t_all - t_in)
+                finally:
+                    await c.aclose()
+
+            asyncio.run(go())
+        finally:
+            stack.down()
+    load["end"] = loadavg()
+    stack_cpu = sum(cpu.values())
+    return {
+        "request": {"scene": f"examples/{b['scene']['name']}", "instruction": b["instruction"], **b["options"]},
+        "flow": flow,
+        "jobs": jobs,
+        "loadavg": load,
+        "in_process_p50_ms": round(pct(base, 0.5) * 1000, 1),
+        "in_process_cpu_p50_ms": round(pct(base_cpu, 0.5) * 1000, 1),
+        "in_process_stage_p50_ms": {k: round(pct(v, 0.5) * 1000, 1) for k, v in stage_s.items()},
+        "e2e_p50_ms": round(pct(e2e, 0.5) * 1000, 1),
+        "paired_difference_p50_ms": round(pct(paired, 0.5) * 1000, 1),
+        "paired_difference_min_max_ms": [round(min(paired) * 1000, 1), round(max(paired) * 1000, 1)],
+        "stack_cpu_ms_per_job": {k: round(v / jobs * 1000, 1) for k, v in sorted(cpu.items())},
+        "stack_cpu_over_in_process_ms_per_job": round((stack_cpu - sum(base_cpu)) / jobs * 1000, 1),
+        "client_cpu_ms_per_job": round(client_cpu / jobs * 1000, 2),
+    }
+
+
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--jobs", type=int, default=200, help="jobs per latency and throughput measurement")
     p.add_argument("--stage-ms", type=float, default=50.0, help="sleep per stage in the throughput runs")
     p.add_argument("--out", type=Path)
-    p.add_argument("--overhead-only", action="store_true", help="only the overhead, side by side with --variant")
+    p.add_argument("--overhead-only", action="store_true", help="only the overhead (side by side with --variant)")
     p.add_argument("--variant", action="append", default=[], metavar="NAME=ROOT[:PATH...][@FLOW]")
     p.add_argument("--profile", action="append", choices=sorted(PROFILES), help="result size (default: both)")
     p.add_argument("--rounds", type=int, default=10, help="overhead: rounds of --batch jobs")
     p.add_argument("--batch", type=int, default=20, help="overhead: jobs per round")
-    p.add_argument("--flow", choices=FLOWS, default="sse", help="client flow of the latency and throughput runs")
+    p.add_argument("--turns", type=int, default=2, help="latency, throughput: rounds of variant after variant")
+    p.add_argument("--real-jobs", type=int, default=3, help="real-stage jobs (0: none)")
+    p.add_argument("--flow", choices=FLOWS, default="sse", help="client flow of this checkout (no --variant)")
     p.add_argument("--client", choices=sorted(CLIENTS), default="lean", help="HTTP client of every run")
-    p.add_argument("--root", type=Path, help="latency and throughput of another checkout's stack (default: this one)")
+    p.add_argument("--root", type=Path, help="another checkout instead of this one (--variant this=ROOT)")
     args = p.parse_args()
-    this: Variant = ("this", Path(__file__).resolve().parents[1], (), args.flow)
+    # a SIGTERM (a timeout, Ctrl-C's cousin) unwinds through the stacks' finally: none is left running
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    this: Variant = ("this", (args.root or Path(__file__).resolve().parents[1]).resolve(), (), args.flow)
     profiles = args.profile or sorted(PROFILES, reverse=True)
     variants = [parse_variant(v) for v in args.variant] or [this]
     report: dict[str, Any] = {
-        "flow": args.flow,
+        "variants": {name: {"root": str(root), "flow": flow} for name, root, _, flow in variants},
         "client": args.client,
-        "overhead": {pr: overhead_side_by_side(variants, args.rounds, args.batch, pr, args.client) for pr in profiles},
+        "loadavg_start": loadavg(),
     }
+    slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
+    throughput_key = "throughput_{}_replica_per_stage_" + f"{int(args.stage_ms)}ms_stages_16_clients"
+    # one replica per stage: overhead, latency and the first throughput on the same stacks
+    with stacks_up(variants) as stacks:
+        report["overhead"] = {
+            pr: overhead_side_by_side(variants, stacks, args.rounds, args.batch, pr, args.client) for pr in profiles
+        }
+        if not args.overhead_only:
+            report["latency_instant_stages"] = {
+                f"clients_{n}": side_by_side(variants, stacks, n, args.jobs, PROFILES["small"], args.turns, args.client)
+                for n in (1, 4, 16)
+            }
+            report[throughput_key.format(1)] = side_by_side(
+                variants, stacks, 16, args.jobs, slow, args.turns, args.client
+            )
     if not args.overhead_only:
-
-        def latency_runs(stack: Stack) -> dict[str, Any]:
-            out: dict[str, Any] = {}
-            asyncio.run(run_load(stack.url, 1, 20, PROFILES["small"], 60, args.flow, args.client))  # warm-up
-            for clients in (1, 4, 16):
-                load = loadavg()
-                lat, wall = asyncio.run(
-                    run_load(stack.url, clients, args.jobs, PROFILES["small"], 300, args.flow, args.client)
-                )
-                out[f"clients_{clients}"] = {
-                    "p50_ms": round(pct(lat, 0.5) * 1000, 2),
-                    "p95_ms": round(pct(lat, 0.95) * 1000, 2),
-                    "jobs_per_s": round(len(lat) / wall, 1),
-                    "n": len(lat),
-                    "loadavg": [load, loadavg()],
+        with stacks_up(variants, {s: 2 for s in ("grounding", "keyframe", "inbetween")}) as stacks:
+            report[throughput_key.format(2)] = side_by_side(
+                variants, stacks, 16, args.jobs, slow, args.turns, args.client
+            )
+        if args.real_jobs > 0:
+            real = real_jobs(args.real_jobs, args.client, variants[-1][3])
+            compute = real["in_process_p50_ms"]
+            compute_cpu = real["in_process_cpu_p50_ms"]
+            small = report["overhead"].get("small")
+            if small:
+                # the services' overhead per job (instant stages) as a share of a real job's compute
+                real["overhead_share_of_compute"] = {
+                    name: {
+                        "overhead_paired_p50_ms": small[name]["overhead_paired_p50_ms"],
+                        "share_of_wall_pct": round(100 * small[name]["overhead_paired_p50_ms"] / compute, 3),
+                        "server_cpu_overhead_ms": small[name]["server_cpu_overhead_ms_per_job"],
+                        "share_of_cpu_pct": round(100 * small[name]["server_cpu_overhead_ms_per_job"] / compute_cpu, 3),
+                    }
+                    for name, *_ in variants
                 }
-            return out
-
-        report["stack_root"] = str(args.root or this[1])
-        report["latency_instant_stages"] = with_stack({}, latency_runs, args.root)
-        slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
-        for replicas in (1, 2):
-            scale = {s: replicas for s in ("grounding", "keyframe", "inbetween")}
-
-            def throughput(stack: Stack) -> dict[str, Any]:
-                load = loadavg()
-                lat, wall = asyncio.run(run_load(stack.url, 16, args.jobs, slow, 300, args.flow, args.client))
-                return {
-                    "jobs_per_s": round(len(lat) / wall, 2),
-                    "p50_ms": round(pct(lat, 0.5) * 1000, 1),
-                    "p95_ms": round(pct(lat, 0.95) * 1000, 1),
-                    "n": len(lat),
-                    "loadavg": [load, loadavg()],
-                }
-
-            key = f"throughput_{replicas}_replica_per_stage_{int(args.stage_ms)}ms_stages"
-            report[key] = with_stack(scale, throughput, args.root)
+            report["real_stages"] = real
+    report["loadavg_end"] = loadavg()
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

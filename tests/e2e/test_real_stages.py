@@ -72,8 +72,8 @@ def assert_timed(motion: dict[str, Any]) -> None:
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    # the stages this build has, no plug-in (scale, root and pythonpath as usual)
-    s = Stack(Path(tmp_path_factory.mktemp("real-stages")), None, ROOT, (), FAVOR_STAGE_MODULES="", **REQUIRE)
+    # the stages this build has: no plug-in
+    s = Stack(Path(tmp_path_factory.mktemp("real-stages")), environ={"FAVOR_STAGE_MODULES": "", **REQUIRE})
     s.up()
     try:
         yield s

@@ -16,7 +16,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,8 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str, poll: float = 
 
 class Stack:
     """``root`` runs another checkout's stack (benchmarks compare one side by side with this one);
-    ``pythonpath`` is prepended to its processes' import path."""
+    ``pythonpath`` is prepended to its processes' import path; ``environ`` and ``env`` (the later
+    winning) are set for every process, over the test stack's settings."""
 
     def __init__(
         self,
@@ -53,6 +54,7 @@ class Stack:
         scale: dict[str, int] | None = None,
         root: Path = ROOT,
         pythonpath: tuple[str, ...] = (),
+        environ: Mapping[str, str] | None = None,
         **env: str,
     ) -> None:
         self.run_dir = run_dir
@@ -77,6 +79,7 @@ class Stack:
             "FAVOR_KEYFRAME_HEALTH_PORT": "0",
             "FAVOR_INBETWEEN_HEALTH_PORT": "0",
             "FAVOR_INGEST_HEALTH_PORT": "0",
+            **(environ or {}),
             **env,
         }
         self.env.pop("SCALE", None)
