@@ -435,29 +435,35 @@ def real_jobs(jobs: int, kind: str, flow: str) -> dict[str, Any]:
         stack = Stack(Path(d), root=root, environ={**PRODUCTION_ENV, "FAVOR_STAGE_MODULES": ""}).up()
         try:
 
-            async def go() -> None:
-                nonlocal client_cpu
+            async def one() -> tuple[float, Any]:
+                # a connection per job: the in-process run between two jobs outlasts the gateway's
+                # keep-alive (uvicorn's 5 s), so a kept connection would be closed under the client
                 c = CLIENTS[kind](stack.url)
                 try:
-                    await client_job(c, b, flow)  # warm: each worker's first call
-                    for _ in range(jobs):
-                        t_in, c_in, stages, want = in_process()
-                        before = cpu_seconds(stack)
-                        c0 = time.process_time()
-                        t_all, _, got = await client_job(c, b, flow)
-                        client_cpu += time.process_time() - c0
-                        for proc, sec in cpu_seconds(stack).items():
-                            cpu[proc] = cpu.get(proc, 0.0) + sec - before.get(proc, sec)
-                        if comparable(got) != comparable(want):
-                            raise SystemExit("the real stack's motion differs from the in-process one")
-                        base.append(t_in)
-                        base_cpu.append(c_in)
-                        for k, v in stages.items():
-                            stage_s.setdefault(k, []).append(v)
-                        e2e.append(t_all)
-                        paired.append(t_all - t_in)
+                    t_all, _, got = await client_job(c, b, flow)
+                    return t_all, got
                 finally:
                     await c.aclose()
+
+            async def go() -> None:
+                nonlocal client_cpu
+                await one()  # warm: each worker's first call
+                for _ in range(jobs):
+                    t_in, c_in, stages, want = in_process()
+                    before = cpu_seconds(stack)
+                    c0 = time.process_time()
+                    t_all, got = await one()
+                    client_cpu += time.process_time() - c0
+                    for proc, sec in cpu_seconds(stack).items():
+                        cpu[proc] = cpu.get(proc, 0.0) + sec - before.get(proc, sec)
+                    if comparable(got) != comparable(want):
+                        raise SystemExit("the real stack's motion differs from the in-process one")
+                    base.append(t_in)
+                    base_cpu.append(c_in)
+                    for k, v in stages.items():
+                        stage_s.setdefault(k, []).append(v)
+                    e2e.append(t_all)
+                    paired.append(t_all - t_in)
 
             asyncio.run(go())
         finally:
@@ -507,6 +513,12 @@ def main() -> int:
         "client": args.client,
         "loadavg_start": loadavg(),
     }
+
+    def save() -> None:
+        """What is measured so far, into --out (a run cut short keeps its finished sections)."""
+        if args.out:
+            args.out.write_text(json.dumps(report, indent=2) + "\n")
+
     slow = f"slow={args.stage_ms / 1000:.3f} put it on the table"
     throughput_key = "throughput_{}_replica_per_stage_" + f"{int(args.stage_ms)}ms_stages_16_clients"
     # one replica per stage: overhead, latency and the first throughput on the same stacks
@@ -514,19 +526,23 @@ def main() -> int:
         report["overhead"] = {
             pr: overhead_side_by_side(variants, stacks, args.rounds, args.batch, pr, args.client) for pr in profiles
         }
+        save()
         if not args.overhead_only:
             report["latency_instant_stages"] = {
                 f"clients_{n}": side_by_side(variants, stacks, n, args.jobs, PROFILES["small"], args.turns, args.client)
                 for n in (1, 4, 16)
             }
+            save()
             report[throughput_key.format(1)] = side_by_side(
                 variants, stacks, 16, args.jobs, slow, args.turns, args.client
             )
+            save()
     if not args.overhead_only:
         with stacks_up(variants, {s: 2 for s in ("grounding", "keyframe", "inbetween")}) as stacks:
             report[throughput_key.format(2)] = side_by_side(
                 variants, stacks, 16, args.jobs, slow, args.turns, args.client
             )
+        save()
         if args.real_jobs > 0:
             real = real_jobs(args.real_jobs, args.client, variants[-1][3])
             compute = real["in_process_p50_ms"]
@@ -545,10 +561,8 @@ def main() -> int:
                 }
             report["real_stages"] = real
     report["loadavg_end"] = loadavg()
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    save()
+    print(json.dumps(report, indent=2))
     return 0
 
 
