@@ -58,7 +58,15 @@ import httpx
 from pydantic_core import from_json, to_json
 
 from tests.integration.fake_stages import reference
-from tests.integration.payloads import as_json, body, comparable, example_body, torch_threads, without_job_id
+from tests.integration.payloads import (
+    EXAMPLE,
+    as_json,
+    body,
+    comparable,
+    example_body,
+    torch_threads,
+    without_job_id,
+)
 from tests.integration.stack import Stack
 
 
@@ -471,7 +479,7 @@ def real_jobs(jobs: int, kind: str, flow: str) -> dict[str, Any]:
     load["end"] = loadavg()
     stack_cpu = sum(cpu.values())
     return {
-        "request": {"scene": f"examples/{b['scene']['name']}", "instruction": b["instruction"], **b["options"]},
+        "request": {"scene": f"examples/{EXAMPLE[0]}.json", "instruction": b["instruction"], **b["options"]},
         "flow": flow,
         "jobs": jobs,
         "loadavg": load,
