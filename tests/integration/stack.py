@@ -16,7 +16,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,8 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str, poll: float = 
 
 class Stack:
     """``root`` runs another checkout's stack (benchmarks compare one side by side with this one);
-    ``pythonpath`` is prepended to its processes' import path."""
+    ``pythonpath`` is prepended to its processes' import path; ``environ`` and ``env`` (the later
+    winning) are set for every process, over the test stack's settings."""
 
     def __init__(
         self,
@@ -53,6 +54,7 @@ class Stack:
         scale: dict[str, int] | None = None,
         root: Path = ROOT,
         pythonpath: tuple[str, ...] = (),
+        environ: Mapping[str, str] | None = None,
         **env: str,
     ) -> None:
         self.run_dir = run_dir
@@ -77,6 +79,7 @@ class Stack:
             "FAVOR_KEYFRAME_HEALTH_PORT": "0",
             "FAVOR_INBETWEEN_HEALTH_PORT": "0",
             "FAVOR_INGEST_HEALTH_PORT": "0",
+            **(environ or {}),
             **env,
         }
         self.env.pop("SCALE", None)
@@ -102,22 +105,28 @@ class Stack:
         replica has joined its stage's consumer group (it does so with its first read)."""
         r = self.redis()
         # a checkout older than the ingest service (a benchmark's baseline) runs three workers
-        stages = ("grounding", "keyframe", "inbetween")
+        stages: tuple[str, ...] = ("grounding", "keyframe", "inbetween")
         if (self.root / "services" / "ingest" / "app.py").is_file():
             stages = (*stages, "ingest")
 
-        def joined() -> bool:
+        def missing() -> list[str]:
+            out: list[str] = []
             for stage in stages:
+                want = [f"{stage}-{n}" for n in range(1, self.scale.get(stage, 1) + 1)]
                 try:
                     names = {c["name"].decode() for c in r.xinfo_consumers(f"favor:stream:{stage}", f"{stage}-svc")}
                 except redis.ResponseError:
-                    return False
-                if not {f"{stage}-{n}" for n in range(1, self.scale.get(stage, 1) + 1)} <= names:
-                    return False
-            return True
+                    names = set()
+                out += [w for w in want if w not in names]
+            return out
 
         try:
-            wait_for(joined, timeout, "every worker replica to join its group", poll=0.2)
+            wait_for(lambda: not missing(), timeout, "every worker replica to join its group", poll=0.2)
+        except TimeoutError as e:
+            # a worker that refused to start (exit 78: a stage or a required capability missing)
+            # says why in its log; show it rather than only the timeout
+            tails = "\n".join(f"--- {n}.log:\n{self.log(n)[-1500:]}" for n in missing())
+            raise TimeoutError(f"{e}; not joined:\n{tails}") from None
         finally:
             r.close()
 
