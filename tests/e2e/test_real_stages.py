@@ -189,7 +189,6 @@ def test_a_real_c3d_through_the_real_ingest_worker_matches_the_in_process_stage(
     assert comparable(motion.json()) == comparable(want["motion"])
 
 
-@pytest.mark.integration
 @pytest.mark.parametrize("stage", ["keyframe", "inbetween"])
 def test_kill_9_of_a_real_worker_mid_stage_completes_once_with_the_undisturbed_motion(
     stack: Stack, undisturbed: dict[str, Any], stage: str
