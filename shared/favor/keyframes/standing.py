@@ -176,19 +176,29 @@ def candidate_spots(scene: Scene, points: Sequence[np.ndarray]) -> list[Standing
     return spots
 
 
-def _blocked(scene: Scene, spot: StandingSpot) -> bool:
-    """Whether a static object occupies the body's footprint (a box of +-0.18 m about the pelvis)."""
+def _footprints(scene: Scene) -> np.ndarray:
+    """``(K, 4)`` ``[x_min, x_max, y_min, y_max]`` of the static objects below 1.5 m, grown by the body's
+    half-width (``CLEARANCE - 0.02``): a pelvis strictly inside one is blocked."""
+    m = CLEARANCE - 0.02
+    rows = []
     for obj in scene.objects:
         if not obj.static:
             continue
         box = world_aabb(obj)
         if box[0, 2] > 1.5:
             continue
-        c = np.array([spot.x, spot.y])
-        m = CLEARANCE - 0.02
-        if box[0, 0] - m < c[0] < box[1, 0] + m and box[0, 1] - m < c[1] < box[1, 1] + m:
-            return True
-    return False
+        rows.append([box[0, 0] - m, box[1, 0] + m, box[0, 1] - m, box[1, 1] + m])
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
+
+
+def _blocked(scene: Scene, spot: StandingSpot, footprints: np.ndarray | None = None) -> bool:
+    """Whether a static object occupies the body's footprint (a box of +-0.18 m about the pelvis).
+
+    ``footprints``: :func:`_footprints` of ``scene``, when the caller tests many spots.
+    """
+    f = _footprints(scene) if footprints is None else footprints
+    inside = (f[:, 0] < spot.x) & (spot.x < f[:, 1]) & (f[:, 2] < spot.y) & (spot.y < f[:, 3])
+    return bool(inside.any())
 
 
 def advance_to_table(scene: Scene, spot: StandingSpot, step: float = 0.02, limit: float = 1.5) -> StandingSpot:
@@ -198,11 +208,12 @@ def advance_to_table(scene: Scene, spot: StandingSpot, step: float = 0.02, limit
     object, it steps up to the table edge first (a straight step the in-betweening walks).
     """
     last = spot
+    footprints = _footprints(scene)
     for k in range(1, int(limit / step) + 1):
         moved = StandingSpot(
             spot.x + k * step * spot.forward[0], spot.y + k * step * spot.forward[1], spot.yaw, spot.chosen
         )
-        if _blocked(scene, moved):
+        if _blocked(scene, moved, footprints):
             break
         last = moved
     return last
@@ -284,7 +295,8 @@ def ranked_standing_spots(
         e, _, s = min(options)
         return e, s
 
-    candidates = [s for s in candidate_spots(scene, pts) if not _blocked(scene, s)]
+    footprints = _footprints(scene)
+    candidates = [s for s in candidate_spots(scene, pts) if not _blocked(scene, s, footprints)]
     centre = np.mean(pts, axis=0)
     ordered = ([start, advance_to_table(scene, start)] if start is not None else []) + candidates
     scored: list[tuple[float, int, StandingSpot, str]] = []
