@@ -59,8 +59,12 @@ def measure(
     grasp: BodyParams,
     place: BodyParams,
     hand: str,
+    place_start: BodyParams | None = None,
 ) -> KeyframeMetrics:
-    """Measure the grasp (object at its pose in ``scene``) and the place (object at ``T_target``)."""
+    """Measure the grasp (object at its pose in ``scene``) and the place (object at ``T_target``).
+
+    ``place_start``: the rest pose at the place's own standing spot when the avatar carries the object
+    there (its feet are the place's reference); ``start`` otherwise."""
     regions = model.regions
     hand_ids = regions.hand(hand).vertices  # type: ignore[arg-type]
     Vg, Vp = _vertices(model, grasp), _vertices(model, place)
@@ -75,7 +79,8 @@ def measure(
     static = min(float(obstacles(torch.as_tensor(V)).min()) for V in (Vg, Vp)) if len(obstacles) else np.inf
     soles = regions.soles
     rest = _vertices(model, start)[soles]
-    feet = max(float(np.linalg.norm(V[soles] - rest, axis=1).max()) for V in (Vg, Vp))
+    rest_p = rest if place_start is None else _vertices(model, place_start)[soles]
+    feet = max(float(np.linalg.norm(V[soles] - r, axis=1).max()) for V, r in ((Vg, rest), (Vp, rest_p)))
     return KeyframeMetrics(
         contact=in_contact(Vg[hand_ids], mesh),
         hand_object_distance_mm=1e3 * hand_object_distance(Vg[hand_ids], mesh),

@@ -10,6 +10,7 @@ local x-z plane); a mesh or asset that is not symmetric is approximated by its o
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,6 +46,12 @@ class SagittalMirror:
     def pose(self, T: np.ndarray) -> np.ndarray:
         """Reflect a ``(4, 4)`` rigid object pose (proper rotation kept, see the module docstring)."""
         return self.M @ np.asarray(T, dtype=np.float64) @ _LOCAL_FLIP
+
+    def spot(self, spot: StandingSpot) -> StandingSpot:
+        """Reflect a standing spot (its floor position and facing)."""
+        x, y, _ = self.point_(np.array([spot.x, spot.y, 0.0]))
+        fx, fy, _ = self.M[:3, :3] @ spot.forward
+        return StandingSpot(float(x), float(y), math.atan2(float(fy), float(fx)), spot.chosen)
 
     def mesh(self, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
         """The exact reflection of a world-frame mesh (faces re-wound so normals stay outward)."""

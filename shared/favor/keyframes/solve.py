@@ -9,14 +9,17 @@ the place keyframe, and measure the result.  Left hands are solved mirrored
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+import roma
 import torch
 
 from favor.body import BodyModel, BodyParams, get_body_model
+from favor.errors import FavorError
 from favor.geometry.assets import asset_spec
 from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
@@ -74,6 +77,14 @@ class StepKeyframes:
     """The engine the options named, when it is not ``engine`` (a fallback)."""
     gate_failures: tuple[str, ...] = ()
     """Why the requested engine's keyframes failed its gates (a fallback), e.g. ``"SIV 2.40 cm^3"``."""
+    place_spot: StandingSpot | None = None
+    """Where the avatar stands for the place when it carries the object there from the grasp's ``spot``
+    (no single spot reaches both, :func:`carry_spots`); None when it places from ``spot``."""
+
+    @property
+    def end_spot(self) -> StandingSpot:
+        """Where the avatar stands when the step ends (the next step starts from there)."""
+        return self.spot if self.place_spot is None else self.place_spot
 
     def provenance(self, step: int) -> list[KeyframeProvenance]:
         """The motion document's ``generator.keyframes`` entries of this step (grasp, place)."""
@@ -159,11 +170,14 @@ def _solve_right(
     betas: torch.Tensor | None,
     options: KeyframeOptions,
     mesh: trimesh.Trimesh | None = None,
+    place_spot: StandingSpot | None = None,
 ) -> tuple[GraspPlan, BodyParams, Solution, Solution]:
     """Right-handed grasp and place for ``obj`` at its pose in ``scene``.
 
     ``mesh`` (world frame) replaces the object's own surface when given: the exact reflection of
-    an asymmetric asset in the mirrored problem.
+    an asymmetric asset in the mirrored problem.  ``place_spot``: the place is solved standing there
+    (the avatar carries the object over from ``spot``), starting from the grasp pose moved there
+    rigidly (:func:`moved_to`).
     """
     T_obj = T_from_pose(obj.position, obj.rotation)
     T_carry = T_target @ invert_T(T_obj)
@@ -208,10 +222,32 @@ def _solve_right(
         T_target[:3, :3] @ (invert_T(T_obj)[:3, :3] @ plan.object_centre + invert_T(T_obj)[:3, 3]) + T_target[:3, 3],
         dtype=torch.float32,
     )
+    place_rest, place_from = rest, grasp.params
+    if place_spot is not None:
+        place_rest = start_params(model, place_spot, betas)
+        place_from = moved_to(model, grasp.params, spot, place_spot)
     place = solve_place(
-        model, rest, grasp.params, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
+        model, place_rest, place_from, T_target @ T_object_wrist, Scenery(obstacles, target_centre), options, "right"
     )
     return plan, rest, grasp, place
+
+
+def moved_to(model: BodyModel, params: BodyParams, a: StandingSpot, b: StandingSpot) -> BodyParams:
+    """``params`` (batch 1) moved rigidly on the floor from standing spot ``a`` to ``b``: the pose relative to
+    the spot kept (turned by ``b.yaw - a.yaw`` about the vertical, the pelvis carried along)."""
+    turn = b.yaw - a.yaw
+    c, s_ = math.cos(turn), math.sin(turn)
+    R = torch.tensor([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]], dtype=params.dtype)
+    with torch.no_grad():
+        pelvis = model(params).joints[0, 0].to(params.dtype)
+    spot_a = torch.tensor([a.x, a.y, 0.0], dtype=params.dtype)
+    spot_b = torch.tensor([b.x, b.y, 0.0], dtype=params.dtype)
+    moved = R @ (pelvis - spot_a) + spot_b
+    out = params.clone()
+    with torch.no_grad():
+        out.global_orient = roma.rotmat_to_rotvec(R @ roma.rotvec_to_rotmat(params.global_orient[0]))[None].clone()
+        out.transl = (params.transl + (moved - pelvis)[None]).clone()
+    return out
 
 
 SHELL_DEPTH_M = 0.001
@@ -232,6 +268,7 @@ def _settle_left(
     place: BodyParams,
     options: KeyframeOptions,
     grasp_type: str,
+    place_rest: BodyParams | None = None,
 ) -> tuple[BodyParams, Solution]:
     """Mirrored-back left-hand keyframes, finished in the original scene: (grasp, place solution).
 
@@ -248,7 +285,8 @@ def _settle_left(
     T_wrist = T_target @ invert_T(T_obj) @ wrist_pose(model, grasp, "left")
     target_centre = torch.as_tensor(_centre(_posed(obj, T_target)), dtype=torch.float32)
     place = replace(place.clone(), left_hand_pose=grasp.left_hand_pose.clone())
-    settled = follow_wrist(model, start, place, T_wrist, Scenery(obstacles, target_centre), options, "left")
+    rest = start if place_rest is None else place_rest
+    settled = follow_wrist(model, rest, place, T_wrist, Scenery(obstacles, target_centre), options, "left")
     return grasp, settled
 
 
@@ -258,6 +296,24 @@ def _spots_for(
     grasp_point = _centre(obj)
     place_point = _centre(_posed(obj, T_target))
     return ranked_standing_spots(scene, [grasp_point, place_point], options.hand, options.reach, start=start)
+
+
+def carry_spots(
+    scene: Scene, obj: SceneObject, T_target: np.ndarray, options: KeyframeOptions, start: StandingSpot | None = None
+) -> list[tuple[StandingSpot, StandingSpot, str]]:
+    """(grasp spot, place spot, hand) for a step no single spot reaches, cheapest grasp spot first.
+
+    The avatar grasps from a spot that reaches the object (ranked from where it stands, ``start``), carries it
+    and places from the spot that reaches the target cheapest from there, with the same hand.  Raises
+    ``unreachable`` when no spot reaches the object, or none reaches its target.
+    """
+    grasps = ranked_standing_spots(scene, [_centre(obj)], options.hand, options.reach, start=start)
+    place_point = _centre(_posed(obj, T_target))
+    out: list[tuple[StandingSpot, StandingSpot, str]] = []
+    for spot, hand in grasps[: max(options.spot_attempts, 1)]:
+        place, _ = ranked_standing_spots(scene, [place_point], hand, options.reach, start=spot)[0]
+        out.append((spot, place, hand))
+    return out
 
 
 PLACE_MISS_MM = 2.0
@@ -283,22 +339,25 @@ def _solve_at(
     betas: torch.Tensor | None,
     options: KeyframeOptions,
     T_target: np.ndarray,
+    place_spot: StandingSpot | None = None,
 ) -> StepKeyframes:
     T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
+    place_rest = None if place_spot is None else start_params(model, place_spot, betas)
     if hand == "right":
-        plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options)
+        plan, rest, grasp, place = _solve_right(model, scene, obj, T_target, spot, betas, options, None, place_spot)
         start, g, p = rest, grasp.params, place.params
     else:
         mirror = SagittalMirror(spot)
         m_obj = _posed(obj, mirror.pose(T_start))
         m_scene = mirror.scene(scene)
         m_mesh = None if obj.shape.type in ("box", "cylinder", "sphere") else mirror.mesh(world_mesh(obj))
+        m_place = None if place_spot is None else mirror.spot(place_spot)
         plan, rest, grasp, place = _solve_right(
-            model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options, m_mesh
+            model, m_scene, m_obj, mirror.pose(T_target), spot, betas, options, m_mesh, m_place
         )
         start, g, p = (mirror.params(x, model) for x in (rest, grasp.params, place.params))
         t0 = time.perf_counter()
-        g, settled = _settle_left(model, scene, obj, T_target, start, g, p, options, plan.type)
+        g, settled = _settle_left(model, scene, obj, T_target, start, g, p, options, plan.type, place_rest)
         p = settled.params
         # the settle is part of the keyframes' cost: its closing to the grasp, its follow to the place
         closing_s = time.perf_counter() - t0 - settled.seconds
@@ -309,8 +368,10 @@ def _solve_at(
             iterations=place.iterations + settled.iterations,
             terms=place.terms | {k: v for k, v in settled.terms.items() if k.startswith("place_")},
         )
-    metrics = measure(model, scene, obj, T_target, start, g, p, hand)
-    return StepKeyframes(step.object, hand, spot, plan.type, start, g, p, T_start, T_target, grasp, place, metrics)
+    metrics = measure(model, scene, obj, T_target, start, g, p, hand, place_rest)
+    return StepKeyframes(
+        step.object, hand, spot, plan.type, start, g, p, T_start, T_target, grasp, place, metrics, place_spot=place_spot
+    )
 
 
 def solve_step(
@@ -341,8 +402,16 @@ def solve_step(
     obj = _posed(obj, T_start)
     scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
     best: StepKeyframes | None = None
-    for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)[: max(options.spot_attempts, 1)]:
-        result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target)
+    try:
+        ranked: list[tuple[StandingSpot, str, StandingSpot | None]] = [
+            (spot, hand, None) for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)
+        ]
+    except FavorError as e:
+        if e.type != "unreachable":
+            raise
+        ranked = [(a, hand, b) for a, b, hand in carry_spots(scene, obj, T_target, options, previous_spot)]
+    for spot, hand, place_spot in ranked[: max(options.spot_attempts, 1)]:
+        result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target, place_spot)
         if best is None or _place_key(result) < _place_key(best):
             best = result
         if not any(_place_key(result)[:3]):
@@ -375,7 +444,7 @@ def grasp_keyframes(
     out: list[StepKeyframes] = []
     with torch.inference_mode(False):
         for step in grounding.steps:
-            result = engine.solve_step(model, scene, step, options, betas, out[-1].spot if out else None)
+            result = engine.solve_step(model, scene, step, options, betas, out[-1].end_spot if out else None)
             out.append(result)
             moved = _posed(scene.object(step.object), result.T_world_object_target)
             scene = scene.model_copy(update={"objects": [moved if o.id == moved.id else o for o in scene.objects]})
