@@ -46,6 +46,9 @@ class Timeline:
     object_pose: list[np.ndarray] = field(default_factory=list)
     pinned_step: list[int] = field(default_factory=list)
     """Step whose start pose holds the feet (-1: feet move, e.g. while repositioning)."""
+    pin_key: list[int] = field(default_factory=list)
+    """Key whose pose holds the feet where ``pinned_step`` says they are held (-1: that step's start key;
+    a step that carries its object to another spot stands on that spot's key after the walk)."""
     phases: list[PhaseSpan] = field(default_factory=list)
 
     @property
@@ -66,6 +69,7 @@ class Timeline:
         carried: str | None = None,
         object_pose: np.ndarray | None = None,
         pinned: bool = True,
+        pin_key: int = -1,
     ) -> PhaseSpan:
         """Append one phase of ``len(s)`` frames.
 
@@ -87,6 +91,7 @@ class Timeline:
         self.carried += [carried] * n
         self.object_pose += list(object_pose) if object_pose is not None else [NO_TARGET] * n
         self.pinned_step += [step if pinned else -1] * n
+        self.pin_key += [pin_key] * n
         span = PhaseSpan(name, step, first, first + n - 1)
         self.phases.append(span)
         return span
@@ -106,6 +111,7 @@ class Timeline:
             wrist=np.stack(self.wrist),
             fingers=np.stack(self.fingers),
             pinned_step=np.asarray(self.pinned_step, dtype=np.int64),
+            pin_key=np.asarray(self.pin_key, dtype=np.int64),
         )
 
 
@@ -125,3 +131,5 @@ class TimelineArrays:
     """``(T, 15, 3)`` grasping hand's finger pose."""
     pinned_step: np.ndarray
     """``(T,)`` int64."""
+    pin_key: np.ndarray
+    """``(T,)`` int64 (-1: the pinned step's start key)."""

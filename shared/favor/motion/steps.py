@@ -10,6 +10,7 @@ grasp binding), the fingers opening, retreat and return to rest (see :mod:`favor
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -66,6 +67,14 @@ class StepInfo:
     """Static objects and every other object where this step finds it (not the carried one)."""
     start_pose: tuple[list[float], list[float]]
     target_pose: tuple[list[float], list[float]]
+    key_stand: int | None = None
+    """Rest key standing at the place keyframe's spot when the step carries its object there from the grasp's
+    spot (:mod:`favor.motion.carrying`); None when it places from where it grasped."""
+
+    @property
+    def key_rest(self) -> int:
+        """The rest key the step ends standing on (its start key, or the place spot's)."""
+        return self.key_start if self.key_stand is None else self.key_stand
 
 
 def posed_object(obj: SceneObject, T: np.ndarray) -> SceneObject:
@@ -154,6 +163,18 @@ def towards_body(body_xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     return horizontal_unit(np.array([*(body_xy - (a[:2] + b[:2]) / 2), 0.0]))
 
 
+@dataclass
+class CarryWalk:
+    """How a step that carries its object to another spot walks (:mod:`favor.motion.carrying`)."""
+
+    walk: Callable[[Timeline, np.ndarray], None]
+    """Appends the walk phases from the grasp spot's rest key to the place spot's, the grasp fingers held."""
+    headings: np.ndarray
+    """``(K, 4, 4)`` heading frame of every key."""
+    route: np.ndarray
+    """``(R, 4, 4)`` heading frames along the walk (from :func:`favor.motion.carrying.route_headings`)."""
+
+
 def plan_step(
     tl: Timeline,
     info: StepInfo,
@@ -167,8 +188,10 @@ def plan_step(
     return_obstacles: PrimitiveSet,
     body_xy: np.ndarray,
     options: MotionOptions,
+    carry: CarryWalk | None = None,
 ) -> None:
-    """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`)."""
+    """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`); ``carry`` when the step walks
+    its object from the grasp spot to the place spot (``info.key_stand``)."""
     side, fps, timing = info.side, options.fps, options.timing
     Tw = key_wrist[side]
     T_rest, T_grasp, T_end = Tw[info.key_start], Tw[info.key_grasp], Tw[info.key_end]
@@ -191,16 +214,24 @@ def plan_step(
     step, ks, kg, kp, ke = info.index, info.key_start, info.key_grasp, info.key_place, info.key_end
 
     def move(
-        Ta: np.ndarray, Tb: np.ndarray, seconds: float, points: np.ndarray, obst: Any, bend: float | None = None
+        Ta: np.ndarray,
+        Tb: np.ndarray,
+        seconds: float,
+        points: np.ndarray,
+        obst: Any,
+        bend: float | None = None,
+        body: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Wrist path; ``bend`` caps the detour's rise and swerve (metres; the options' when None)."""
+        """Wrist path; ``bend`` caps the detour's rise and swerve (metres; the options' when None); ``body``: the
+        pelvis's floor point the swerve keeps to (``body_xy`` when None)."""
+        at = body_xy if body is None else body
         n = frames_for(seconds, fps)
         s = minimum_jerk(phase_taus(n))
         rise = options.max_arc_m if bend is None else min(bend, options.max_arc_m)
         swerve = options.max_swerve_m if bend is None else min(bend, options.max_swerve_m)
         detour = clearance_path(
             obst, Ta, Tb, points, options.clearance_m, rise,
-            back=towards_body(body_xy, Ta[:3, 3], Tb[:3, 3]), body_xy=body_xy, max_offset=swerve,
+            back=towards_body(at, Ta[:3, 3], Tb[:3, 3]), body_xy=at, max_offset=swerve,
         )  # fmt: skip
         return s, _wrist_path(Ta, Tb, s, detour)
 
@@ -232,38 +263,116 @@ def plan_step(
     hand_in_object = (T_ow[:3, :3] @ hand_local.T).T + T_ow[:3, 3]
     carried_points = np.concatenate([object_local, hand_in_object])
     shares = (0.15, 0.85)
-    for name, Oa, Ob, seconds, s0, s1, obst in (
-        ("lift", info.T_start, O_lift, timing.lift_s, 0.0, shares[0], None),
-        ("carry", O_lift, O_above, None, shares[0], shares[1], carry_sdf),
-        ("place", O_above, info.T_target, timing.lift_s, shares[1], 1.0, None),
-    ):
-        if seconds is None:
-            seconds = move_seconds(float(np.linalg.norm(Ob[:3, 3] - Oa[:3, 3])), timing, carrying=True)
-        s, obj_path = move(Oa, Ob, seconds, carried_points, obst)
-        tl.add(
-            name, step, kg, kp, s0 + (s1 - s0) * s, wrist=obj_path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
-            carried=info.object_id, object_pose=obj_path,
-        )  # fmt: skip
+    if carry is not None and info.key_stand is not None:
+        _carry_walk(tl, info, carry, O_lift, O_above, T_ow, f_grasp, carried_points, object_local, hand_local,
+                    move, options)  # fmt: skip
+        pin = info.key_stand
+        body_xy = carry.headings[info.key_stand][:2, 3]  # the retreat and return stand at the place spot
+    else:
+        for name, Oa, Ob, seconds, s0, s1, obst in (
+            ("lift", info.T_start, O_lift, timing.lift_s, 0.0, shares[0], None),
+            ("carry", O_lift, O_above, None, shares[0], shares[1], carry_sdf),
+            ("place", O_above, info.T_target, timing.lift_s, shares[1], 1.0, None),
+        ):
+            if seconds is None:
+                seconds = move_seconds(float(np.linalg.norm(Ob[:3, 3] - Oa[:3, 3])), timing, carrying=True)
+            s, obj_path = move(Oa, Ob, seconds, carried_points, obst)
+            tl.add(
+                name, step, kg, kp, s0 + (s1 - s0) * s, wrist=obj_path @ T_ow, fingers=hold(f_grasp, len(s)),
+                side=side, carried=info.object_id, object_pose=obj_path,
+            )  # fmt: skip
+        pin = -1
     n = frames_for(timing.fingers_s, fps)
     s = minimum_jerk(phase_taus(n))
-    tl.add("release", step, kp, kp, np.zeros(n), wrist=hold(T_place, n), fingers=lerp(f_grasp, f_open, s), side=side)
+    tl.add(
+        "release", step, kp, kp, np.zeros(n), wrist=hold(T_place, n), fingers=lerp(f_grasp, f_open, s), side=side,
+        pin_key=pin,
+    )  # fmt: skip
 
     # retreat and return to rest; the retreat keeps the open hand off what stands beside the placed object
     # (the wanted gap ramps up from the release's own contact, as at every path end), bending by no more
     # than its own length so it stays as slow as the approach
     s, wrist = move(T_place, T_post, timing.approach_s, hand_local, back_sdf, bend=options.approach_m)
-    tl.add("retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side)
+    tl.add(
+        "retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side,
+        pin_key=pin,
+    )  # fmt: skip
     d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
     s, wrist = move(T_post, T_end, move_seconds(d, timing), hand_local, back_sdf)
     # a next step that stands elsewhere gets a walk (and this return ends here); one closer than the gait's
     # min_move_m is reached without one, the feet shifting with the interpolation
-    same_spot = bool(torch.allclose(keys.transl[ks], keys.transl[ke], atol=1e-3)) and bool(
-        torch.allclose(keys.global_orient[ks], keys.global_orient[ke], atol=1e-3)
+    kr = info.key_rest
+    same_spot = bool(torch.allclose(keys.transl[kr], keys.transl[ke], atol=1e-3)) and bool(
+        torch.allclose(keys.global_orient[kr], keys.global_orient[ke], atol=1e-3)
     )
     tl.add(
         "return", step, kp, ke, (1 - REACH_SHARE) + REACH_SHARE * s, wrist=wrist, fingers=lerp(f_open, f_end, s),
-        side=side, pinned=same_spot,
+        side=side, pinned=same_spot, pin_key=pin,
     )  # fmt: skip
+
+
+def _carry_walk(
+    tl: Timeline,
+    info: StepInfo,
+    carry: CarryWalk,
+    O_lift: np.ndarray,
+    O_above: np.ndarray,
+    T_ow: np.ndarray,
+    f_grasp: np.ndarray,
+    carried_points: np.ndarray,
+    object_local: np.ndarray,
+    hand_local: np.ndarray,
+    move: Callable[..., tuple[np.ndarray, np.ndarray]],
+    options: MotionOptions,
+) -> None:
+    """lift -> stow -> walk -> carry -> place of a step that carries its object to another spot."""
+    from favor.motion.carrying import hold_pose, interpolate_heading
+
+    assert info.key_stand is not None
+    side, timing = info.side, options.timing
+    step, ks, kg, kp, kst = info.index, info.key_start, info.key_grasp, info.key_place, info.key_stand
+    hold = lambda a, n: np.repeat(a[None], n, axis=0)  # noqa: E731
+    H_a, H_b = carry.headings[ks], carry.headings[kst]
+    lowest = max(float((object_local @ T[:3, :3].T)[:, 2].min() + T[2, 3]) for T in (O_lift, O_above))
+    O_hold = hold_pose(
+        O_lift, lowest, H_a, side, object_local, T_ow, hand_local, carry.route,
+        info.obstacles,
+    )  # fmt: skip
+    O_hold_b = H_b @ np.linalg.inv(H_a) @ O_hold
+    carry_sdf = info.obstacles if len(info.obstacles) else None
+    # lift off the support, bring the object in to the hold as the trunk straightens up
+    s, path = move(info.T_start, O_lift, timing.lift_s, carried_points, None)
+    tl.add(
+        "lift", step, kg, ks, 0.15 * s, wrist=path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
+        carried=info.object_id, object_pose=path,
+    )  # fmt: skip
+    d = float(np.linalg.norm(O_hold[:3, 3] - O_lift[:3, 3]))
+    s, path = move(O_lift, O_hold, move_seconds(d, timing, carrying=True), carried_points, carry_sdf)
+    tl.add(
+        "stow", step, kg, ks, 0.15 + 0.85 * s, wrist=path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
+        carried=info.object_id, object_pose=path,
+    )  # fmt: skip
+    # walk over with the object held in the body's heading frame
+    first = tl.num_frames
+    carry.walk(tl, f_grasp)
+    W_hold = O_hold @ T_ow
+    inv_H_a = np.linalg.inv(H_a)
+    for f in range(first, tl.num_frames):
+        H = interpolate_heading(carry.headings[tl.key_a[f]], carry.headings[tl.key_b[f]], tl.s[f])
+        tl.wrist[f] = H @ inv_H_a @ W_hold
+        tl.object_pose[f] = H @ inv_H_a @ O_hold
+        tl.carried[f] = info.object_id
+    # from the hold to above the target, and down onto it, standing at the place spot
+    d = float(np.linalg.norm(O_above[:3, 3] - O_hold_b[:3, 3]))
+    for name, Oa, Ob, seconds, s0, s1, obst in (
+        ("carry", O_hold_b, O_above, move_seconds(d, timing, carrying=True), 0.0, 0.85, carry_sdf),
+        ("place", O_above, info.T_target, timing.lift_s, 0.85, 1.0, None),
+    ):
+        s, path = move(Oa, Ob, seconds, carried_points, obst, body=H_b[:2, 3])
+        tl.add(
+            name, step, kst, kp, s0 + (s1 - s0) * s, wrist=path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
+            carried=info.object_id, object_pose=path, pin_key=kst,
+        )  # fmt: skip
 
 
 def hold_phase(
@@ -276,6 +385,10 @@ def hold_phase(
     side: str,
     fingers: np.ndarray,
     pinned: bool = True,
+    pin_key: int = -1,
 ) -> None:
     n = frames_for(seconds, fps)
-    tl.add(name, step, key, key, np.zeros(n), fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=pinned)
+    tl.add(
+        name, step, key, key, np.zeros(n), fingers=np.repeat(fingers[None], n, axis=0), side=side, pinned=pinned,
+        pin_key=pin_key,
+    )  # fmt: skip

@@ -32,6 +32,7 @@ from favor.body import BodyModel, BodyParams, facing_yaw, get_body_model, standi
 from favor.errors import FavorError
 from favor.geometry.sdf import PrimitiveSet
 from favor.geometry.transforms import rotmat_to_quat_wxyz
+from favor.motion.carrying import key_headings, place_stands, route_headings
 from favor.motion.avoidance import AvoidanceReport, avoid_obstacles
 from favor.motion.carry import CarryReport
 from favor.motion.config import MotionOptions
@@ -45,6 +46,7 @@ from favor.motion.objects import object_poses
 from favor.motion.phases import Timeline
 from favor.motion.route import Floor, plan_route, route_yaws
 from favor.motion.steps import (
+    CarryWalk,
     StepInfo,
     hand_side,
     hold_phase,
@@ -152,6 +154,40 @@ def _route_walks(
     ]
 
 
+def _with_stands(
+    model: BodyModel, kin: PoseKinematics, keys: BodyParams, steps: list[StepInfo], options: MotionOptions
+) -> tuple[BodyParams, list[StepInfo]]:
+    """``keys`` plus a rest key at the place spot of each step that carries its object there
+    (:func:`favor.motion.carrying.place_stands`), and the steps knowing it; a last such step ends (the final
+    rest key) standing there."""
+    keys, stands = place_stands(
+        model, kin, keys, [s.key_start for s in steps], [s.key_place for s in steps], options.gait
+    )
+    out = [replace(s, key_stand=stands.get(s.key_place)) for s in steps]
+    last = out[-1]
+    if last.key_stand is not None:
+        for name, value in keys.index(last.key_stand).tensors().items():
+            getattr(keys, name)[last.key_end] = value[0]
+    return keys, out
+
+
+def _carry_walker(
+    walks: list[Walk], info: StepInfo, via: list[int], key_posed: Posed, options: MotionOptions
+) -> Callable[[Timeline, np.ndarray], None]:
+    """The walk of a step that carries its object from its start key to its place spot's rest key."""
+
+    def walk(tl: Timeline, fingers: np.ndarray) -> None:
+        assert info.key_stand is not None
+        walks.extend(
+            _route_walks(
+                tl, info.index, info.key_start, info.key_stand, via, key_posed, info.side, fingers, info.obstacles,
+                options,
+            )
+        )
+
+    return walk
+
+
 def synthesize_detailed(
     scene: Scene,
     grounding: Grounding | dict[str, Any] | None,
@@ -192,10 +228,12 @@ def synthesize_detailed(
         steps = read_steps(scene, g, kf)
         keys = _keys(model, kf, len(steps), options)
         keys, human_key = _with_human(model, scene, keys)
-        pairs = [(s.key_start, s.key_end) for s in steps[:-1]]
+        kin = PoseKinematics(model, keys.betas[0])  # one shape for every key, waypoints included
+        keys, steps = _with_stands(model, kin, keys, steps, options)
+        pairs = [(s.key_start, s.key_stand) for s in steps if s.key_stand is not None]
+        pairs += [(s.key_rest, s.key_end) for s in steps[:-1]]
         if human_key is not None:
             pairs.insert(0, (human_key, steps[0].key_start))
-        kin = PoseKinematics(model, keys.betas[0])  # one shape for every key, waypoints included
         keys, routes = _with_routes(model, kin, scene, keys, pairs, options)
         key_local = kin.local_rotmats(keys)
         key_posed = kin.pose(keys)
@@ -203,6 +241,7 @@ def synthesize_detailed(
         regions = model.regions
         objects = {o.id: o for o in scene.objects}
         pelvis_T = transform_of_joint(key_posed, 0).double().numpy()
+        headings = key_headings(kin, keys) if any(s.key_stand is not None for s in steps) else np.zeros((0, 4, 4))
 
         tl = Timeline()
         around: dict[int, tuple[PrimitiveSet, PrimitiveSet]] = {}
@@ -220,7 +259,7 @@ def synthesize_detailed(
             hold_phase(tl, "hold", 0, first.key_start, options.timing.hold_s, options.fps, first.side, f0)
         for info in steps:
             walk_after = info.index < len(steps) - 1 and needs_walk(
-                pelvis_T[info.key_start], pelvis_T[info.key_end], options.gait
+                pelvis_T[info.key_rest], pelvis_T[info.key_end], options.gait
             )
             obj = objects[info.object_id]
             hand_ids = regions.hand(hand_side(info.side)).vertices[::8]
@@ -232,16 +271,23 @@ def synthesize_detailed(
             reach = PrimitiveSet(others + PrimitiveSet.from_objects([posed_object(obj, info.T_start)]).primitives)
             back = PrimitiveSet(others + PrimitiveSet.from_objects([posed_object(obj, info.T_target)]).primitives)
             around[info.index] = (reach, back)
+            carry = None
+            if info.key_stand is not None:
+                via = routes[(info.key_start, info.key_stand)]
+                carry = CarryWalk(
+                    _carry_walker(walks, info, via, key_posed, options),
+                    headings, route_headings([headings[k] for k in (info.key_start, *via, info.key_stand)]),
+                )  # fmt: skip
             plan_step(
-                tl, replace(info, key_end=info.key_start) if walk_after else info, key_wrist, keys, kin,
+                tl, replace(info, key_end=info.key_rest) if walk_after else info, key_wrist, keys, kin,
                 np.asarray(regions.hand(hand_side(info.side)).palm_normal), hand_local, object_points(obj), reach, back,
-                pelvis_T[info.key_start, :2, 3], options,
+                pelvis_T[info.key_start, :2, 3], options, carry,
             )  # fmt: skip
             if walk_after:  # back to rest where it stands, then over to the next step's spot
                 f_rest = _fingers(keys, info.side, info.key_start)
                 nxt = steps[info.index + 1]
                 walks += _route_walks(
-                    tl, info.index, info.key_start, info.key_end, routes[(info.key_start, info.key_end)], key_posed,
+                    tl, info.index, info.key_rest, info.key_end, routes[(info.key_rest, info.key_end)], key_posed,
                     info.side, f_rest, nxt.obstacles, options,
                 )  # fmt: skip
         last = steps[-1]
@@ -254,6 +300,7 @@ def synthesize_detailed(
             options.fps,
             last.side,
             _fingers(keys, last.side, last.key_end),
+            pin_key=-1 if last.key_stand is None else last.key_stand,
         )
         arrays = tl.arrays()
         lap("plan")
@@ -284,11 +331,12 @@ def synthesize_detailed(
         lap("ik")
 
         for info in steps:
-            frames = np.flatnonzero(arrays.pinned_step == info.index)
-            anchor = kin.pose_rotmats(
-                key_local[info.key_start : info.key_start + 1], keys.transl[info.key_start : info.key_start + 1]
-            )
-            pin_feet(kin, track, frames, anchor, key_local[info.key_start : info.key_start + 1])
+            for key, pin in ((info.key_start, -1), (info.key_stand, info.key_stand)):
+                if key is None:
+                    continue
+                frames = np.flatnonzero((arrays.pinned_step == info.index) & (arrays.pin_key == pin))
+                anchor = kin.pose_rotmats(key_local[key : key + 1], keys.transl[key : key + 1])
+                pin_feet(kin, track, frames, anchor, key_local[key : key + 1])
         for walk in walks:
             rows = torch.as_tensor(walk.frames)
             straight = track.local[rows].clone(), track.transl[rows].clone()
