@@ -38,6 +38,9 @@ from favor.schemas.scene import Scene
 
 BODY_INDEPENDENT = ("object_penetration", "relation")
 """Checks that read only the object tracks: the same for every body."""
+SKELETON_LEVEL = ("free_arm_height", "free_arm_behind", "free_arm_swing")
+"""Checks on the joint positions of our skeleton (where the free wrist goes): Anny is re-posed by the same
+global rotations, so they are taken from our body's check."""
 
 
 def anny_metrics(retarget: Any, scene: Scene, motion: Motion) -> dict[str, float]:
@@ -121,7 +124,7 @@ def check_on_anny(
     at_most(
         "feet_on_floor", max(abs(lo), abs(hi)), th.floor_mm, f"lowest sole point spans [{lo:.1f}, {hi:.1f}] mm:", "mm"
     )
-    for name in BODY_INDEPENDENT:
+    for name in BODY_INDEPENDENT + SKELETON_LEVEL:
         out[name] = dict(ours[name])
     at_most("vertex_speed", m["vertex_speed_m_s"], th.vertex_speed_m_s, "vertex speed", "m/s")
     checks = {c: out[c] for c in CHECKS}

@@ -27,7 +27,8 @@ from favor.schemas.scene import Scene
 
 _UNITS = {
     "hand_object": "mm", "static_penetration": "mm", "foot_skating": "cm/s", "feet_on_floor": "mm",
-    "object_penetration": "mm", "vertex_speed": "m/s", "relation": "problems",
+    "object_penetration": "mm", "vertex_speed": "m/s", "free_arm_height": "m", "free_arm_behind": "m",
+    "free_arm_swing": "m", "relation": "problems",
 }  # fmt: skip
 _STYLE = (
     "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse}"

@@ -14,6 +14,10 @@ The checks (Motion I's quality list):
 - ``object_penetration``: a moved object never deeper than 5 mm in the table or another object
   (a resting contact reads a few millimetres on the sampled surface; a real collision far more);
 - ``vertex_speed``: no (probed) vertex faster than 3 m/s;
+- ``free_arm_height``, ``free_arm_behind``, ``free_arm_swing``: the free (non-grasping) hand hangs: its wrist never more than 35 cm above the pelvis
+  joint (below the shoulders: not flung out or over the head), never more than 30 cm behind the
+  plane across the body through the pelvis, and its swing while walking (the range of its offset
+  ahead of the pelvis) at most 35 cm (:func:`favor.motion.measure.free_arm_measures`);
 - ``relation``: every step's relation holds on the final frame
   (:func:`favor.grounding.physics.verify_step` on the world at the last frame) and every moved
   object ends within 1 mm of its grounding target.
@@ -37,7 +41,7 @@ from favor.schemas.scene import Scene
 
 CHECKS = (
     "hand_object", "static_penetration", "foot_skating", "feet_on_floor", "object_penetration", "vertex_speed",
-    "relation",
+    "free_arm_height", "free_arm_behind", "free_arm_swing", "relation",
 )  # fmt: skip
 
 
@@ -59,6 +63,12 @@ class MotionBounds:
     """Fastest probed body vertex."""
     target_mm: float = 1.0
     """How far a moved object may end from its grounding target."""
+    free_wrist_rise_m: float = 0.35
+    """Highest the free wrist may get above the pelvis joint (a hanging arm: about -0.1 m; the shoulders +0.45 m)."""
+    free_wrist_behind_m: float = 0.30
+    """Farthest the free wrist may get behind the plane across the body through the pelvis joint."""
+    free_arm_swing_m: float = 0.35
+    """Largest range of the free wrist's offset ahead of the pelvis over a walk (the counter-swing)."""
 
 
 def _final_world_problems(scene: Scene, motion: Motion, base_dir: Path | None, limit_mm: float) -> list[str]:
@@ -111,6 +121,24 @@ def _floor_offsets_mm(motion: Motion) -> tuple[float, float]:
     return float(lowest.min()), float(lowest.max())
 
 
+def _free_arm(motion: Motion) -> dict[str, float]:
+    """The free arm's measures (from the metrics when they carry them)."""
+    m = motion.metrics or {}
+    keys = ("free_wrist_rise_m", "free_wrist_behind_m", "free_arm_swing_m")
+    if all(m.get(k) is not None for k in keys):
+        return {k: float(m[k]) for k in keys}
+    from favor.body import BodyParams, get_body_model
+    from favor.motion.kinematics import PoseKinematics
+    from favor.motion.measure import free_arm_measures
+
+    model = get_body_model(motion.body.model, betas=motion.body.betas)
+    params = BodyParams.from_frames(motion.frames.model_dump(), motion.body.betas)
+    kin = PoseKinematics(model, params.betas[0])
+    with torch.no_grad():
+        joints = kin.pose(params).positions.double().numpy()
+    return free_arm_measures(joints, motion)
+
+
 def check_motion(
     scene: Scene, motion: Motion, bounds: MotionBounds | None = None, base_dir: Path | None = None
 ) -> dict[str, dict[str, Any]]:
@@ -144,6 +172,10 @@ def check_motion(
     at_most("feet_on_floor", worst, b.floor_mm, f"lowest sole point spans [{lo:.1f}, {hi:.1f}] mm:", "mm")
     at_most("object_penetration", m.get("object_penetration_mm"), b.object_penetration_mm, "object penetration", "mm")
     at_most("vertex_speed", m.get("max_vertex_speed_m_s"), b.vertex_speed_m_s, "vertex speed", "m/s")
+    arm = _free_arm(motion)
+    at_most("free_arm_height", arm["free_wrist_rise_m"], b.free_wrist_rise_m, "free wrist above the pelvis", "m")
+    at_most("free_arm_behind", arm["free_wrist_behind_m"], b.free_wrist_behind_m, "free wrist behind the body", "m")
+    at_most("free_arm_swing", arm["free_arm_swing_m"], b.free_arm_swing_m, "free arm swing while walking", "m")
     problems = _final_world_problems(scene, motion, base_dir, b.target_mm)
     out["relation"] = {
         "passed": not problems, "value": len(problems), "limit": 0, "reason": "; ".join(problems) or None

@@ -50,6 +50,9 @@ class Gait:
     """Peak height of a swinging foot above its path, metres."""
     min_move_m: float = 0.02
     """Spots closer than this (and turns under 3 degrees) need no walk, metres."""
+    arm_swing_rad: float = 0.2
+    """A hanging arm's counter-swing while walking: the shoulder turns it back by up to this as the leg on its
+    side leads, forward as the other leg leads (radians, about the body's left-right axis; 0 = none)."""
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import roma
 import torch
 
-from favor.body import SMPLX_JOINT_NAMES
+from favor.body import SMPLX_JOINT_NAMES, facing_yaw
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
 from favor.motion.ik import Chain, ease_branch_flips, solve_chain
@@ -142,6 +143,33 @@ def plan_free_arm(
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
     return reports
+
+
+def swing_arms(
+    kin: PoseKinematics, track: PoseTrack, frames: np.ndarray, lead: np.ndarray, sides: Sequence[str], amplitude: float
+) -> None:
+    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``).
+
+    ``lead`` ``(n,)`` in [0, 1] is how far the right foot is ahead of the left
+    (:attr:`favor.motion.walk.WalkPlan.lead`): the right arm turns back by ``amplitude x lead`` and the left
+    one forward by as much, about the body's left-right axis at the shoulder (the arm keeps its hang
+    otherwise: collar, elbow and wrist as they were).  Zero with the feet together, so a walk starts and
+    ends in the pose its keys give.
+    """
+    if amplitude == 0.0 or len(frames) == 0 or not sides:
+        return
+    idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
+    with torch.no_grad():
+        posed = kin.pose_rotmats(track.local[idx], track.transl[idx])
+        yaw = facing_yaw(posed.positions)
+        right = torch.stack([torch.sin(yaw), -torch.cos(yaw), torch.zeros_like(yaw)], dim=-1)  # the body's right
+        for side in sides:
+            sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
+            angle = sign * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
+            turn = roma.rotvec_to_rotmat(right * angle[:, None])
+            collar = posed.rotations[:, J(f"{side}_collar")]
+            shoulder = J(f"{side}_shoulder")
+            track.local[idx, shoulder] = collar.transpose(1, 2) @ turn @ collar @ track.local[idx, shoulder]
 
 
 def plan_free_arms(

@@ -113,6 +113,85 @@ def measure_motion(
         "floor_lowest_max_mm": 1000.0 * float(soles[..., 2].min(axis=1).max()),
         "max_vertex_speed_m_s": max_vertex_speed(probe, fps),
         "duration_s": motion.num_frames / fps,
+        **free_arm_measures(posed.positions.double().numpy(), motion),
+    }
+
+
+WALKING_M_S = 0.1
+"""A frame is walking when the pelvis moves faster than this over the floor (metres per second, averaged over
+:data:`SMOOTH_S`: the pelvis stops between steps)."""
+SMOOTH_S = 1.0
+MIN_WALK_S = 0.5
+"""Shorter runs of walking frames are not a walk (a weight shift), seconds."""
+
+
+def free_sides(motion: Motion) -> np.ndarray:
+    """``(T,)`` per frame, the side of the hand that does not grasp: the other side of the hand of the frame's
+    next grasp or release event (of the last event after it); ``left`` when the motion has no events."""
+    events = sorted((e.frame, e.hand) for e in motion.events if e.type in ("grasp", "release"))
+    out = np.full(motion.num_frames, "left", dtype=object)
+    if not events:
+        return out
+    k = 0
+    for f in range(motion.num_frames):
+        while k < len(events) - 1 and events[k][0] < f:
+            k += 1
+        out[f] = "left" if events[k][1] == "right" else "right"
+    return out
+
+
+def walking_runs(pelvis_xy: np.ndarray, fps: int) -> list[np.ndarray]:
+    """Frame indices of each run of walking frames (:data:`WALKING_M_S`, at least :data:`MIN_WALK_S` long)."""
+    if len(pelvis_xy) < 2:
+        return []
+    speed = np.linalg.norm(np.diff(pelvis_xy, axis=0), axis=1) * fps
+    speed = np.concatenate([speed[:1], speed])
+    k = max(1, round(SMOOTH_S * fps))
+    smooth = np.convolve(speed, np.ones(k) / k, mode="same")
+    moving = smooth > WALKING_M_S
+    runs: list[np.ndarray] = []
+    start = None
+    for f, m in enumerate([*moving, False]):
+        if m and start is None:
+            start = f
+        elif not m and start is not None:
+            if f - start >= MIN_WALK_S * fps:
+                runs.append(np.arange(start, f))
+            start = None
+    return runs
+
+
+def free_arm_measures(joints: np.ndarray, motion: Motion) -> dict[str, float]:
+    """Where the free (non-grasping) hand goes, from ``(T, 55, 3)`` world joints (metres):
+
+    - ``free_wrist_rise_m``: the highest the free wrist gets above the pelvis joint (a hanging arm: about
+      -0.1; at the shoulders about +0.45; over the head +0.7 and more);
+    - ``free_wrist_behind_m``: the farthest it gets behind the vertical plane through the pelvis joint
+      across the body (the hip line's normal);
+    - ``free_arm_swing_m``: over each walk, the range of the free wrist's offset ahead of the pelvis along
+      the facing; the largest over the walks (0 without a walk).
+    """
+    from favor.body import SMPLX_JOINT_NAMES, facing_yaw
+
+    T = joints.shape[0]
+    if T == 0:
+        return {"free_wrist_rise_m": 0.0, "free_wrist_behind_m": 0.0, "free_arm_swing_m": 0.0}
+    sides = free_sides(motion)
+    wrist_j = {s: SMPLX_JOINT_NAMES.index(f"{s}_wrist") for s in ("left", "right")}
+    rows = np.arange(T)
+    wrist = joints[rows, [wrist_j[str(s)] for s in sides]]
+    pelvis = joints[:, 0]
+    yaw = facing_yaw(torch.as_tensor(joints)).numpy()
+    forward = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    rel = wrist - pelvis
+    ahead = np.einsum("ti,ti->t", rel[:, :2], forward)
+    swing = 0.0
+    for run in walking_runs(pelvis[:, :2], motion.fps):
+        swing = max(swing, float(ahead[run].max() - ahead[run].min()))
+    return {
+        "free_wrist_rise_m": float(rel[:, 2].max()),
+        "free_wrist_behind_m": float(max(0.0, -ahead.min())),
+        "free_arm_swing_m": swing,
     }
 
 

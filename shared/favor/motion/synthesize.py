@@ -38,7 +38,7 @@ from favor.motion.carry import CarryReport
 from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
-from favor.motion.free_arm import FreeArmReport, plan_free_arms
+from favor.motion.free_arm import FreeArmReport, plan_free_arms, swing_arms
 from favor.motion.ik import arm_chain, ease_branch_flips, solve_chain
 from favor.motion.interpolate import PoseTrack, interpolate_keys
 from favor.motion.kinematics import Posed, PoseKinematics, transform_of_joint
@@ -346,6 +346,10 @@ def synthesize_detailed(
                 track.local[rows], track.transl[rows] = straight
                 plan = plan_walk(walk.start, walk.end, options.fps, options.gait, away)
                 solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
+            # the hanging arms counter-swing (not the one carrying the object)
+            carrying = {tl.carried[int(f)] is not None for f in walk.frames}
+            free = [s for s in ("left", "right") if not (True in carrying and s == tl.side[int(walk.frames[0])])]
+            swing_arms(kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad)
         lap("feet")
 
         if inbetween is not None:

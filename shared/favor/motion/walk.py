@@ -20,7 +20,7 @@ another spot, and a later step may stand elsewhere again.  Between two standing 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import roma
@@ -62,6 +62,16 @@ class WalkPlan:
     """Per side, ``(n,)`` in [0, 1]: how far into its swing the foot is (0 while planted, 1 mid-swing)."""
     pelvis_offset: np.ndarray
     """``(n, 3)`` the pelvis's share of a detour (metres, added to the straight line)."""
+    advance: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per side, ``(n,)`` in [0, 1]: how far along its line from ``A`` to ``B`` the foot is."""
+
+    @property
+    def lead(self) -> np.ndarray:
+        """``(n,)`` in [0, 1]: how far the right foot is ahead of the left, in steps (it steps first, the left
+        catches up): 0 with the feet together, 1 a full step ahead."""
+        if not self.advance:
+            return np.zeros(self.num_frames)
+        return np.clip(self.steps * (self.advance["right"] - self.advance["left"]), 0.0, 1.0)
 
     @property
     def num_frames(self) -> int:
@@ -126,7 +136,7 @@ def plan_walk(
     progress = (frac["right"] + frac["left"]) / 2.0
     swing_share = {side: lift[side] / gait.lift_m for side in SIDES}
     pelvis = (_bow(frac["right"], detour) + _bow(frac["left"], detour)) / 2.0
-    return WalkPlan(ankles, progress, steps, swing_share, pelvis)
+    return WalkPlan(ankles, progress, steps, swing_share, pelvis, frac)
 
 
 def _bow(progress: np.ndarray, detour: np.ndarray | None) -> np.ndarray:
