@@ -14,10 +14,11 @@ The checks (Motion I's quality list):
 - ``object_penetration``: a moved object never deeper than 5 mm in the table or another object
   (a resting contact reads a few millimetres on the sampled surface; a real collision far more);
 - ``vertex_speed``: no (probed) vertex faster than 3 m/s;
-- ``free_arm_height``, ``free_arm_behind``, ``free_arm_swing``: the free (non-grasping) hand hangs: its wrist never more than 35 cm above the pelvis
-  joint (below the shoulders: not flung out or over the head), never more than 30 cm behind the
-  plane across the body through the pelvis, and its swing while walking (the range of its offset
-  ahead of the pelvis) at most 35 cm (:func:`favor.motion.measure.free_arm_measures`);
+- ``free_arm_height``, ``free_arm_behind``, ``free_arm_swing``: the free (non-grasping) hand hangs:
+  its wrist never more than 35 cm above the pelvis joint (below the shoulders: not flung out or over
+  the head), never more than 30 cm behind the plane across the body through the pelvis, and its
+  swing while walking (the range of its offset ahead of the pelvis) at most 35 cm
+  (:func:`favor.motion.measure.free_arm_measures`);
 - ``relation``: every step's relation holds on the final frame
   (:func:`favor.grounding.physics.verify_step` on the world at the last frame) and every moved
   object ends within 1 mm of its grounding target.
@@ -125,8 +126,9 @@ def _free_arm(motion: Motion) -> dict[str, float]:
     """The free arm's measures (from the metrics when they carry them)."""
     m = motion.metrics or {}
     keys = ("free_wrist_rise_m", "free_wrist_behind_m", "free_arm_swing_m")
-    if all(m.get(k) is not None for k in keys):
-        return {k: float(m[k]) for k in keys}
+    known = {k: m.get(k) for k in keys}
+    if all(v is not None for v in known.values()):
+        return {k: float(v or 0.0) for k, v in known.items()}
     from favor.body import BodyParams, get_body_model
     from favor.motion.kinematics import PoseKinematics
     from favor.motion.measure import free_arm_measures

@@ -19,12 +19,13 @@ route (sampled every 5 cm).
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import torch
 
-from favor.body import BodyModel, BodyParams, SMPLX_JOINT_NAMES, facing_yaw, standing_at
+from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams, facing_yaw, standing_at
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import Gait
 from favor.motion.kinematics import PoseKinematics
@@ -73,7 +74,7 @@ def interpolate_heading(H_a: np.ndarray, H_b: np.ndarray, s: float) -> np.ndarra
 def route_headings(headings: list[np.ndarray]) -> np.ndarray:
     """``(K, 4, 4)`` heading frames every :data:`ROUTE_SAMPLE_M` along the polyline of ``headings``."""
     out = [headings[0]]
-    for a, b in zip(headings[:-1], headings[1:], strict=True):
+    for a, b in itertools.pairwise(headings):
         n = max(1, math.ceil(float(np.linalg.norm(b[:2, 3] - a[:2, 3])) / ROUTE_SAMPLE_M))
         out += [interpolate_heading(a, b, k / n) for k in range(1, n + 1)]
     return np.stack(out)

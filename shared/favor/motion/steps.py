@@ -9,8 +9,8 @@ grasp binding), the fingers opening, retreat and return to rest (see :mod:`favor
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np

@@ -32,9 +32,9 @@ from favor.body import BodyModel, BodyParams, facing_yaw, get_body_model, standi
 from favor.errors import FavorError
 from favor.geometry.sdf import PrimitiveSet
 from favor.geometry.transforms import rotmat_to_quat_wxyz
-from favor.motion.carrying import key_headings, place_stands, route_headings
 from favor.motion.avoidance import AvoidanceReport, avoid_obstacles
 from favor.motion.carry import CarryReport
+from favor.motion.carrying import key_headings, place_stands, route_headings
 from favor.motion.config import MotionOptions
 from favor.motion.feet import pin_feet
 from favor.motion.fingers import FingerReport, limit_opening
@@ -180,7 +180,15 @@ def _carry_walker(
         assert info.key_stand is not None
         walks.extend(
             _route_walks(
-                tl, info.index, info.key_start, info.key_stand, via, key_posed, info.side, fingers, info.obstacles,
+                tl,
+                info.index,
+                info.key_start,
+                info.key_stand,
+                via,
+                key_posed,
+                info.side,
+                fingers,
+                info.obstacles,
                 options,
             )
         )

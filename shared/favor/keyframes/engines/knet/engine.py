@@ -37,6 +37,7 @@ import torch
 
 from favor.body import BodyModel, BodyOutput, BodyParams
 from favor.body.limits import absolute_full_pose
+from favor.errors import FavorError
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
 from favor.geometry.symmetry import least_turn
@@ -64,6 +65,8 @@ from favor.keyframes.solve import (
     _contact_targets,
     _posed,
     _spots_for,
+    carry_spots,
+    moved_to,
     object_sdf,
     solve_step,
 )
@@ -318,12 +321,22 @@ class KnetEngine(KeyframeEngine):
         T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
         obj = _posed(obj, T_start)
         posed_scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
-        spots = _spots_for(posed_scene, obj, T_target, options, previous_spot)
+        place_spot: StandingSpot | None = None
+        try:
+            spots = _spots_for(posed_scene, obj, T_target, options, previous_spot)
+        except FavorError as e:
+            if e.type != "unreachable":
+                raise
+            # no single spot reaches both: grasp from one, carry the object over, place from another
+            spot, place_spot, hand = carry_spots(posed_scene, obj, T_target, options, previous_spot)[0]
+            spots = [(spot, hand)]
         if not spots:
             raise unreachable("no standing spot reaches the object")
         spot, hand = spots[0]
         t0 = time.perf_counter()
-        result = self._solve(runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target)
+        result = self._solve(
+            runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target, place_spot
+        )
         failures = gate_failures(result.metrics, result.place_solution)
         if not failures or not options.knet.fallback:
             return result
@@ -352,7 +365,9 @@ class KnetEngine(KeyframeEngine):
         options: KeyframeOptions,
         T_start: np.ndarray,
         T_target: np.ndarray,
+        place_spot: StandingSpot | None = None,
     ) -> StepKeyframes:
+        """One step's keyframes from ``spot``; the place from ``place_spot`` when the object is carried there."""
         from favor.knet.features import KeyframeProblem, condition, decode
         from favor.settings import get_settings
 
@@ -362,7 +377,7 @@ class KnetEngine(KeyframeEngine):
         t0 = time.perf_counter()
         approach = _approach(obj, spot, hand, T_carry, options)
         grasp_problem = KeyframeProblem(obj, T_start, spot, hand, betas_np, approach)
-        place_problem = KeyframeProblem(obj, T_target, spot, hand, betas_np, approach)
+        place_problem = KeyframeProblem(obj, T_target, place_spot or spot, hand, betas_np, approach)
         conditions = np.stack([condition(grasp_problem), condition(place_problem)]).repeat(k, axis=0)
         z = np.asarray(runtime.latents(options.seed, k), dtype=np.float32)
         poses = np.asarray(runtime.sample(conditions, np.concatenate([z, z])), dtype=np.float32)
@@ -371,8 +386,10 @@ class KnetEngine(KeyframeEngine):
 
         t0 = time.perf_counter()
         rest = start_params(model, spot, betas)
+        place_rest = rest if place_spot is None else start_params(model, place_spot, betas)
         with torch.no_grad():
             soles_ref = model(rest).vertices[0, torch.as_tensor(model.regions.soles)]
+            place_soles = model(place_rest).vertices[0, torch.as_tensor(model.regions.soles)]
         sdf = object_sdf(obj, grasp_type=approach)
         obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
         j = HandFrame.of(model, hand).wrist
@@ -413,18 +430,21 @@ class KnetEngine(KeyframeEngine):
             t0 = time.perf_counter()
             T_wrist = T_target @ invert_T(T_start) @ wrist_pose(model, grasp.params, hand)
             held = getattr(grasp.params, hand_field)
-            candidates = BodyParams.cat([_with_hand(places, hand, held), grasp.params.detach().clone()])
-            place_scores = score_places(model, candidates, hand, T_wrist, obstacles, soles_ref, options)
+            held_pose = grasp.params.detach().clone()
+            if place_spot is not None:  # the grasp pose carried over to the place spot
+                held_pose = moved_to(model, held_pose, spot, place_spot)
+            candidates = BodyParams.cat([_with_hand(places, hand, held), held_pose])
+            place_scores = score_places(model, candidates, hand, T_wrist, obstacles, place_soles, options)
             chosen = int(torch.argmin(place_scores.total))
             # the hand pose is the grasp's, the wrist rotation set exactly: the object moves rigidly with the hand
             place = follow_wrist(
-                model, rest, candidates.index(chosen), T_wrist, Scenery(obstacles, target_centre), options, hand
+                model, place_rest, candidates.index(chosen), T_wrist, Scenery(obstacles, target_centre), options, hand
             )
             place.candidate = chosen
             t_place += time.perf_counter() - t0
 
             t0 = time.perf_counter()
-            metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand)
+            metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand, place_rest)
             t_gate += time.perf_counter() - t0
             if not gate_failures(metrics, place):
                 break
@@ -438,5 +458,5 @@ class KnetEngine(KeyframeEngine):
         }  # fmt: skip
         return StepKeyframes(
             step.object, hand, spot, approach, rest, grasp.params, place.params, T_start, T_target, grasp, place,
-            metrics, extra, engine=self.name,
+            metrics, extra, engine=self.name, place_spot=place_spot,
         )  # fmt: skip
