@@ -103,8 +103,10 @@ def test_the_candle_is_carried_round_the_table_within_every_bound(carried: tuple
     hand = np.asarray(getattr(motion.frames, f"{grasp.hand}_hand_pose"))[carried_frames]
     assert np.abs(hand - hand[0]).max() < 1e-4
     # it is held clear of the table and everything on it (the table top is 0.75 m)
-    walking = carried_frames[np.linalg.norm(pelvis[carried_frames, :2] - pelvis[grasp.frame, :2], axis=1) > 0.3]
-    assert len(walking) > motion.fps and track[walking, 2].min() > 0.85
+    from favor.motion.measure import walking_runs
+
+    walking = np.intersect1d(np.concatenate(walking_runs(pelvis[:, :2], motion.fps)), carried_frames)
+    assert len(walking) > 5 * motion.fps and track[walking, 2].min() > 0.85
 
 
 @pytest.fixture(scope="module")
