@@ -1,7 +1,8 @@
 """Where the avatar stands: from ``scene.human`` or chosen facing a table side.
 
-The avatar does not walk during a step, so one floor spot must reach both the grasp and the
-place point of a step.  :class:`ReachModel` says what a spot reaches: the grasping shoulder swept
+A step is taken from one floor spot that reaches both its grasp and its place point when there is
+one; otherwise the avatar grasps from one spot and carries the object to another
+(:func:`favor.keyframes.solve.carry_spots`).  :class:`ReachModel` says what a spot reaches: the grasping shoulder swept
 by a forward bend at the hips (deeper over a low support), plus the arm.
 
 ``scene.human`` is where the avatar *starts* (DESIGN §3).  The step is taken from the reachable

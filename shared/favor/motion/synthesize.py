@@ -238,6 +238,18 @@ def synthesize_detailed(
         keys, human_key = _with_human(model, scene, keys)
         kin = PoseKinematics(model, keys.betas[0])  # one shape for every key, waypoints included
         keys, steps = _with_stands(model, kin, keys, steps, options)
+        carrying = [s.index for s in steps if s.key_stand is not None]
+        if inbetween is not None and carrying:
+            # the learned rollouts run from the grasp to the place standing still: the stage falls back to
+            # the synthesizer (favor.motion.stage), which walks the object over
+            raise FavorError(
+                "motion-infeasible",
+                f"the INET rollouts do not carry an object while walking (step {carrying[0] + 1} grasps and places "
+                "from different spots)",
+                422,
+                "Motion infeasible",
+                extra={"violations": [], "carrying_steps": carrying},
+            )
         pairs = [(s.key_start, s.key_stand) for s in steps if s.key_stand is not None]
         pairs += [(s.key_rest, s.key_end) for s in steps[:-1]]
         if human_key is not None:
