@@ -367,8 +367,8 @@ def synthesize_detailed(
                 plan = plan_walk(walk.start, walk.end, options.fps, options.gait, away)
                 solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
             # the hanging arms counter-swing (not the one carrying the object)
-            carrying = {tl.carried[int(f)] is not None for f in walk.frames}
-            free = [s for s in ("left", "right") if not (True in carrying and s == tl.side[int(walk.frames[0])])]
+            holding = any(tl.carried[int(f)] is not None for f in walk.frames)
+            free = [s for s in ("left", "right") if not (holding and s == tl.side[int(walk.frames[0])])]
             swing_arms(kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad)
         lap("feet")
 
