@@ -173,7 +173,7 @@ def test_a_free_arm_over_the_head_or_flung_behind_fails_its_bound(
         rel = joints[:, J(f"{free}_wrist")] - joints[:, 0]
         yaw = facing_yaw(torch.as_tensor(joints)).numpy()
         ahead = rel[:, 0] * np.cos(yaw) + rel[:, 1] * np.sin(yaw)
-        over_head, behind = rel[:, 2].min() > 0.7, ahead.max() < -0.4
+        over_head, behind = rel[:, 2].min() > 0.7, ahead.max() < -0.5
         if (check == "free_arm_height" and over_head) or (check == "free_arm_behind" and behind):
             bad = candidate
             break

@@ -146,30 +146,62 @@ def plan_free_arm(
 
 
 def swing_arms(
-    kin: PoseKinematics, track: PoseTrack, frames: np.ndarray, lead: np.ndarray, sides: Sequence[str], amplitude: float
-) -> None:
-    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``).
+    kin: PoseKinematics,
+    track: PoseTrack,
+    frames: np.ndarray,
+    lead: np.ndarray,
+    sides: Sequence[str],
+    amplitude: float,
+    obstacles: PrimitiveSet | None = None,
+    clearance: float = 0.02,
+) -> float:
+    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``); returns the share
+    of ``amplitude`` used.
 
     ``lead`` ``(n,)`` in [0, 1] is how far the right foot is ahead of the left
     (:attr:`favor.motion.walk.WalkPlan.lead`): the right arm turns back by ``amplitude x lead`` and the left
     one forward by as much, about the body's left-right axis at the shoulder (the arm keeps its hang
     otherwise: collar, elbow and wrist as they were).  Zero with the feet together, so a walk starts and
-    ends in the pose its keys give.
+    ends in the pose its keys give.  Around ``obstacles`` (a walk along a table's edge) the swing is the
+    largest of the full, half and a quarter amplitude that keeps the forearms and hands ``clearance`` off
+    them (or no closer than without the swing), none when even a quarter comes closer.
     """
     if amplitude == 0.0 or len(frames) == 0 or not sides:
-        return
+        return 0.0
     idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
+    local0 = track.local[idx].clone()
+    transl = track.transl[idx]
     with torch.no_grad():
-        posed = kin.pose_rotmats(track.local[idx], track.transl[idx])
+        posed = kin.pose_rotmats(local0, transl)
         yaw = facing_yaw(posed.positions)
         right = torch.stack([torch.sin(yaw), -torch.cos(yaw), torch.zeros_like(yaw)], dim=-1)  # the body's right
-        for side in sides:
-            sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
-            angle = sign * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
-            turn = roma.rotvec_to_rotmat(right * angle[:, None])
-            collar = posed.rotations[:, J(f"{side}_collar")]
-            shoulder = J(f"{side}_shoulder")
-            track.local[idx, shoulder] = collar.transpose(1, 2) @ turn @ collar @ track.local[idx, shoulder]
+    ids = np.concatenate([arm_vertex_ids(kin, s) for s in sides])
+    near = obstacles is not None and len(obstacles) > 0
+    floor = min(float(_gaps(kin, local0, transl, ids, obstacles).min()), clearance) if near else 0.0
+    for share in (1.0, 0.5, 0.25):
+        local = local0.clone()
+        with torch.no_grad():
+            for side in sides:
+                sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
+                angle = sign * share * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
+                turn = roma.rotvec_to_rotmat(right * angle[:, None])
+                collar = posed.rotations[:, J(f"{side}_collar")]
+                shoulder = J(f"{side}_shoulder")
+                local[:, shoulder] = collar.transpose(1, 2) @ turn @ collar @ local0[:, shoulder]
+        if near and float(_gaps(kin, local, transl, ids, obstacles).min()) < floor - 1e-4:
+            continue
+        track.local[idx] = local
+        return share
+    return 0.0
+
+
+def arm_vertex_ids(kin: PoseKinematics, side: str) -> np.ndarray:
+    """The collision vertices of one side's forearm and a quarter of its hand's vertices."""
+    regions = kin.model.regions
+    collision = np.asarray(regions.collision_vertices)
+    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
+    forearm = np.isin(dominant, [J(f"{side}_elbow"), J(f"{side}_wrist")])
+    return np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(side)).vertices[::4]]))
 
 
 def plan_free_arms(
@@ -192,12 +224,7 @@ def plan_free_arms(
             return steps[ph.step].obstacles
         return back
 
-    collision = np.asarray(regions.collision_vertices)
-    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
-    arm_ids = {}
-    for s in ("left", "right"):
-        forearm = np.isin(dominant, [J(f"{s}_elbow"), J(f"{s}_wrist")])
-        arm_ids[s] = np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(s)).vertices[::4]]))
+    arm_ids = {s: arm_vertex_ids(kin, s) for s in ("left", "right")}
     return plan_free_arm(
         kin, track, tl.phases, lambda ph: sides[ph.first], obstacles,
         lambda s: regions.hand(hand_side(s)).vertices[::8], arm_ids.__getitem__, options,

@@ -369,7 +369,10 @@ def synthesize_detailed(
             # the hanging arms counter-swing (not the one carrying the object)
             holding = any(tl.carried[int(f)] is not None for f in walk.frames)
             free = [s for s in ("left", "right") if not (holding and s == tl.side[int(walk.frames[0])])]
-            swing_arms(kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad)
+            swing_arms(
+                kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad, walk.obstacles,
+                options.free_arm_trigger_m,
+            )  # fmt: skip
         lap("feet")
 
         if inbetween is not None:
