@@ -111,10 +111,10 @@ def test_the_candle_is_carried_round_the_table_within_every_bound(carried: tuple
 
 @pytest.fixture(scope="module")
 def walked() -> tuple[Scene, Motion]:
-    """The avatar starts behind the table and walks round it to grasp (both arms hang on the walk)."""
+    """The avatar starts 1.6 m back from the table and walks up to it to grasp (both arms hang on the walk)."""
     scene, grounding, doc = make_case()
-    behind = {"position": [0.0, 0.65], "yaw": -math.pi / 2, "betas": [0.0] * 10}
-    far = scene.model_copy(update={"human": scene.human.model_copy(update=behind)})
+    back = {"position": [0.3, -2.2], "yaw": math.pi / 2, "betas": [0.0] * 10}
+    far = scene.model_copy(update={"human": scene.human.model_copy(update=back)})
     syn = synthesize_detailed(far, grounding, doc, replace(MotionOptions(fps=15).fast(), carry_refine=False))
     return far, syn.motion
 
@@ -182,3 +182,36 @@ def test_a_free_arm_over_the_head_or_flung_behind_fails_its_bound(
     assert check_motion(scene, motion.model_copy(update={"metrics": stripped}))[check]["passed"]
     result = check_motion(scene, bad.model_copy(update={"metrics": stripped}))[check]
     assert not result["passed"] and result["reason"]
+
+
+def test_the_swing_gives_way_where_the_swinging_hand_would_meet_an_obstacle() -> None:
+    from favor.body import standing_at
+    from favor.geometry.sdf import Primitive, PrimitiveSet
+    from favor.geometry.transforms import make_T
+    from favor.motion.free_arm import arm_vertex_ids, swing_arms
+    from favor.motion.interpolate import interpolate_keys
+
+    model = get_body_model()
+    kin = PoseKinematics(model)
+    rest = standing_at(model, None, 0.0, 0.0, 0.0)  # facing +x: the right hand hangs at -y
+    n = 30
+    lead = np.sin(np.linspace(0.0, np.pi, n))
+
+    def track():  # type: ignore[no-untyped-def]
+        return interpolate_keys(kin, rest, np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros(n))
+
+    free = track()
+    assert swing_arms(kin, free, np.arange(n), lead, ["left", "right"], 0.3) == 1.0  # nothing near: the full swing
+    with torch.no_grad():
+        hand = kin.skin(kin.pose(rest), model.regions.left_hand.vertices)[0].double().numpy()
+    # a post just in front of the hanging left hand, where its forward swing goes
+    centre = [float(hand[:, 0].max()) + 0.06, float(hand[:, 1].mean()), float(hand[:, 2].mean())]
+    post = PrimitiveSet([Primitive("box", make_T(np.eye(3), centre), (0.06, 0.3, 0.3), "post")])
+    ids = arm_vertex_ids(kin, "left")
+    blocked = track()
+    share = swing_arms(kin, blocked, np.arange(n), lead, ["left", "right"], 0.3, post, 0.02)
+    assert share < 1.0
+    with torch.no_grad():
+        gap = post(kin.vertices_local(blocked.local, blocked.transl, ids).float()).min()
+        gap0 = post(kin.vertices_local(track().local, track().transl, ids).float()).min()
+    assert float(gap) >= min(float(gap0), 0.02) - 1e-4
