@@ -109,6 +109,22 @@ def test_the_candle_is_carried_round_the_table_within_every_bound(carried: tuple
     assert len(walking) > 5 * motion.fps and track[walking, 2].min() > 0.85
 
 
+def test_the_knet_engine_carries_too(carried: tuple[Scene, Motion]) -> None:
+    """The shipped KNET decodes the place at the place spot: grasp and place stand 1.5 m+ apart, feet planted."""
+    from favor.keyframes.solve import grasp_keyframes
+
+    scene, motion = carried
+    assert motion.grounding is not None
+    [step] = grasp_keyframes(scene, motion.grounding, KeyframeOptions(engine="knet"))
+    assert step.place_spot is not None
+    assert math.hypot(step.spot.x - step.place_spot.x, step.spot.y - step.place_spot.y) > 1.5
+    with torch.no_grad():
+        pelvis = get_body_model()(step.place).joints[0, 0].double().numpy()
+    assert math.hypot(pelvis[0] - step.place_spot.x, pelvis[1] - step.place_spot.y) < 0.3
+    assert step.metrics.feet_offset_mm < 20.0 and step.metrics.place_contact
+    assert step.end_spot == step.place_spot
+
+
 @pytest.fixture(scope="module")
 def walked() -> tuple[Scene, Motion]:
     """The avatar starts 1.6 m back from the table and walks up to it to grasp (both arms hang on the walk)."""
