@@ -217,7 +217,7 @@ def test_the_swing_gives_way_where_the_swinging_hand_would_meet_an_obstacle() ->
         return interpolate_keys(kin, rest, np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros(n))
 
     free = track()
-    assert swing_arms(kin, free, np.arange(n), lead, ["left", "right"], 0.3) == 1.0  # nothing near: the full swing
+    assert swing_arms(kin, free, np.arange(n), lead, ["left", "right"], 0.3) == {"left": 1.0, "right": 1.0}
     with torch.no_grad():
         hand = kin.skin(kin.pose(rest), model.regions.left_hand.vertices)[0].double().numpy()
     # a post just in front of the hanging left hand, where its forward swing goes
@@ -226,7 +226,7 @@ def test_the_swing_gives_way_where_the_swinging_hand_would_meet_an_obstacle() ->
     ids = arm_vertex_ids(kin, "left")
     blocked = track()
     share = swing_arms(kin, blocked, np.arange(n), lead, ["left", "right"], 0.3, post, 0.02)
-    assert share < 1.0
+    assert share["left"] < 1.0 and share["right"] == 1.0  # the arm by the post gives way, the other swings
     with torch.no_grad():
         gap = post(kin.vertices_local(blocked.local, blocked.transl, ids).float()).min()
         gap0 = post(kin.vertices_local(track().local, track().transl, ids).float()).min()

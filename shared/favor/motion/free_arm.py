@@ -154,45 +154,51 @@ def swing_arms(
     amplitude: float,
     obstacles: PrimitiveSet | None = None,
     clearance: float = 0.02,
-) -> float:
-    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``); returns the share
-    of ``amplitude`` used.
+) -> dict[str, float]:
+    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``); returns per side
+    the share of ``amplitude`` it swings by.
 
     ``lead`` ``(n,)`` in [0, 1] is how far the right foot is ahead of the left
     (:attr:`favor.motion.walk.WalkPlan.lead`): the right arm turns back by ``amplitude x lead`` and the left
     one forward by as much, about the body's left-right axis at the shoulder (the arm keeps its hang
     otherwise: collar, elbow and wrist as they were).  Zero with the feet together, so a walk starts and
-    ends in the pose its keys give.  Around ``obstacles`` (a walk along a table's edge) the swing is the
-    largest of the full, half and a quarter amplitude that keeps the forearms and hands ``clearance`` off
-    them (or no closer than without the swing), none when even a quarter comes closer.
+    ends in the pose its keys give.  Near ``obstacles`` (a walk along a table's edge) each arm swings by the
+    largest of the full, half and a quarter amplitude that keeps its forearm and hand ``clearance`` off them,
+    and not at all when even a quarter comes closer or the hanging arm already comes that close somewhere on
+    the walk (that arm is left to the free-arm planning and eq. 5: a swing there had them push it 1 cm into
+    a table's edge); the arm on the side away from the table still swings.
     """
+    out = dict.fromkeys(sides, 0.0)
     if amplitude == 0.0 or len(frames) == 0 or not sides:
-        return 0.0
+        return out
     idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
-    local0 = track.local[idx].clone()
     transl = track.transl[idx]
     with torch.no_grad():
-        posed = kin.pose_rotmats(local0, transl)
+        posed = kin.pose_rotmats(track.local[idx], transl)
         yaw = facing_yaw(posed.positions)
         right = torch.stack([torch.sin(yaw), -torch.cos(yaw), torch.zeros_like(yaw)], dim=-1)  # the body's right
-    ids = np.concatenate([arm_vertex_ids(kin, s) for s in sides])
     near = obstacles is not None and len(obstacles) > 0
-    floor = min(float(_gaps(kin, local0, transl, ids, obstacles).min()), clearance) if near else 0.0
-    for share in (1.0, 0.5, 0.25):
-        local = local0.clone()
-        with torch.no_grad():
-            for side in sides:
-                sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
+    swinging = np.asarray(lead) > 1e-3
+    for side in sides:
+        local0 = track.local[idx].clone()
+        ids = arm_vertex_ids(kin, side)
+        if near and float(_gaps(kin, local0, transl, ids, obstacles).min()) < clearance:
+            continue
+        sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
+        collar = posed.rotations[:, J(f"{side}_collar")]
+        shoulder = J(f"{side}_shoulder")
+        for share in (1.0, 0.5, 0.25):
+            local = local0.clone()
+            with torch.no_grad():
                 angle = sign * share * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
                 turn = roma.rotvec_to_rotmat(right * angle[:, None])
-                collar = posed.rotations[:, J(f"{side}_collar")]
-                shoulder = J(f"{side}_shoulder")
                 local[:, shoulder] = collar.transpose(1, 2) @ turn @ collar @ local0[:, shoulder]
-        if near and float(_gaps(kin, local, transl, ids, obstacles).min()) < floor - 1e-4:
-            continue
-        track.local[idx] = local
-        return share
-    return 0.0
+            if near and bool(np.any(_gaps(kin, local, transl, ids, obstacles)[swinging] < clearance)):
+                continue  # the swinging arm comes closer to an obstacle than the clearance
+            track.local[idx] = local
+            out[side] = share
+            break
+    return out
 
 
 def arm_vertex_ids(kin: PoseKinematics, side: str) -> np.ndarray:

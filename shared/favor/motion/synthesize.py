@@ -154,6 +154,11 @@ def _route_walks(
     ]
 
 
+SWING_MARGIN_M = 0.02
+"""A swinging arm keeps this much beyond the free-arm planning's trigger and eq. 5's culling distance off the
+obstacles (metres), so neither of them has to move it (both then leave the walk as it was without the swing)."""
+
+
 def _with_stands(
     model: BodyModel, kin: PoseKinematics, keys: BodyParams, steps: list[StepInfo], options: MotionOptions
 ) -> tuple[BodyParams, list[StepInfo]]:
@@ -371,7 +376,7 @@ def synthesize_detailed(
             free = [s for s in ("left", "right") if not (holding and s == tl.side[int(walk.frames[0])])]
             swing_arms(
                 kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad, walk.obstacles,
-                options.free_arm_trigger_m,
+                max(options.free_arm_trigger_m, options.cull_m) + SWING_MARGIN_M,
             )  # fmt: skip
         lap("feet")
 
