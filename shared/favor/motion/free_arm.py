@@ -177,12 +177,12 @@ def swing_arms(
         posed = kin.pose_rotmats(track.local[idx], transl)
         yaw = facing_yaw(posed.positions)
         right = torch.stack([torch.sin(yaw), -torch.cos(yaw), torch.zeros_like(yaw)], dim=-1)  # the body's right
-    near = obstacles is not None and len(obstacles) > 0
+    sdf = obstacles if obstacles is not None and len(obstacles) > 0 else None
     swinging = np.asarray(lead) > 1e-3
     for side in sides:
         local0 = track.local[idx].clone()
         ids = arm_vertex_ids(kin, side)
-        if near and float(_gaps(kin, local0, transl, ids, obstacles).min()) < clearance:
+        if sdf is not None and float(_gaps(kin, local0, transl, ids, sdf).min()) < clearance:
             continue
         sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
         collar = posed.rotations[:, J(f"{side}_collar")]
@@ -193,7 +193,7 @@ def swing_arms(
                 angle = sign * share * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
                 turn = roma.rotvec_to_rotmat(right * angle[:, None])
                 local[:, shoulder] = collar.transpose(1, 2) @ turn @ collar @ local0[:, shoulder]
-            if near and bool(np.any(_gaps(kin, local, transl, ids, obstacles)[swinging] < clearance)):
+            if sdf is not None and bool(np.any(_gaps(kin, local, transl, ids, sdf)[swinging] < clearance)):
                 continue  # the swinging arm comes closer to an obstacle than the clearance
             track.local[idx] = local
             out[side] = share
