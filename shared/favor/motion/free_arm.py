@@ -39,6 +39,21 @@ test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")
 
 
+LEASH_M = 0.2
+"""A re-planned free wrist stays within this of where the interpolation holds it relative to the pelvis (metres):
+the straight line from a walk's first wrist position to its last cuts across the body's turns, and flung the
+arm 0.45 m behind the body on the dining room's walks; such a phase is left to eq. 5."""
+
+
+def _leash(kin: PoseKinematics, before: torch.Tensor, after: torch.Tensor, transl: torch.Tensor, joint: int) -> float:
+    """The largest change of a joint's offset from the pelvis (pelvis frame, metres) between two tracks."""
+    with torch.no_grad():
+        a, b = kin.pose_rotmats(before, transl), kin.pose_rotmats(after, transl)
+        offset_a = torch.einsum("fji,fj->fi", a.rotations[:, 0], a.positions[:, joint] - a.positions[:, 0])
+        offset_b = torch.einsum("fji,fj->fi", b.rotations[:, 0], b.positions[:, joint] - b.positions[:, 0])
+    return float((offset_b - offset_a).norm(dim=-1).max())
+
+
 def free_arm_chain(side: str) -> Chain:
     """Collar, shoulder, elbow and wrist of one side (no spine: the other arm hangs from it)."""
     names = (f"{side}_collar", f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist")
@@ -138,7 +153,7 @@ def plan_free_arm(
         )  # fmt: skip
         eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
         after = _gaps(kin, eased, transl, check, sdf)
-        kept = float(after.min()) > float(before.min())
+        kept = float(after.min()) > float(before.min()) and _leash(kin, local, eased, transl, chain.effector) <= LEASH_M
         if kept:
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
