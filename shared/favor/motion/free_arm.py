@@ -40,9 +40,10 @@ FINGERS = ("index", "middle", "pinky", "ring", "thumb")
 
 
 LEASH_M = 0.2
-"""A re-planned free wrist stays within this of where the interpolation holds it relative to the pelvis (metres):
-the straight line from a walk's first wrist position to its last cuts across the body's turns, and flung the
-arm 0.45 m behind the body on the dining room's walks; such a phase is left to eq. 5."""
+"""On a walk, a re-planned free wrist stays within this of where the interpolation holds it relative to the pelvis
+(metres): the straight line from a walk's first wrist position to its last cuts across the body's turns, and flung
+the arm 0.45 m behind the body on the dining room's walks; such a phase is left to eq. 5.  (Standing, the plan
+moves the hand out from under a trunk bending towards a shelf by more than this, on purpose.)"""
 
 
 def _leash(kin: PoseKinematics, before: torch.Tensor, after: torch.Tensor, transl: torch.Tensor, joint: int) -> float:
@@ -153,7 +154,9 @@ def plan_free_arm(
         )  # fmt: skip
         eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
         after = _gaps(kin, eased, transl, check, sdf)
-        kept = float(after.min()) > float(before.min()) and _leash(kin, local, eased, transl, chain.effector) <= LEASH_M
+        kept = float(after.min()) > float(before.min())
+        if kept and ph.name == "walk":  # the body walks (and turns) under the arm: the wrist keeps with it
+            kept = _leash(kin, local, eased, transl, chain.effector) <= LEASH_M
         if kept:
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
