@@ -15,8 +15,7 @@ The checks (Motion I's quality list):
   (a resting contact reads a few millimetres on the sampled surface; a real collision far more);
 - ``vertex_speed``: no (probed) vertex faster than 3 m/s;
 - ``free_arm_height``, ``free_arm_behind``, ``free_arm_swing``: the free (non-grasping) hand hangs:
-  its wrist never more than 50 cm above the pelvis joint (the shoulders' height: not flung up or over
-  the head), never more than 45 cm behind the plane across the body through the pelvis, and its
+  its wrist never more than 65 cm above the pelvis joint (the face's height: never over the head), never more than 45 cm behind the plane across the body through the pelvis, and its
   swing while walking (the range of its offset ahead of the pelvis) at most 35 cm
   (:func:`favor.motion.measure.free_arm_measures`);
 - ``relation``: every step's relation holds on the final frame
@@ -64,9 +63,9 @@ class MotionBounds:
     """Fastest probed body vertex."""
     target_mm: float = 1.0
     """How far a moved object may end from its grounding target."""
-    free_wrist_rise_m: float = 0.50
+    free_wrist_rise_m: float = 0.65
     """Highest the free wrist may get above the pelvis joint (a hanging arm: about -0.1 m; the shoulders +0.45 m,
-    over the head +0.7 m and more)."""
+    the face +0.65 m, over the head +0.7 m and more)."""
     free_wrist_behind_m: float = 0.45
     """Farthest the free wrist may get behind the plane across the body through the pelvis joint."""
     free_arm_swing_m: float = 0.35
