@@ -15,8 +15,9 @@ The checks (Motion I's quality list):
   (a resting contact reads a few millimetres on the sampled surface; a real collision far more);
 - ``vertex_speed``: no (probed) vertex faster than 3 m/s;
 - ``free_arm_height``, ``free_arm_behind``, ``free_arm_swing``: the free (non-grasping) hand hangs:
-  its wrist never more than 65 cm above the pelvis joint (the face's height: never over the head), never more than 45 cm behind the plane across the body through the pelvis, and its
-  swing while walking (the range of its offset ahead of the pelvis) at most 35 cm
+  its wrist never more than 65 cm above the pelvis joint (the face's height: never over the head),
+  never more than 45 cm behind the plane across the body through the pelvis, and its swing while
+  walking (the range of its offset ahead of the pelvis) at most 35 cm
   (:func:`favor.motion.measure.free_arm_measures`);
 - ``relation``: every step's relation holds on the final frame
   (:func:`favor.grounding.physics.verify_step` on the world at the last frame) and every moved
