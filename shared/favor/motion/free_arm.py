@@ -19,9 +19,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import roma
 import torch
 
-from favor.body import SMPLX_JOINT_NAMES
+from favor.body import SMPLX_JOINT_NAMES, facing_yaw
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
 from favor.motion.ik import Chain, ease_branch_flips, solve_chain
@@ -36,6 +37,22 @@ COARSE_M = 0.15
 """Every forearm or hand vertex lies within this distance of its elbow, wrist or a finger joint (the coarse
 test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")
+
+
+LEASH_M = 0.2
+"""On a walk, a re-planned free wrist stays within this of where the interpolation holds it relative to the pelvis
+(metres): the straight line from a walk's first wrist position to its last cuts across the body's turns, and flung
+the arm 0.45 m behind the body on the dining room's walks; such a phase is left to eq. 5.  (Standing, the plan
+moves the hand out from under a trunk bending towards a shelf by more than this, on purpose.)"""
+
+
+def _leash(kin: PoseKinematics, before: torch.Tensor, after: torch.Tensor, transl: torch.Tensor, joint: int) -> float:
+    """The largest change of a joint's offset from the pelvis (pelvis frame, metres) between two tracks."""
+    with torch.no_grad():
+        a, b = kin.pose_rotmats(before, transl), kin.pose_rotmats(after, transl)
+        offset_a = torch.einsum("fji,fj->fi", a.rotations[:, 0], a.positions[:, joint] - a.positions[:, 0])
+        offset_b = torch.einsum("fji,fj->fi", b.rotations[:, 0], b.positions[:, joint] - b.positions[:, 0])
+    return float((offset_b - offset_a).norm(dim=-1).max())
 
 
 def free_arm_chain(side: str) -> Chain:
@@ -138,10 +155,77 @@ def plan_free_arm(
         eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
         after = _gaps(kin, eased, transl, check, sdf)
         kept = float(after.min()) > float(before.min())
+        if kept and ph.name == "walk":  # the body walks (and turns) under the arm: the wrist keeps with it
+            kept = _leash(kin, local, eased, transl, chain.effector) <= LEASH_M
         if kept:
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))
     return reports
+
+
+def swing_arms(
+    kin: PoseKinematics,
+    track: PoseTrack,
+    frames: np.ndarray,
+    lead: np.ndarray,
+    sides: Sequence[str],
+    amplitude: float,
+    obstacles: PrimitiveSet | None = None,
+    clearance: float = 0.02,
+) -> dict[str, float]:
+    """Counter-swing the hanging arms of ``sides`` over the walk ``frames`` (edits ``track``); returns per side
+    the share of ``amplitude`` it swings by.
+
+    ``lead`` ``(n,)`` in [0, 1] is how far the right foot is ahead of the left
+    (:attr:`favor.motion.walk.WalkPlan.lead`): the right arm turns back by ``amplitude x lead`` and the left
+    one forward by as much, about the body's left-right axis at the shoulder (the arm keeps its hang
+    otherwise: collar, elbow and wrist as they were).  Zero with the feet together, so a walk starts and
+    ends in the pose its keys give.  Near ``obstacles`` (a walk along a table's edge) each arm swings by the
+    largest of the full, half and a quarter amplitude that keeps its forearm and hand ``clearance`` off them,
+    and not at all when even a quarter comes closer or the hanging arm already comes that close somewhere on
+    the walk (that arm is left to the free-arm planning and eq. 5: a swing there had them push it 1 cm into
+    a table's edge); the arm on the side away from the table still swings.
+    """
+    out = dict.fromkeys(sides, 0.0)
+    if amplitude == 0.0 or len(frames) == 0 or not sides:
+        return out
+    idx = torch.as_tensor(np.asarray(frames, dtype=np.int64))
+    transl = track.transl[idx]
+    with torch.no_grad():
+        posed = kin.pose_rotmats(track.local[idx], transl)
+        yaw = facing_yaw(posed.positions)
+        right = torch.stack([torch.sin(yaw), -torch.cos(yaw), torch.zeros_like(yaw)], dim=-1)  # the body's right
+    sdf = obstacles if obstacles is not None and len(obstacles) > 0 else None
+    swinging = np.asarray(lead) > 1e-3
+    for side in sides:
+        local0 = track.local[idx].clone()
+        ids = arm_vertex_ids(kin, side)
+        if sdf is not None and float(_gaps(kin, local0, transl, ids, sdf).min()) < clearance:
+            continue
+        sign = -1.0 if side == "right" else 1.0  # positive turns about the right axis swing the hand forward
+        collar = posed.rotations[:, J(f"{side}_collar")]
+        shoulder = J(f"{side}_shoulder")
+        for share in (1.0, 0.5, 0.25):
+            local = local0.clone()
+            with torch.no_grad():
+                angle = sign * share * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
+                turn = roma.rotvec_to_rotmat(right * angle[:, None])
+                local[:, shoulder] = collar.transpose(1, 2) @ turn @ collar @ local0[:, shoulder]
+            if sdf is not None and bool(np.any(_gaps(kin, local, transl, ids, sdf)[swinging] < clearance)):
+                continue  # the swinging arm comes closer to an obstacle than the clearance
+            track.local[idx] = local
+            out[side] = share
+            break
+    return out
+
+
+def arm_vertex_ids(kin: PoseKinematics, side: str) -> np.ndarray:
+    """The collision vertices of one side's forearm and a quarter of its hand's vertices."""
+    regions = kin.model.regions
+    collision = np.asarray(regions.collision_vertices)
+    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
+    forearm = np.isin(dominant, [J(f"{side}_elbow"), J(f"{side}_wrist")])
+    return np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(side)).vertices[::4]]))
 
 
 def plan_free_arms(
@@ -164,12 +248,7 @@ def plan_free_arms(
             return steps[ph.step].obstacles
         return back
 
-    collision = np.asarray(regions.collision_vertices)
-    dominant = kin.skin_joints[torch.as_tensor(collision), 0].numpy()
-    arm_ids = {}
-    for s in ("left", "right"):
-        forearm = np.isin(dominant, [J(f"{s}_elbow"), J(f"{s}_wrist")])
-        arm_ids[s] = np.unique(np.concatenate([collision[forearm], regions.hand(hand_side(s)).vertices[::4]]))
+    arm_ids = {s: arm_vertex_ids(kin, s) for s in ("left", "right")}
     return plan_free_arm(
         kin, track, tl.phases, lambda ph: sides[ph.first], obstacles,
         lambda s: regions.hand(hand_side(s)).vertices[::8], arm_ids.__getitem__, options,
