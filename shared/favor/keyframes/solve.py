@@ -428,6 +428,34 @@ def _solve_at(
     )
 
 
+def step_problem(scene: Scene, step: GroundingStep) -> tuple[SceneObject, Scene, np.ndarray, np.ndarray]:
+    """``(object, scene, T_start, T_target)`` of a step: the object posed where the step starts (in the scene
+    returned too) and its target turned least by the shape's symmetry (:func:`favor.geometry.symmetry.least_turn`)."""
+    obj = scene.object(step.object)
+    T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
+    T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
+    obj = _posed(obj, T_start)
+    scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
+    return obj, scene, T_start, T_target
+
+
+def step_spots(
+    scene: Scene,
+    obj: SceneObject,
+    T_target: np.ndarray,
+    options: KeyframeOptions,
+    previous_spot: StandingSpot | None = None,
+) -> list[tuple[StandingSpot, str, StandingSpot | None]]:
+    """``(spot, hand, place_spot)`` cheapest first: one spot for grasp and place (``place_spot`` None), or, when
+    no single spot reaches both, a grasp spot and the spot the object is carried to (:func:`carry_spots`)."""
+    try:
+        return [(spot, hand, None) for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)]
+    except FavorError as e:
+        if e.type != "unreachable":
+            raise
+        return [(a, hand, b) for a, b, hand in carry_spots(scene, obj, T_target, options, previous_spot)]
+
+
 def solve_step(
     model: BodyModel,
     scene: Scene,
@@ -450,20 +478,9 @@ def solve_step(
     whose target is 150 degrees turned rests the same unturned, and the hand carrying it rigidly
     need not twist the wrist past its range.  ``StepKeyframes.T_world_object_target`` is that pose.
     """
-    obj = scene.object(step.object)
-    T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
-    T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
-    obj = _posed(obj, T_start)
-    scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
+    obj, scene, _T_start, T_target = step_problem(scene, step)
     best: StepKeyframes | None = None
-    try:
-        ranked: list[tuple[StandingSpot, str, StandingSpot | None]] = [
-            (spot, hand, None) for spot, hand in _spots_for(scene, obj, T_target, options, previous_spot)
-        ]
-    except FavorError as e:
-        if e.type != "unreachable":
-            raise
-        ranked = [(a, hand, b) for a, b, hand in carry_spots(scene, obj, T_target, options, previous_spot)]
+    ranked = step_spots(scene, obj, T_target, options, previous_spot)
     for spot, hand, place_spot in ranked[: max(options.spot_attempts, 1)]:
         result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target, place_spot)
         if best is None or _place_key(result) < _place_key(best):

@@ -37,10 +37,8 @@ import torch
 
 from favor.body import BodyModel, BodyOutput, BodyParams
 from favor.body.limits import absolute_full_pose
-from favor.errors import FavorError
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
-from favor.geometry.symmetry import least_turn
 from favor.geometry.transforms import T_from_pose, invert_T
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.engines import KeyframeEngine, register_engine
@@ -64,11 +62,11 @@ from favor.keyframes.solve import (
     _centre,
     _contact_targets,
     _posed,
-    _spots_for,
-    carry_spots,
     moved_to,
     object_sdf,
     solve_step,
+    step_problem,
+    step_spots,
 )
 from favor.keyframes.standing import StandingSpot, unreachable
 
@@ -316,23 +314,12 @@ class KnetEngine(KeyframeEngine):
         previous_spot: StandingSpot | None = None,
     ) -> StepKeyframes:
         runtime = self.runtime  # a missing model fails the request (model-unavailable), not a fallback
-        obj = scene.object(step.object)
-        T_start = T_from_pose(step.start_pose.position, step.start_pose.rotation)
-        T_target = least_turn(obj.shape, T_start, T_from_pose(step.target_pose.position, step.target_pose.rotation))
-        obj = _posed(obj, T_start)
-        posed_scene = scene.model_copy(update={"objects": [obj if o.id == obj.id else o for o in scene.objects]})
-        place_spot: StandingSpot | None = None
-        try:
-            spots = _spots_for(posed_scene, obj, T_target, options, previous_spot)
-        except FavorError as e:
-            if e.type != "unreachable":
-                raise
-            # no single spot reaches both: grasp from one, carry the object over, place from another
-            spot, place_spot, hand = carry_spots(posed_scene, obj, T_target, options, previous_spot)[0]
-            spots = [(spot, hand)]
+        obj, posed_scene, T_start, T_target = step_problem(scene, step)
+        # no single spot reaching both, the first pair grasps from one, carries the object over and places there
+        spots = step_spots(posed_scene, obj, T_target, options, previous_spot)
         if not spots:
             raise unreachable("no standing spot reaches the object")
-        spot, hand = spots[0]
+        spot, hand, place_spot = spots[0]
         t0 = time.perf_counter()
         result = self._solve(
             runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target, place_spot
