@@ -37,6 +37,18 @@ class HeaderedProblem(FavorError):
     headers: dict[str, str] = field(default_factory=dict)
 
 
+def job_not_finished(what: str, status: str, stage: str | None, headers: dict[str, str]) -> HeaderedProblem:
+    """409 ``job-not-finished`` for ``what`` (e.g. ``"job 1234"``), queued or running at ``stage``."""
+    return HeaderedProblem(
+        "job-not-finished",
+        f"{what} is {status} (stage {stage}); retry when it has succeeded",
+        409,
+        "Job not finished",
+        extra={"job_status": status, "stage": stage},
+        headers=headers,
+    )
+
+
 class StoredProblem(Exception):
     """A problem stored earlier (a failed job's ``error``): the answer is that problem, as it is."""
 

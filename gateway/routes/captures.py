@@ -47,7 +47,7 @@ from gateway.deps import (
     who,
 )
 from gateway.multipart import read_capture_upload
-from gateway.problems import HeaderedProblem, StoredProblem
+from gateway.problems import StoredProblem, job_not_finished
 from gateway.security import RateLimiter
 from gateway.settings import GatewaySettings
 from gateway.store import TERMINAL, AsyncJobStore
@@ -124,14 +124,7 @@ def _finished(st: JobStatus, blob: bytes | None, headers: dict[str, str]) -> byt
     if st.status == "failed" and st.error:
         raise StoredProblem(st.error, headers)
     if st.status != "succeeded":
-        raise HeaderedProblem(
-            "job-not-finished",
-            f"capture {st.job_id} is {st.status} (stage {st.stage}); retry when it has succeeded",
-            409,
-            "Job not finished",
-            extra={"job_status": st.status, "stage": st.stage},
-            headers=headers,
-        )
+        raise job_not_finished(f"capture {st.job_id}", st.status, st.stage, headers)
     if blob is None:
         raise FavorError("job-expired", f"the results of capture {st.job_id} are no longer stored", 410)
     return blob

@@ -40,7 +40,6 @@ from gateway.deps import (
     who,
 )
 from gateway.exports import Exports
-from gateway.problems import HeaderedProblem
 from gateway.security import RateLimiter
 from gateway.settings import GatewaySettings
 from gateway.store import TERMINAL, AsyncJobStore, is_terminal
@@ -197,14 +196,7 @@ async def motion_answer(
     if st.status == "failed" and st.error:
         return problems.raw_problem_response(st.error, headers=applied)
     if st.status != "succeeded":
-        raise HeaderedProblem(
-            "job-not-finished",
-            f"job {job_id} is {st.status} (stage {st.stage}); retry when it has succeeded",
-            409,
-            "Job not finished",
-            extra={"job_status": st.status, "stage": st.stage},
-            headers=applied,
-        )
+        raise problems.job_not_finished(f"job {job_id}", st.status, st.stage, applied)
     if blob is None:
         raise FavorError("job-expired", f"the motion of job {job_id} is no longer stored", 410)
     last = list(st.stages)[-1]
