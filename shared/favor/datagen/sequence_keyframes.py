@@ -70,6 +70,20 @@ def fit_spot(model: Any, params: Any, betas: torch.Tensor) -> SpotFit:
     return SpotFit(float(t[0]), float(t[1]), yaw, 1e3 * rms)
 
 
+def frame_params(record: Any) -> Callable[[int], Any]:
+    """``frame -> BodyParams`` (batch 1, float32) of a sequence's frame."""
+    from favor.body import BodyParams
+
+    betas = torch.as_tensor(np.asarray(record.betas, dtype=np.float32))
+    poses = torch.as_tensor(np.asarray(record.poses, dtype=np.float32))
+    trans = torch.as_tensor(np.asarray(record.trans, dtype=np.float32))
+
+    def at(frame: int) -> BodyParams:
+        return BodyParams.from_full_pose(poses[frame : frame + 1], trans[frame : frame + 1], betas)
+
+    return at
+
+
 def _track(record: Any, object_id: str) -> np.ndarray | None:
     """``(T, 4, 4)`` poses of a moved object, or None when the sequence does not track it."""
     if record.objects_poses is not None and object_id in record.object_ids:
@@ -90,7 +104,6 @@ def _scene_at(scene: Any, tracks: dict[str, np.ndarray], frame: int) -> Any:
 
 def sequence_rows(model: Any, record: Any, sample: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """The grasp and place rows of one sequence and what was found (``{"pairs", "spot_rms_mm", "why"}``)."""
-    from favor.body import BodyParams
     from favor.datagen.keyframes import keyframe_row
     from favor.geometry.transforms import invert_T
     from favor.inet.windows import segments
@@ -111,11 +124,7 @@ def sequence_rows(model: Any, record: Any, sample: int) -> tuple[list[dict[str, 
     betas = torch.as_tensor(np.asarray(record.betas, dtype=np.float32))
     ids = {o.id for o in scene.objects}
     tracks = {i: t for i in {*record.object_ids, record.object_id} if i in ids and (t := _track(record, i)) is not None}
-    poses = torch.as_tensor(np.asarray(record.poses, dtype=np.float32))
-    trans = torch.as_tensor(np.asarray(record.trans, dtype=np.float32))
-
-    def at(frame: int) -> BodyParams:
-        return BodyParams.from_full_pose(poses[frame : frame + 1], trans[frame : frame + 1], betas)
+    at = frame_params(record)
 
     rows: list[dict[str, Any]] = []
     options = KeyframeOptions()

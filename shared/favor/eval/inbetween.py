@@ -76,11 +76,16 @@ def dataset_segments(root: Path, split: str, limit: int | None = None) -> dict[s
 def sequence_segments(paths: list[Path]) -> dict[str, list[np.ndarray]]:
     """The ``0g`` / ``gp`` segments' joints of sequence files (e.g. ingested captures)."""
     from favor.dataset.sequence import read_sequence
+
+    return record_segments([read_sequence(p) for p in paths])
+
+
+def record_segments(records: list[Any]) -> dict[str, list[np.ndarray]]:
+    """The ``0g`` / ``gp`` segments' joints of sequences in memory."""
     from favor.inet.windows import segments
 
     out: dict[str, list[np.ndarray]] = {"0g": [], "gp": []}
-    for path in paths:
-        rec = read_sequence(path)
+    for rec in records:
         betas = torch.as_tensor(rec.betas)
         params = BodyParams.from_full_pose(torch.as_tensor(rec.poses), torch.as_tensor(rec.trans), betas)
         j = _joints(get_body_model(rec.body_model), params)
@@ -218,7 +223,7 @@ def sequence_keyframes(record: Any, model: Any) -> tuple[Scene, dict[str, Any], 
     fitted from the soles at the grasp, the grasp frame's pose and the release frame's pose; None when the
     sequence has no scene, grounding or grasp and release per grounding step."""
     from favor.body.poses import standing_at
-    from favor.datagen.sequence_keyframes import fit_spot
+    from favor.datagen.sequence_keyframes import fit_spot, frame_params
     from favor.inet.windows import segments
     from favor.motion.examples import keyframe_document
 
@@ -229,11 +234,7 @@ def sequence_keyframes(record: Any, model: Any) -> tuple[Scene, dict[str, Any], 
     if len(pairs) != len(steps) or any(p.object != st["object"] for p, st in zip(pairs, steps, strict=True)):
         return None
     betas = torch.as_tensor(np.asarray(record.betas, dtype=np.float32))
-    poses = torch.as_tensor(np.asarray(record.poses, dtype=np.float32))
-    trans = torch.as_tensor(np.asarray(record.trans, dtype=np.float32))
-
-    def at(frame: int) -> BodyParams:
-        return BodyParams.from_full_pose(poses[frame : frame + 1], trans[frame : frame + 1], betas)
+    at = frame_params(record)
 
     frames: list[BodyParams] = []
     for p in pairs:
@@ -271,6 +272,7 @@ def run_sequence_eval(
     entries = [e for e in load_index(data)["sequences"] if e.get("split") == split][:limit]
     inputs: list[tuple[str, Scene, dict[str, Any], Motion]] = []
     skipped: list[str] = []
+    used = []
     for e in entries:
         record = read_sequence(Path(data) / e["path"])
         got = sequence_keyframes(record, model)
@@ -278,7 +280,8 @@ def run_sequence_eval(
             skipped.append(record.name)
             continue
         inputs.append((record.name, *got))
-    ref = sequence_segments([Path(data) / e["path"] for e in entries if Path(e["path"]).stem not in skipped])
+        used.append(record)
+    ref = record_segments(used)
     report: dict[str, Any] = {
         "protocol": "sequences", "reference": {"data": str(data), "split": split, "sequences": len(inputs),
                                                "segments": {k: len(v) for k, v in ref.items()}},
