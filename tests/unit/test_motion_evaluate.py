@@ -143,13 +143,29 @@ def test_the_stage_fails_a_motion_that_breaks_a_bound_instead_of_returning_it(ca
         return fake
 
     inp = StageInput(scene, "move the can", Options(fps=10), job_id="job-gate")
-    monkeypatch.setattr(stage, "_synthesize", synth([bad, bad]))
+    monkeypatch.setattr(stage, "_synthesize", synth([bad, bad, bad]))
     with pytest.raises(FavorError) as e:
         get_stage("inbetween")(inp)
-    assert e.value.type == "motion-infeasible" and e.value.extra["plans"] == ["default", "cautious"]
+    assert e.value.type == "motion-infeasible" and e.value.extra["plans"] == ["default", "cautious", "yielding"]
     assert "vertex_speed" in {v["check"] for v in e.value.extra["violations"]}
     slow, fast = plans[1].timing.hand_speed_m_s, plans[0].timing.hand_speed_m_s
     assert slow < fast and plans[1].route.inflate_m > plans[0].route.inflate_m  # the second plan is the cautious one
+    # the third is the cautious one with an empty hand free to leave its path in eq. 5
+    assert plans[0].avoid_free_wrist_phases == plans[1].avoid_free_wrist_phases == ()
+    assert set(plans[2].avoid_free_wrist_phases) == {"reach", "retreat", "return"}
+    assert plans[2].timing == plans[1].timing and plans[2].avoid_iters == plans[1].avoid_iters
+
+    # ungated (favor eval motion) the stage measures what it would return: here the last plan's motion
+    plans.clear()
+    monkeypatch.setattr(stage, "_synthesize", synth([bad, bad, bad]))
+    last = stage._gated(inp, enforce=False)
+    assert len(plans) == 3 and last.generator is not None and last.generator.inbetween is not None
+    assert (last.generator.inbetween.plan, last.generator.inbetween.fallback) == ("yielding", True)
+    plans.clear()
+    monkeypatch.setattr(stage, "_synthesize", synth([bad, motion, bad]))
+    passed = stage._gated(inp, enforce=False)
+    assert len(plans) == 2 and passed.generator is not None and passed.generator.inbetween is not None
+    assert passed.generator.inbetween.plan == "cautious" and passed.num_frames == motion.num_frames
 
     plans.clear()
     monkeypatch.setattr(stage, "_synthesize", synth([bad, motion]))

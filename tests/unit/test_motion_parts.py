@@ -398,3 +398,21 @@ def test_the_motion_places_an_object_as_the_keyframes_turned_it_only_by_a_symmet
     np.testing.assert_allclose(target_of(off, quarter), grounded)
     tipped = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
     np.testing.assert_allclose(target_of(target["position"], tipped), grounded)
+
+
+def test_the_yielding_plan_frees_an_empty_hand_in_the_named_phases_only() -> None:
+    """``_free_wrists`` drops the wrist path (NaN) in the named phases where the hand holds nothing."""
+    from favor.motion.phases import Timeline
+    from favor.motion.synthesize import _free_wrists
+
+    tl = Timeline()
+    fingers = np.zeros((3, 15, 3))
+    for name, carried in (("reach", None), ("carry", "mug"), ("retreat", None), ("return", None)):
+        tl.add(name, 0, 0, 1, np.linspace(0, 1, 3), fingers=fingers, side="right", carried=carried)
+    targets = {"right": torch.ones(12, 3), "left": torch.full((12, 3), float("nan"))}
+    assert _free_wrists(targets, tl, ()) is targets
+    out = _free_wrists(targets, tl, ("reach", "carry", "return"))
+    free = torch.isnan(out["right"][:, 0]).numpy()
+    # reach and return are freed; the carry keeps its path although it is named (the hand holds the mug)
+    assert free.tolist() == [True] * 3 + [False] * 3 + [False] * 3 + [True] * 3
+    assert torch.isnan(out["left"]).all() and not torch.isnan(targets["right"]).any()

@@ -110,6 +110,10 @@ class MotionOptions:
     """Vertices are pushed this far outside obstacles (eq. 5's min(SDF, 0) shifted by the margin), metres."""
     cull_m: float = 0.03
     """Spatial culling: only vertices within this distance of an obstacle take part in eq. 5, metres."""
+    avoid_free_wrist_phases: tuple[str, ...] = ()
+    """Phases in which an empty hand's wrist may leave its path during eq. 5 (``reach``, ``retreat``, ``return``):
+    where the planned wrist path itself leaves no room for the elbow (a wall shelf just above the hand), the whole
+    arm gives way.  None by default; the ``yielding`` plan frees the three."""
     avoid_reg: float = 0.02
     """Weight of eq. 5's L1 term to the predicted pose, per radian (penetration per metre is 1)."""
     avoid_smooth: float = 2.0
@@ -139,6 +143,11 @@ class MotionOptions:
             route=replace(r, inflate_m=r.inflate_m + 0.1, near_m=r.near_m + 0.08),
             avoid_iters=2 * self.avoid_iters,
         )
+
+    def yielding(self) -> MotionOptions:
+        """The last plan: :meth:`cautious`, and eq. 5 may move an empty hand off its path in the reach, the
+        retreat and the return, so the whole arm gives way where the planned wrist path leaves the elbow no room."""
+        return replace(self.cautious(), avoid_free_wrist_phases=("reach", "retreat", "return"))
 
     def fast(self) -> MotionOptions:
         """A smaller optimizer budget for tests."""

@@ -5,9 +5,11 @@ expectation is a motion (``expect.steps``; cases that expect a grounding problem
 run through :func:`favor.motion.stage.rearrange` and its motion checked with
 :func:`favor.motion.bounds.check_motion` against :class:`~favor.motion.bounds.MotionBounds` — the
 same checks and bounds the ``inbetween`` stage gates every returned motion with.  The pipeline runs
-here with that gate off, so a case that breaks a bound is reported with its values rather than as
-a ``motion-infeasible`` error.  A case whose pipeline raises a :class:`FavorError` counts as failed
-with the problem as its ``error``; the per-check rates are over the cases that produced a motion.
+here with that gate off: the stage's plans are tried in order as the product tries them, and the first
+passing plan's motion — or, when none passes, the last plan's — is measured, so a case that breaks a bound
+is reported with its values rather than as a ``motion-infeasible`` error.  A case whose pipeline raises a
+:class:`FavorError` counts as failed with the problem as its ``error``; the per-check rates are over the
+cases that produced a motion.
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ Deterministic for a given request, so idempotent on (job id, stage).
 
 Every motion the stage returns has passed the gate of :mod:`favor.motion.bounds`.  A motion that
 breaks a bound is made again with the next plan (:data:`PLANS`: the default, then
-:meth:`MotionOptions.cautious` — slower hands and steps, wider walks round the furniture, more eq. 5);
+:meth:`MotionOptions.cautious` — slower hands and steps, wider walks round the furniture, more eq. 5 — then
+:meth:`MotionOptions.yielding` — the cautious plan with an empty hand's wrist free to leave its path in eq. 5);
 when no plan passes, the job fails with a ``motion-infeasible`` problem listing the broken bounds of
 the last plan, never a silent success.  ``generator.inbetween`` says which plan made the motion.
 
@@ -42,6 +43,7 @@ def options_from_request(options: Options) -> MotionOptions:
 PLANS: tuple[tuple[str, Callable[[MotionOptions], MotionOptions]], ...] = (
     ("default", lambda o: o),
     ("cautious", MotionOptions.cautious),
+    ("yielding", MotionOptions.yielding),
 )
 """The synthesizer's plans, tried in order until one's motion passes the bounds gate."""
 
@@ -72,26 +74,28 @@ def _with_provenance(inp: StageInput, motion: Motion, inbetween: InbetweenProven
 
 @register_inbetween_engine("synth")
 def _gated(inp: StageInput, enforce: bool = True) -> Motion:
-    """The first plan's motion that passes the gate (ungated: the first plan's motion)."""
+    """The first plan's motion that passes the gate.
+
+    When none passes: ``enforce`` raises the last plan's ``motion-infeasible`` problem; ungated (``favor eval
+    motion`` measuring what the product would return) it is the last plan's motion, to be measured.
+    """
     base = options_from_request(inp.options)
     t0 = time.perf_counter()
-    broken: FavorError | None = None
     for k, (name, plan) in enumerate(PLANS):
         motion = _synthesize(inp, plan(base))
-        if enforce:
-            try:
-                gate(inp.scene, motion)
-            except FavorError as e:
-                if e.type != "motion-infeasible":
-                    raise
-                broken = e
+        try:
+            gate(inp.scene, motion)
+        except FavorError as e:
+            if e.type != "motion-infeasible":
+                raise
+            if k + 1 < len(PLANS):
                 continue
+            if enforce:
+                e.extra["plans"] = [n for n, _ in PLANS]
+                raise
         ms = round(1000.0 * (time.perf_counter() - t0), 1)
         return _with_provenance(inp, motion, InbetweenProvenance(engine="synth", fallback=k > 0, plan=name, ms=ms))
-    if broken is None:  # pragma: no cover - the loop returns unless every plan broke a bound
-        raise RuntimeError("PLANS is empty")
-    broken.extra["plans"] = [name for name, _ in PLANS]
-    raise broken
+    raise RuntimeError("PLANS is empty")  # pragma: no cover - the loop returns or raises on its last plan
 
 
 @register_inbetween_engine("inet")

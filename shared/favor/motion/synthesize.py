@@ -396,6 +396,7 @@ def synthesize_detailed(
         reports: list[AvoidanceReport] = []
         finger_reports: list[FingerReport] = []
         if options.avoid:
+            wrist_targets = _free_wrists(wrist_targets, tl, options.avoid_free_wrist_phases)
             for info in steps:
                 frozen: set[int] = set()
                 for name in ("grasp", "release"):
@@ -448,6 +449,19 @@ def _limit_fingers(
 def _fingers(keys: BodyParams, side: str, key: int) -> np.ndarray:
     hand = keys.right_hand_pose if side == "right" else keys.left_hand_pose
     return hand[key].detach().double().numpy()
+
+
+def _free_wrists(targets: dict[str, torch.Tensor], tl: Timeline, phases: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    """``targets`` without the frames of the named phases in which the hand holds nothing (NaN: free for eq. 5)."""
+    if not phases:
+        return targets
+    free = np.zeros(tl.num_frames, dtype=bool)
+    for p in tl.phases:
+        if p.name in phases:
+            free[p.first : p.last + 1] = True
+    free &= np.asarray([c is None for c in tl.carried])
+    mask = torch.as_tensor(free)[:, None]
+    return {side: torch.where(mask, torch.nan, t) for side, t in targets.items()}
 
 
 def _step_of(tl: Timeline, frame: int) -> int:
