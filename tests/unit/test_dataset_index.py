@@ -93,3 +93,23 @@ def test_cli_build_and_stats(tmp_path, capsys):
 def test_cli_bad_folder_is_a_problem(tmp_path, capsys):
     assert main(["dataset", "build", str(tmp_path / "nope")]) == 2
     assert json.loads(capsys.readouterr().out)["type"].endswith("invalid-request")
+
+
+def test_atomic_writes_leave_files_others_can_read(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The temp file of an atomic write is 0600 (mkstemp); the published file is 0644 like any other."""
+    import os
+    import stat
+
+    from favor.dataset.index import write_json_atomic
+    from favor.dataset.sequence import write_npz_atomic
+
+    old = os.umask(0o022)
+    try:
+        for path in (
+            write_json_atomic(tmp_path / "a.json", {"x": 1}),
+            write_npz_atomic(tmp_path / "b.npz", {"x": np.zeros(2)}),
+        ):
+            assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    finally:
+        os.umask(old)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.npz"]  # no temp file left behind

@@ -199,6 +199,7 @@ def write_json_atomic(path: Path, doc: Any) -> Path:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             json.dump(doc, fh, indent=1)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would keep a dataset file from other users
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

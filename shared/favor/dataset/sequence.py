@@ -163,6 +163,7 @@ def write_npz_atomic(path: str | Path, arrays: dict[str, Any]) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would keep a dataset file from other users
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
