@@ -156,6 +156,22 @@ def test_mesh_sdf_sphere_sign_distance_and_gradient():
     np.testing.assert_allclose(np.linalg.norm(p.grad.reshape(-1, 3).numpy(), axis=1), 1.0, atol=1e-9)
 
 
+def test_mesh_sdf_exact_within_keeps_every_value_inside_the_box_and_the_sign_outside():
+    """``exact_within=0``: points inside the mesh's box get the exact SDF, the rest a positive lower bound, so
+    the deepest point (what a penetration depth reads) is the same as the exact query's."""
+    centre = np.array([0.1, -0.2, 0.9])
+    exact = MeshSDF(sphere_mesh(0.1), T_from_pose(centre, [1, 0, 0, 0]))
+    culled = MeshSDF(sphere_mesh(0.1), T_from_pose(centre, [1, 0, 0, 0]), exact_within=0.0)
+    rng = np.random.default_rng(3)
+    pts = centre + np.array([0, 0, 0.1]) + rng.uniform(-0.15, 0.15, (400, 3))
+    a, b = exact.query(pts).sdf, culled.query(pts).sdf
+    box = np.all(np.abs(pts - centre - np.array([0, 0, 0.1])) <= 0.1, axis=1)
+    assert 20 < box.sum() < 380 and (a < 0).any()
+    np.testing.assert_allclose(b[box], a[box], atol=1e-12)
+    assert (b[~box] > 0).all() and (b[~box] <= a[~box] + 1e-12).all()  # a lower bound, outside for certain
+    assert b.min() == a.min()
+
+
 def test_mesh_sdf_moves_without_rebuilding():
     field = MeshSDF(box_mesh([0.2, 0.2, 0.2]))
     assert field.query(np.array([[0.0, 0.0, 0.1]])).sdf[0] == pytest.approx(-0.1)

@@ -74,7 +74,8 @@ def measure(
     voxels = voxelize(shape_mesh(obj.shape))
     centres = voxels.world_centres(T_from_pose(obj.position, obj.rotation))
     siv = solid_intersection_volume(Vg, model.faces, centres, voxels.pitch)
-    depth = MeshSDF(mesh).query(Vg[hand_ids]).sdf
+    # only a vertex inside the mesh (so inside its box) can be deeper than 0: the rest skip the exact query
+    depth = MeshSDF(mesh, exact_within=0.0).query(Vg[hand_ids]).sdf
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id], dtype=torch.float64)
     static = min(float(obstacles(torch.as_tensor(V)).min()) for V in (Vg, Vp)) if len(obstacles) else np.inf
     soles = regions.soles
