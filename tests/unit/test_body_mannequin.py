@@ -163,3 +163,11 @@ def test_registry_builds_the_default_once_per_shape() -> None:
     b = get_body_model("mannequin", betas=[1.0] + [0.0] * 9)
     assert b is not a and float(b.betas[0]) == 1.0
     assert a.faces.dtype == np.int64 and a.faces.shape == (48396, 3) and a.num_vertices == 24256
+
+
+def test_skin_weights_are_built_once_read_only_and_partition_unity(model: MannequinBody) -> None:
+    w = model.skin_weights
+    assert w is model.skin_weights and w.shape == (model.num_vertices, 55) and not w.flags.writeable
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-9)
+    with pytest.raises(ValueError):
+        w[0, 0] = 1.0  # a caller cannot change the model's weights for every later caller

@@ -149,6 +149,7 @@ class MannequinBody(BodyModel):
         self._to_smplx = torch.tensor([own.index(n) if n in own else head for n in SMPLX_JOINT_NAMES])
         self._tensors: dict[tuple[bytes, torch.dtype, torch.device], tuple[torch.Tensor, ...]] = {}
         self._subsets: dict[tuple[bytes, bytes], SparseSkin] = {}
+        self._skin_weights: np.ndarray | None = None
 
     # availability -------------------------------------------------------------------------------
 
@@ -186,6 +187,13 @@ class MannequinBody(BodyModel):
 
     @property
     def skin_weights(self) -> np.ndarray:
+        """``(V, 55)`` skinning weights on the SMPL-X joints; built once (~20 ms), read-only."""
+        if self._skin_weights is None:
+            self._skin_weights = self._smplx_skin_weights()
+            self._skin_weights.flags.writeable = False
+        return self._skin_weights
+
+    def _smplx_skin_weights(self) -> np.ndarray:
         own = np.zeros((self.num_vertices, len(self._package.parents)))
         np.add.at(own, (np.arange(self.num_vertices)[:, None], self._package.skin_joints), self._package.skin_weights)
         names = [_smplx_name(n) for n in self._package.joint_names]
