@@ -167,7 +167,7 @@ def test_a_later_step_stays_where_the_previous_one_stood() -> None:
 
 
 def test_alternative_spots_are_ranked_after_the_chosen_one_and_apart() -> None:
-    from favor.keyframes.standing import ALTERNATIVE_M, ranked_standing_spots
+    from favor.keyframes.standing import SpotSearch, ranked_standing_spots
 
     scene = _scene("office_desk.json")
     points = _step_points(scene, "phone", [0.3275, 0.22, 0.74])
@@ -176,7 +176,7 @@ def test_alternative_spots_are_ranked_after_the_chosen_one_and_apart() -> None:
     assert len(ranked) >= 2
     for k, (spot, _) in enumerate(ranked):
         for other, _ in ranked[:k]:
-            assert math.hypot(spot.x - other.x, spot.y - other.y) >= ALTERNATIVE_M
+            assert math.hypot(spot.x - other.x, spot.y - other.y) >= SpotSearch().alternative_m
 
 
 def test_a_turned_target_turns_the_grasp_approach_back_by_half() -> None:
@@ -201,10 +201,11 @@ def test_a_turned_target_turns_the_grasp_approach_back_by_half() -> None:
 
 
 def test_a_regrasp_approach_takes_the_whole_turn_up_to_its_cap() -> None:
-    """``fraction`` 1 puts the whole carry turn on the grasp approach (at most MAX_REGRASP_DEG), 0.5 half
-    of it (at most MAX_SPLIT_DEG), 0 none."""
+    """``fraction`` 1 puts the whole carry turn on the grasp approach (at most ``max_regrasp_deg``), 0.5 half
+    of it (at most ``max_split_deg``), 0 none."""
     from favor.geometry.transforms import T_from_pose
-    from favor.keyframes.grasp_choice import MAX_REGRASP_DEG, MAX_SPLIT_DEG, place_twist
+    from favor.keyframes.config import GraspConfig
+    from favor.keyframes.grasp_choice import place_twist
 
     box = SceneObject.model_validate({
         "id": "box", "category": "box", "shape": {"type": "box", "size": [0.12, 0.12, 0.06]},
@@ -219,8 +220,8 @@ def test_a_regrasp_approach_takes_the_whole_turn_up_to_its_cap() -> None:
     c = _centre(box)
     assert place_twist(c, shoulder, carry(80.0), 1.0) == pytest.approx(math.radians(-80.0))
     assert place_twist(c, shoulder, carry(80.0), 0.0) == pytest.approx(0.0)
-    assert place_twist(c, shoulder, carry(150.0), 1.0) == pytest.approx(-math.radians(MAX_REGRASP_DEG))
-    assert place_twist(c, shoulder, carry(150.0), 0.5) == pytest.approx(-math.radians(MAX_SPLIT_DEG))
+    assert place_twist(c, shoulder, carry(150.0), 1.0) == pytest.approx(-math.radians(GraspConfig().max_regrasp_deg))
+    assert place_twist(c, shoulder, carry(150.0), 0.5) == pytest.approx(-math.radians(GraspConfig().max_split_deg))
     whole = plan_grasp(box, shoulder, "right", T_carry=carry(80.0), twist_fraction=1.0)
     straight = plan_grasp(box, shoulder, "right")
     angle = math.atan2(np.cross(straight.hand_axis, whole.hand_axis)[2], straight.hand_axis @ whole.hand_axis)

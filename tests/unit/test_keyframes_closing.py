@@ -10,6 +10,7 @@ import torch
 from favor.body import get_body_model, standing_at
 from favor.geometry.sdf import Primitive, PrimitiveSet
 from favor.keyframes import closing
+from favor.keyframes.config import ClosingConfig
 from favor.keyframes.optimize import set_wrist_rotation, wrist_pose
 
 pytestmark = pytest.mark.unit
@@ -47,17 +48,17 @@ def test_a_finger_curls_until_it_touches_and_the_others_keep_their_pose(rest) ->
         before = float(ball(model(params).vertices[0, index]).min())
     assert before > 0.005
     closed, evaluated = closing.close_fingers(model, params, fingers, curl, ball, "right")
-    assert evaluated == len(closing.CURL_STEPS)
+    assert evaluated == ClosingConfig().curl_steps
     with torch.no_grad():
         v = model(closed).vertices[0]
     sdf = ball(v[index])
-    assert float(sdf.min()) <= closing.TOUCH_MM * 1e-3
-    assert float(-sdf.min()) <= closing.MAX_DEPTH_MM * 1e-3
+    assert float(sdf.min()) <= ClosingConfig().touch_mm * 1e-3
+    assert float(-sdf.min()) <= ClosingConfig().max_depth_mm * 1e-3
     # every finger either touches now (within the allowed depth) or kept its pose
     for ids, rows in zip(fingers.vertices, fingers.rows, strict=True):
         moved = not torch.equal(closed.right_hand_pose[0, rows], params.right_hand_pose[0, rows])
         d = ball(v[ids])
-        assert not moved or (float(d.min()) <= closing.TOUCH_MM * 1e-3 and float(-d.min()) <= 1.5e-3)
+        assert not moved or (float(d.min()) <= ClosingConfig().touch_mm * 1e-3 and float(-d.min()) <= 1.5e-3)
 
 
 def test_hand_offset_closes_the_gap_or_lifts_the_hand_out() -> None:

@@ -40,6 +40,6 @@ def test_shipped_weights_meet_the_gates_without_fallback(engine: KnetEngine) -> 
             continue
         solved += 1
         assert step.engine == "knet" and not step.fallback
-        assert not gate_failures(step.metrics, step.place_solution), (config.label, step.metrics)
+        assert not gate_failures(step.metrics, step.place_solution, options), (config.label, step.metrics)
         assert step.metrics.contact and step.metrics.place_contact
     assert solved == CASES

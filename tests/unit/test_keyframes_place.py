@@ -114,7 +114,10 @@ def test_a_grasp_in_contact_ranks_before_a_nearer_place_without_one() -> None:
         terms = {"place_position_mm": miss_mm, "place_collision_mm": collision_mm}
         return SimpleNamespace(place_solution=SimpleNamespace(terms=terms), metrics=SimpleNamespace(contact=contact))
 
+    def key(step: SimpleNamespace) -> tuple[bool, bool, bool, float]:
+        return _place_key(step, KeyframeOptions())  # type: ignore[arg-type]
+
     touching, nearer_but_open = result(True, 54.2), result(False, 49.1)
-    assert min([nearer_but_open, touching], key=_place_key) is touching  # type: ignore[arg-type]
-    assert min([result(True, 3.0), result(True, 1.0)], key=_place_key).place_solution.terms["place_position_mm"] == 1.0  # type: ignore[arg-type]
-    assert not any(_place_key(result(True, 1.0))[:3]) and any(_place_key(result(False, 1.0))[:3])  # type: ignore[arg-type]
+    assert min([nearer_but_open, touching], key=key) is touching  # type: ignore[arg-type]
+    assert min([result(True, 3.0), result(True, 1.0)], key=key).place_solution.terms["place_position_mm"] == 1.0  # type: ignore[arg-type]
+    assert not any(key(result(True, 1.0))[:3]) and any(key(result(False, 1.0))[:3])  # type: ignore[arg-type]

@@ -146,9 +146,9 @@ class PlacementSolver:
 
         self.world = world
         self.clearance = clearance_m
-        self.reach_model = ReachModel() if reach_m is None else ReachModel(arm=reach_m)
+        self.reach_model = ReachModel() if reach_m is None else ReachModel(arm_m=reach_m)
         """The keyframes' reach model (``reach_m`` overrides its arm, metres)."""
-        self.reach = self.reach_model.arm
+        self.reach = self.reach_model.arm_m
         self.hand = hand
         self.physics = physics
         self._spots, self._rights = self._standing_spots()
@@ -205,9 +205,9 @@ class PlacementSolver:
         rm = self.reach_model
         leans = np.linspace(0.0, rm.max_lean(top_z if support_z is None else support_z), 31)
         rise = SHOULDER_HEIGHT - HIP_HEIGHT
-        ahead = (rise - rm.hip_shift) * np.sin(leans)
+        ahead = (rise - rm.hip_shift_m) * np.sin(leans)
         dz = HIP_HEIGHT + rise * np.cos(leans) - top_z
-        r2 = rm.arm**2 - dz**2
+        r2 = rm.arm_m**2 - dz**2
         keep = r2 > 0
         if not keep.any():
             return best

@@ -9,7 +9,8 @@ Two cheap, nearly analytic steps finish the job:
   1-Lipschitz, so translating the whole hand by less than its clearance cannot push another
   vertex inside; the arm realizes the translation (:func:`favor.keyframes.optimize.follow_wrist`).
 - :func:`close_fingers` — each finger curls (or opens) along the mean hand's curl direction until
-  its nearest vertex touches: one batched forward pass over :data:`CURL_STEPS` curl amounts, the
+  its nearest vertex touches: one batched forward pass over the curl amounts of
+  :class:`~favor.keyframes.config.ClosingConfig` (``options.closing``), the
   fingers being independent in the skin (a finger's vertices follow only its three joints).
 """
 
@@ -22,14 +23,8 @@ import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams
 from favor.body.regions import FINGERS
+from favor.keyframes.config import ClosingConfig
 from favor.keyframes.losses import SdfFn
-
-CURL_STEPS = np.linspace(-0.6, 1.6, 23)
-"""Curl amounts tried per finger, in units of the mean hand's curl (0 = as optimized)."""
-TOUCH_MM = 1.5
-"""A finger (or the hand) counts as touching once its nearest vertex is this close, millimetres."""
-MAX_DEPTH_MM = 1.5
-"""A finger may not sink deeper than this into the object, millimetres."""
 
 
 @dataclass(frozen=True)
@@ -122,18 +117,13 @@ class HandSurface:
 _SURFACES: dict[tuple[str, str], HandSurface] = {}
 
 
-LIFT_DISTANCES_M = np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0]) * 1e-3
-"""Inside (:func:`hand_offset`): the translation lengths tried along each direction, metres."""
-LIFT_DIRECTIONS = 12
-"""Inside (:func:`hand_offset`): the deepest points whose SDF gradients are the directions tried."""
-
-
 def hand_offset(
     hand_sdf: torch.Tensor,
     gradient_at: SdfFn,
     hand_points: torch.Tensor,
     gap: float,
     retreat: np.ndarray | None = None,
+    config: ClosingConfig = ClosingConfig(),
 ) -> np.ndarray:
     """``(3,)`` world translation (metres) of the hand that brings it ``gap`` from the object.
 
@@ -147,7 +137,7 @@ def hand_offset(
         return np.zeros(3)
     if d > gap:
         return -(d - gap) * unit_gradient(gradient_at, hand_points[k : k + 1])[0]
-    return lift(hand_sdf, gradient_at, hand_points, gap, retreat)[0]
+    return lift(hand_sdf, gradient_at, hand_points, gap, retreat, config)[0]
 
 
 def lift(
@@ -156,14 +146,15 @@ def lift(
     hand_points: torch.Tensor,
     gap: float,
     retreat: np.ndarray | None = None,
+    config: ClosingConfig = ClosingConfig(),
 ) -> tuple[np.ndarray, float]:
     """For a hand inside the object: the ``(3,)`` translation (metres) that lifts its deepest point
     farthest, and that point's SDF after it (capped at ``gap``).
 
     Out, not to ``gap`` inside (a palm left 1-2 mm inside a vase over its whole area is 15 cm^3 of
-    solid intersection): along the SDF gradients at the :data:`LIFT_DIRECTIONS` deepest points
+    solid intersection): along the SDF gradients at the ``config.lift_directions`` deepest points
     (their mean, and ``retreat`` ``(3,)`` when given: the hand backing off along its palm normal),
-    by each of :data:`LIFT_DISTANCES_M` and by the deepest depth plus ``gap``, the translation whose
+    by each of ``config.lift_distances_mm`` and by the deepest depth plus ``gap``, the translation whose
     deepest point ends shallowest (up to ``gap`` outside), the shortest among equals; zero (and the
     depth as it is) when none lifts it.  Evaluated, not extrapolated: inside the thin wall of a
     glass or a box the gradient flips at the wall's middle, and the deepest point's own gradient
@@ -171,7 +162,7 @@ def lift(
     deepest points' gradients point sideways both ways; only backing off lifts it).
     """
     d = float(hand_sdf.min())
-    deepest = torch.argsort(hand_sdf)[:LIFT_DIRECTIONS]
+    deepest = torch.argsort(hand_sdf)[: config.lift_directions]
     normals = unit_gradient(gradient_at, hand_points[deepest])
     mean = normals.mean(axis=0)
     if np.linalg.norm(mean) > 0.1:
@@ -180,7 +171,7 @@ def lift(
         normals = np.vstack([normals, np.asarray(retreat, dtype=np.float64) / np.linalg.norm(retreat)])
     _, keep = np.unique(np.round(normals, 2), axis=0, return_index=True)
     normals = normals[np.sort(keep)]
-    lengths = np.unique(np.r_[LIFT_DISTANCES_M, gap - d])
+    lengths = np.unique(np.r_[np.array(config.lift_distances_mm) * 1e-3, gap - d])
     moves = (normals[:, None, :] * lengths[None, :, None]).reshape(-1, 3)
     # a point farther out than gap + the move cannot limit it (the SDF is 1-Lipschitz)
     near = hand_points.detach()[hand_sdf.detach() < gap + float(lengths.max())]
@@ -210,19 +201,22 @@ def close_fingers(
     curl: torch.Tensor,
     object_sdf: SdfFn,
     side: str,
+    config: ClosingConfig = ClosingConfig(),
 ) -> tuple[BodyParams, int]:
     """Curl each finger of ``side`` along ``curl`` ``(15, 3)`` until it touches the object.
 
-    Per finger the chosen amount is the smallest of :data:`CURL_STEPS` at or beyond which the
-    finger's nearest vertex is within :data:`TOUCH_MM` and no vertex deeper than
-    :data:`MAX_DEPTH_MM`, among the amounts that keep the finger inside its anatomical range
-    (:attr:`BodyModel.joint_limits`; no further out than the as-optimized pose); a finger that
-    cannot touch keeps its pose, one that is inside at every amount takes the shallowest.
+    Per finger the chosen amount is the smallest of ``config``'s curl amounts (``curl_range``,
+    ``curl_steps``; units of ``curl``, 0 = as optimized) at or beyond which the finger's nearest vertex
+    is within ``config.touch_mm`` and no vertex deeper than ``config.max_depth_mm``, among the amounts
+    that keep the finger inside its anatomical range (:attr:`BodyModel.joint_limits`; no further out than
+    the as-optimized pose); a finger that cannot touch keeps its pose, one that is inside at every amount
+    takes the shallowest.
     Returns the new parameters and the number of poses evaluated.
     """
     field = f"{side}_hand_pose"
     base = getattr(params, field)[0].detach()
-    steps = torch.as_tensor(CURL_STEPS, dtype=base.dtype)
+    curl_steps = np.linspace(*config.curl_range, config.curl_steps)
+    steps = torch.as_tensor(curl_steps, dtype=base.dtype)
     batch = params.detach().index([0] * len(steps))
     setattr(batch, field, base[None] + steps[:, None, None] * curl[None].to(base))
     skinned = np.concatenate([ids.numpy() for ids in fingers.vertices])
@@ -239,21 +233,21 @@ def close_fingers(
     absolute = getattr(batch, field) + mean[None]
     excess = (torch.relu(lower - absolute) + torch.relu(absolute - upper)).amax(dim=2)  # (steps, 15)
     chosen = base.clone()
-    zero = int(np.argmin(np.abs(CURL_STEPS)))
+    zero = int(np.argmin(np.abs(curl_steps)))
     for f in range(len(fingers.vertices)):
         sdf = object_sdf(verts[:, starts[f] : starts[f + 1]].reshape(-1, 3)).reshape(len(steps), -1)
         near_mm, deep_mm = 1e3 * sdf.min(dim=1).values, 1e3 * torch.relu(-sdf).max(dim=1).values
         # an amount may not take the finger further out of its range than the as-optimized pose is
         finger_excess = excess[:, fingers.rows[f]].amax(dim=1)
         inside = finger_excess <= finger_excess[zero] + 1e-6
-        ok = (near_mm <= TOUCH_MM) & (deep_mm <= MAX_DEPTH_MM) & inside
+        ok = (near_mm <= config.touch_mm) & (deep_mm <= config.max_depth_mm) & inside
         if bool(ok.any()):
             # closest to the as-optimized pose among the touching amounts: a curl, or an opening
             k = _nearest(ok, zero)
-        elif float(deep_mm[zero]) > MAX_DEPTH_MM:
+        elif float(deep_mm[zero]) > config.max_depth_mm:
             # no amount touches within the depth, and as optimized the finger is deeper: the nearest
             # amount that is not (an opening), else the shallowest
-            shallow = (deep_mm <= MAX_DEPTH_MM) & inside
+            shallow = (deep_mm <= config.max_depth_mm) & inside
             if bool(shallow.any()):
                 k = _nearest(shallow, zero)
             else:

@@ -20,15 +20,10 @@ import numpy as np
 import torch
 
 from favor.geometry.primitives import world_aabb
+from favor.keyframes.config import GraspConfig
 from favor.schemas.scene import SceneObject
 
 GraspType = Literal["side", "top", "pinch"]
-PALM_GAP = 0.006
-"""Palm centre to the object surface at the target, metres (the palm's soft thickness)."""
-PINCH_LIFT = 0.035
-"""Extra height of the palm over a pinched object, metres."""
-PRESHAPE_CURL = {"side": 0.35, "top": 0.2, "pinch": 0.5}
-"""Pre-shape: the model's mean hand scaled by ``1 + curl`` (the mean hand is a relaxed, half-closed hand)."""
 
 
 @dataclass(frozen=True)
@@ -77,21 +72,15 @@ class Variation:
     """Top and pinch grasps: palm offset along the reach and across it, metres."""
 
     @classmethod
-    def of_seed(cls, seed: int) -> Variation:
-        """Seed 0 is the canonical plan; other seeds draw an approach within :data:`MAX_TURN_DEG`."""
+    def of_seed(cls, seed: int, config: GraspConfig = GraspConfig()) -> Variation:
+        """Seed 0 is the canonical plan; other seeds draw an approach within ``config.max_turn_deg``."""
         if seed == 0:
             return cls()
         rng = np.random.default_rng(seed)
         turn, height, du, dv = rng.uniform(-1.0, 1.0, 4)
-        return cls(float(np.radians(MAX_TURN_DEG) * turn), 0.15 * float(height), (0.02 * float(du), 0.02 * float(dv)))
-
-
-MAX_TURN_DEG = 35.0
-"""Largest turn of a seeded approach from the canonical one, degrees."""
-
-
-MAX_SPLIT_DEG = 50.0
-"""Largest turn of the grasp approach taken over from the place (:func:`place_twist`), degrees."""
+        return cls(
+            float(np.radians(config.max_turn_deg) * turn), 0.15 * float(height), (0.02 * float(du), 0.02 * float(dv))
+        )
 
 
 def _signed_angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -99,29 +88,31 @@ def _signed_angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arctan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1]))
 
 
-MAX_REGRASP_DEG = 90.0
-"""Largest turn of the grasp approach when it takes over the whole of the carry's turn (``fraction`` 1), degrees."""
-
-
-def place_twist(centre: np.ndarray, shoulder: np.ndarray, T_carry: np.ndarray, fraction: float = 0.5) -> float:
+def place_twist(
+    centre: np.ndarray,
+    shoulder: np.ndarray,
+    T_carry: np.ndarray,
+    fraction: float = 0.5,
+    config: GraspConfig = GraspConfig(),
+) -> float:
     """Turn (radians, about +z) of the grasp approach that splits the carry's turn with the place.
 
     The object is held rigidly, so the hand arrives at the place turned as the carry ``T_carry``
     ``(4, 4)`` (``T_world_object_target @ inv(T_world_object_start)``) turns the object: a hand that
     approached along the reach at the grasp arrives turned away from the reach by the object's
     turn, which the forearm and the wrist must give.  Approaching the grasp turned back by half of
-    it leaves half to each keyframe (at most :data:`MAX_SPLIT_DEG`).  The change of reach direction
+    it leaves half to each keyframe (at most ``config.max_split_deg``).  The change of reach direction
     between the two points is not split: the trunk turns with the arm for that.
 
     ``fraction``: the share of the turn the grasp takes (0.5 by default; 1.0 — the whole turn at the
-    grasp, at most :data:`MAX_REGRASP_DEG` — is a regrasp for a place that leaves the wrist's range).
+    grasp, at most ``config.max_regrasp_deg`` — is a regrasp for a place that leaves the wrist's range).
     """
     reach = np.array([centre[0] - shoulder[0], centre[1] - shoulder[1], 0.0])
     carried = T_carry[:3, :3] @ _unit(reach)
     if np.linalg.norm(reach) < 1e-6 or np.linalg.norm(carried[:2]) < 1e-6:
         return 0.0
     extra = _signed_angle(carried, reach)
-    limit = np.radians(MAX_SPLIT_DEG if fraction <= 0.5 else MAX_REGRASP_DEG)
+    limit = np.radians(config.max_split_deg if fraction <= 0.5 else config.max_regrasp_deg)
     return float(np.clip(fraction * extra, -limit, limit))
 
 
@@ -134,6 +125,7 @@ def plan_grasp(
     seed: int = 0,
     T_carry: np.ndarray | None = None,
     twist_fraction: float = 0.5,
+    config: GraspConfig = GraspConfig(),
 ) -> GraspPlan:
     """Grasp plan for ``obj`` reached from the ``shoulder`` (world point) of the grasping ``side``.
 
@@ -158,10 +150,9 @@ def plan_grasp(
     # medial (toward the body's midline) is left of the reach for a right hand
     medial = 1.0 if side == "right" else -1.0
     noise = rng.uniform(-1.0, 1.0, 3) * jitter if rng is not None and jitter > 0 else np.zeros(3)
-    var = Variation.of_seed(seed)
-    twist = (
-        0.0 if T_carry is None else place_twist(centre, shoulder, np.asarray(T_carry, dtype=np.float64), twist_fraction)
-    )
+    var = Variation.of_seed(seed, config)
+    T = None if T_carry is None else np.asarray(T_carry, dtype=np.float64)
+    twist = 0.0 if T is None else place_twist(centre, shoulder, T, twist_fraction, config)
     if kind == "side":
         # palm facing medially-forward, fingers wrapping forward, thumb up
         f = _turn(f, medial * var.turn + twist)
@@ -169,7 +160,7 @@ def plan_grasp(
         axis = _turn(f, -medial * np.radians(30.0))
         radius = 0.5 * float(min(extents[:2]))
         height = box[0, 2] + (0.45 + var.height) * extents[2] + noise[2] * 0.5
-        palm = np.array([centre[0], centre[1], height]) - normal * (radius + PALM_GAP)
+        palm = np.array([centre[0], centre[1], height]) - normal * (radius + config.palm_gap_m)
     else:
         normal = -up
         axis = _turn(f, medial * var.turn + twist)
@@ -182,7 +173,7 @@ def plan_grasp(
         palm = palm + f * du + across * dv
         half = 0.5 * extents[:2]
         palm[:2] = np.clip(palm[:2], centre[:2] - half, centre[:2] + half)
-        palm[2] = top + PALM_GAP + (PINCH_LIFT if kind == "pinch" else 0.0)
+        palm[2] = top + config.palm_gap_m + (config.pinch_lift_m if kind == "pinch" else 0.0)
     return GraspPlan(kind, palm, normal, axis, centre)
 
 
@@ -194,6 +185,7 @@ def grasp_candidates(
     count: int = 4,
     T_carry: np.ndarray | None = None,
     twist_fraction: float = 0.5,
+    config: GraspConfig = GraspConfig(),
 ) -> list[GraspPlan]:
     """``count`` palm-pose candidates for ``seed``: :func:`plan_grasp` with variations
     ``seed * count .. seed * count + count - 1``, so seed 0 holds the canonical plan and every
@@ -201,13 +193,15 @@ def grasp_candidates(
     ``T_carry``, ``twist_fraction``: the object's move to the place and the share of its turn the
     grasp takes (see :func:`plan_grasp`)."""
     return [
-        plan_grasp(obj, shoulder, side, seed=seed * count + j, T_carry=T_carry, twist_fraction=twist_fraction)
+        plan_grasp(
+            obj, shoulder, side, seed=seed * count + j, T_carry=T_carry, twist_fraction=twist_fraction, config=config
+        )
         for j in range(max(count, 1))
     ]
 
 
-def preshape(kind: GraspType, hand_mean: np.ndarray, side: str) -> torch.Tensor:
+def preshape(kind: GraspType, hand_mean: np.ndarray, side: str, config: GraspConfig = GraspConfig()) -> torch.Tensor:
     """``(15, 3)`` hand-pose offsets (added to the mean hand) for the grasp type's pre-shape."""
     mean = np.asarray(hand_mean, dtype=np.float64).reshape(30, 3)
     rows = mean[15:] if side == "right" else mean[:15]
-    return torch.as_tensor(rows * PRESHAPE_CURL[kind], dtype=torch.float32)
+    return torch.as_tensor(rows * config.preshape_curl(kind), dtype=torch.float32)

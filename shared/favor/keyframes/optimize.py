@@ -21,37 +21,14 @@ from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyOutput, BodyParams, sta
 from favor.body.limits import absolute_full_pose
 from favor.body.regions import JointLimits
 from favor.keyframes import closing, losses, place_ik
-from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.config import KeyframeOptions, PhaseStops, WristFollow
 from favor.keyframes.grasp_choice import GraspPlan
 from favor.keyframes.standing import StandingSpot
 
 _J = SMPLX_JOINT_NAMES.index
-REACHED_M = 0.002
-"""Reach phase: done once the palm centre is this close to its target, metres ..."""
-REACHED_ROTATION = 0.005
-"""... and the palm orientation misfit below this (1 - cos, summed over normal and axis)."""
-SETTLED_FEET_M = 0.002
-"""The reach and place phases stop early only once the soles are this close (RMS, metres) to the stance."""
 _LEGS = [f"{s}_{n}" for s in ("left", "right") for n in ("hip", "knee", "ankle", "foot")]
 _UPPER_BODY = torch.tensor([[0.0 if name in _LEGS else 1.0] for name in SMPLX_JOINT_NAMES[1:22]])
 """``(21, 1)`` mask of the body-pose rows that the refine phase moves (all but the legs)."""
-ARRIVED_M = 0.01
-"""Wrist following (place): Adam stops once the wrist is this close (metres); least squares finishes."""
-FOLLOW_ATTEMPTS = 3
-"""Wrist following: Adam + constrained least squares rounds at most (each with fewer Adam iterations)."""
-FOLLOW_BOOST = 10.0
-"""Wrist following: each further round multiplies the wrist position and soles weights by this."""
-REFINE_WARMUP = 5
-"""Refine: Adam's learning rate ramps up over this many iterations.  Its first step moves every joint and
-finger by the full rate whatever the gradient: from a reach that ends with the hand 2 mm from an apple,
-that pressed it 3 cm in (see :func:`_lift_out` for what Adam does next)."""
-LIFT_CLEARANCE_M = 0.002
-"""Before the refine, a hand that the reach left inside the object (the reach has no object terms) is
-lifted rigidly out along the SDF gradient until its deepest vertex is this far outside, metres."""
-LIFT_ROUNDS = 3
-"""Before the refine: lifts at most (each along the gradient at the then deepest point)."""
-DIRECT_ITERATIONS = 30
-"""Wrist following: Levenberg-Marquardt iterations of the first try, the trunk and the arm alone from the start."""
 
 
 _HAND_SETS = ("vertices", "anchors", "palm", "collision", "forearm")
@@ -300,7 +277,7 @@ def _body_terms(
         + (params.global_orient[0] - rest.global_orient[0]).abs().sum(),
         "joint_limits": limits.excess(absolute_full_pose(params, model.hand_mean)).sum(),
         "feet": losses.feet_on_floor(soles, soles_ref),
-        "balance": losses.balance(out.joints[0], soles_ref[:, :2].mean(dim=0), options.balance_radius),
+        "balance": losses.balance(out.joints[0], soles_ref[:, :2].mean(dim=0), options.balance_radius_m),
     }
     if len(rows.collision):
         collision = out.vertices[0, rows.collision]
@@ -319,13 +296,13 @@ def _soles(model: BodyModel, params: BodyParams) -> torch.Tensor:
         return model(params).vertices[0, torch.as_tensor(model.regions.soles)].clone()
 
 
-def _settled(num_soles: int) -> Callable[[dict[str, torch.Tensor]], bool]:
-    """Early-stop test of the reach and place phases: the soles back within :data:`SETTLED_FEET_M` (RMS).
+def _settled(num_soles: int, stops: PhaseStops) -> Callable[[dict[str, torch.Tensor]], bool]:
+    """Early-stop test of the reach and place phases: the soles back within ``stops.settled_feet_m`` (RMS).
 
     Adam's first steps kick every parameter, the root included; stopping as soon as the hand
     arrives would leave the feet where the kick put them.
     """
-    limit = num_soles * SETTLED_FEET_M**2
+    limit = num_soles * stops.settled_feet_m**2
     return lambda terms: float(terms["feet"].detach()) < limit
 
 
@@ -393,11 +370,12 @@ def _reach_candidates(
         worst = {k: torch.stack([t[k] for t in per]).max() for k in ("palm", "palm_rotation", "feet")}
         return loss, worst
 
-    settled = _settled(len(soles_ref))
+    stops = options.stops
+    settled = _settled(len(soles_ref), stops)
 
     def reached(terms: dict[str, torch.Tensor]) -> bool:
         palm, rot = float(terms["palm"].detach()), float(terms["palm_rotation"].detach())
-        return palm < REACHED_M**2 and rot < REACHED_ROTATION and settled(terms)
+        return palm < stops.reached_m**2 and rot < stops.reached_rotation and settled(terms)
 
     state: AdamMoments = list(moments or [])
     iters, _, _ = _adam(
@@ -425,7 +403,9 @@ def _reach_candidates(
     return best, params.index(best).detach(), iters, row
 
 
-def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, side: str) -> tuple[BodyParams, int]:
+def _lift_out(
+    model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, side: str, stops: PhaseStops
+) -> tuple[BodyParams, int]:
     """``params`` with the hand moved rigidly out of the object if the reach left it inside; (params, evaluations).
 
     An accurate reach puts the palm on its target on the surface, and so fingers or the palm's edge
@@ -433,12 +413,12 @@ def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, si
     penetration's gradient spike fills its second moment, the momentum carries the hand out and on,
     and the touch term's pull is then too small a step to bring it back (a box: 335 mm from it after
     the refine).  So the deepest point (vertices and samples on the large faces,
-    :class:`closing.HandSurface`) is lifted :data:`LIFT_CLEARANCE_M` out along the SDF gradient first, by the arm
-    (:func:`closing.move_wrist`, the wrist's world rotation restored), up to :data:`LIFT_ROUNDS` times.
+    :class:`closing.HandSurface`) is lifted ``stops.lift_clearance_m`` out along the SDF gradient first, by the arm
+    (:func:`closing.move_wrist`, the wrist's world rotation restored), up to ``stops.lift_rounds`` times.
     """
     surface = closing.HandSurface.of(model, side)
     evaluations = 0
-    for _ in range(LIFT_ROUNDS):
+    for _ in range(stops.lift_rounds):
         with torch.no_grad():
             points = surface.points(model.forward_vertices(params, surface.vertices).vertices[0])
             hand_sdf = object_sdf(points)
@@ -449,7 +429,7 @@ def _lift_out(model: BodyModel, params: BodyParams, object_sdf: losses.SdfFn, si
             break
         g = closing.unit_gradient(object_sdf, points[k : k + 1])[0]
         T = wrist_pose(model, params, side)
-        moved, k_evals = closing.move_wrist(model, params, T[:3, 3] + (depth + LIFT_CLEARANCE_M) * g, side)
+        moved, k_evals = closing.move_wrist(model, params, T[:3, 3] + (depth + stops.lift_clearance_m) * g, side)
         params = set_wrist_rotation(model, moved, T[:3, :3], side)
         evaluations += k_evals
     return params, evaluations
@@ -528,7 +508,7 @@ def refine_grasp(
     hand_field = f"{side}_hand_pose"
     soles_ref = _soles(model, rest)
     reference = rest if reference is None else reference
-    params, evals = _lift_out(model, start, object_sdf, side)
+    params, evals = _lift_out(model, start, object_sdf, side, options.stops)
     for v in (params.global_orient, params.transl, params.body_pose, getattr(params, hand_field)):
         v.requires_grad_(True)
 
@@ -545,8 +525,8 @@ def refine_grasp(
         terms = {
             "penetration": object_penetration(out, posed_hand, object_sdf, hand_sdf),
             "touch": losses.touch(hand_sdf),
-            "contact": losses.contact(anchors, object_points, options.contact_radius)
-            + losses.anchor_attraction(anchors, object_sdf, options.contact_radius),
+            "contact": losses.contact(anchors, object_points, options.contact_radius_m)
+            + losses.anchor_attraction(anchors, object_sdf, options.contact_radius_m),
             "palm": palm_pos,
             "palm_rotation": palm_rot,
             "reg_hand": (getattr(params, hand_field)[0] - hand_preshape).abs().sum(),
@@ -561,7 +541,7 @@ def refine_grasp(
     if whole_body:
         iters, loss, terms = _adam(
             _groups(params, options, options.lr, hand_field), objective, options.max_iters, options, options.lr_end,
-            done=done, warmup=REFINE_WARMUP,
+            done=done, warmup=options.stops.refine_warmup,
         )  # fmt: skip
     else:
         # the stance is settled by the reach: refining moves the upper body and the hand, so the feet
@@ -569,7 +549,7 @@ def refine_grasp(
         hook = params.body_pose.register_hook(lambda g: g * _UPPER_BODY.to(g))
         iters, loss, terms = _adam(
             [(joints, options.lr)], objective, options.max_iters, options, options.lr_end, done=done,
-            warmup=REFINE_WARMUP,
+            warmup=options.stops.refine_warmup,
         )  # fmt: skip
         hook.remove()
     result = params.detach()
@@ -596,7 +576,7 @@ def close_contact(
     surface = closing.HandSurface.of(model, side)
     hand = HandFrame.of(model, side)
     gap = 1e-3 * options.closing_gap_mm
-    params, evals = closing.close_fingers(model, params, fingers, curl, object_sdf, side)
+    params, evals = closing.close_fingers(model, params, fingers, curl, object_sdf, side, options.closing)
     for _ in range(options.closing_rounds):
         with torch.no_grad():
             # the faces' insides too: a palm face can cut into a convex object with its vertices outside
@@ -604,22 +584,22 @@ def close_contact(
             hand_sdf = object_sdf(points)
         T = None
         if float(hand_sdf.min()) >= 0.0:
-            shift = closing.hand_offset(hand_sdf, object_sdf, points, gap)
+            shift = closing.hand_offset(hand_sdf, object_sdf, points, gap, config=options.closing)
         else:
             # inside: the whole hand out if a translation does it, else the palm (the fingers are the
             # closing's: a thumb on the far side of a glass would hold the palm in)
             T = wrist_pose(model, params, side)
             back = -(T[:3, :3] @ hand.normal_c.double().numpy())
-            shift, deepest = closing.lift(hand_sdf, object_sdf, points, gap, back)
+            shift, deepest = closing.lift(hand_sdf, object_sdf, points, gap, back, options.closing)
             palm = surface.palm
             if deepest < 0.0 and float(hand_sdf[palm].min()) < 0.0:
-                shift, _ = closing.lift(hand_sdf[palm], object_sdf, points[palm], gap, back)
+                shift, _ = closing.lift(hand_sdf[palm], object_sdf, points[palm], gap, back, options.closing)
         if float(np.linalg.norm(shift)) < 0.5 * gap:
             break
         T = wrist_pose(model, params, side) if T is None else T
         moved, k = closing.move_wrist(model, params, T[:3, 3] + shift, side)
         moved = set_wrist_rotation(model, moved, T[:3, :3], side)
-        params, n = closing.close_fingers(model, moved, fingers, curl, object_sdf, side)
+        params, n = closing.close_fingers(model, moved, fingers, curl, object_sdf, side, options.closing)
         evals += k + n
     return params, evals
 
@@ -652,17 +632,9 @@ def set_wrist_rotation(model: BodyModel, params: BodyParams, R_world_wrist: np.n
     return out
 
 
-WRIST_EXACT_DEG = 0.5
-"""Place: a wrist rotation this close to its target is set exactly (the hand->object transform the grasp's)."""
-REACHED_MM = 1.0
-"""Place: the wrist joint counts as on its target this close, millimetres."""
-CLEAR_MM = 1.0
-"""Place: the body counts as out of the static objects with no vertex deeper than this, millimetres."""
-
-
-def _reach_key(r: place_ik.ReachResult) -> tuple[bool, bool, float]:
+def _reach_key(r: place_ik.ReachResult, follow: WristFollow) -> tuple[bool, bool, float]:
     """Order of place results: clear of the static objects first, then on target, then the misfit."""
-    return (r.collision_mm >= CLEAR_MM, r.position_mm >= REACHED_MM, r.position_mm + r.rotation_deg)
+    return (r.collision_mm >= follow.clear_mm, r.position_mm >= follow.reached_mm, r.position_mm + r.rotation_deg)
 
 
 def follow_wrist(
@@ -679,8 +651,8 @@ def follow_wrist(
 
     First :func:`favor.keyframes.place_ik.reach_wrist` alone (the trunk and the arm, inside the joint
     limits, out of the static objects, the legs and the root kept); when that does not hold the
-    wrist within :data:`REACHED_MM` and :data:`WRIST_EXACT_DEG` clear of the static objects, up to
-    :data:`FOLLOW_ATTEMPTS` rounds of Adam on the body terms followed by ``reach_wrist``, the best
+    wrist within ``options.follow.reached_mm`` and ``exact_deg`` clear of the static objects, up to
+    ``options.follow.attempts`` rounds of Adam on the body terms followed by ``reach_wrist``, the best
     result of all kept.  The wrist rotation is then set exactly (:func:`set_wrist_rotation`).
     ``Solution.terms`` gets the final ``place_position_mm``, ``place_rotation_deg`` and ``place_collision_mm``.
     """
@@ -710,36 +682,43 @@ def follow_wrist(
         scale = {"wrist": boost[0], "feet": boost[0]}
         return sum(scale.get(k, 1.0) * getattr(w, k) * v for k, v in terms.items()), terms
 
-    settled = _settled(len(soles_ref))
+    follow = options.follow
+    settled = _settled(len(soles_ref), options.stops)
 
     def arrived(terms: dict[str, torch.Tensor]) -> bool:
-        return float(terms["wrist"].detach()) < ARRIVED_M**2 and settled(terms)
+        return float(terms["wrist"].detach()) < follow.arrived_m**2 and settled(terms)
 
     n = options.place_iters if iters is None else iters
     # the trunk and the arm alone first: from the grasp stance they usually hold the object at its
     # target (the legs and the root stay, so do the feet), in a fraction of the body's Adam
     best = place_ik.reach_wrist(
-        model, start.detach(), T_world_wrist, scenery.obstacles, side, iterations=DIRECT_ITERATIONS,
-        balance_radius=options.balance_radius,
+        model, start.detach(), T_world_wrist, scenery.obstacles, side, iterations=follow.direct_iters,
+        balance_radius=options.balance_radius_m, config=options.place_ik,
     )  # fmt: skip
     done = best.evaluations
-    direct = best.position_mm < REACHED_MM and best.collision_mm < CLEAR_MM and best.rotation_deg <= WRIST_EXACT_DEG
-    for attempt in range(0 if direct else FOLLOW_ATTEMPTS):
+    direct = (
+        best.position_mm < follow.reached_mm
+        and best.collision_mm < follow.clear_mm
+        and best.rotation_deg <= follow.exact_deg
+    )
+    for attempt in range(0 if direct else follow.attempts):
         # Adam brings the whole body (stance, lean) near the target; the constrained least squares
         # finishes on the trunk and the arm, inside the joint limits and out of the static objects.
         # When the wrist ends short, the body gets another go with the wrist position and the soles
         # weighted up together: the target pulls harder and the stance holds as hard (boosting the
         # wrist alone dragged the feet).  A rotation the limits cannot give is not chased.
-        boost[0] = FOLLOW_BOOST**attempt
+        boost[0] = follow.boost**attempt
         it, loss, terms = _adam(
             _groups(params, options, options.place_lr), objective, n // (1 + attempt),
             replace(options, min_iters=n), 0.2, done=arrived,
         )  # fmt: skip
-        reached = place_ik.reach_wrist(model, params.detach(), T_world_wrist, scenery.obstacles, side)
+        reached = place_ik.reach_wrist(
+            model, params.detach(), T_world_wrist, scenery.obstacles, side, config=options.place_ik
+        )
         done += it + reached.evaluations
-        if _reach_key(reached) < _reach_key(best):
+        if _reach_key(reached, follow) < _reach_key(best, follow):
             best = reached
-        if reached.position_mm < REACHED_MM and reached.collision_mm < CLEAR_MM:
+        if reached.position_mm < follow.reached_mm and reached.collision_mm < follow.clear_mm:
             break
         with torch.no_grad():
             for name, value in reached.params.tensors().items():
@@ -755,7 +734,7 @@ def follow_wrist(
         "place_rotation_deg": best.rotation_deg,
         "place_collision_mm": best.collision_mm,
     }
-    # within WRIST_EXACT_DEG this is a tidy-up; beyond, the carry turns the object more than the trunk,
+    # within follow.exact_deg this is a tidy-up; beyond, the carry turns the object more than the trunk,
     # arm and wrist can inside their ranges, and the hold wins: the wrist leaves its range by the rest
     result = set_wrist_rotation(model, best.params, T_world_wrist[:3, :3], side)
     return Solution(result, done, time.perf_counter() - t0, loss, terms)

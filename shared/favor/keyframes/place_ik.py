@@ -25,26 +25,11 @@ import numpy as np
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams
+from favor.keyframes.config import PlaceIkConfig
 from favor.keyframes.losses import SdfFn
 
 UPPER_JOINTS = ("spine1", "spine2", "spine3", "{side}_collar", "{side}_shoulder", "{side}_elbow", "{side}_wrist")
 """The joints :func:`reach_wrist` turns (``{side}`` is the grasping side)."""
-POSITION_WEIGHT = 10.0
-"""Residual per millimetre of wrist position misfit."""
-COLLISION_WEIGHT = 30.0
-"""Residual per millimetre of a body vertex inside ``margin`` of a static object."""
-ROTATION_WEIGHT = 1.0
-"""Residual per degree of wrist rotation misfit (a degree costs what 0.1 mm does: the position is what
-holds the object where it goes; a rotation the limits cannot give is made up at the wrist afterwards)."""
-BALANCE_WEIGHT = 10.0
-"""Residual per millimetre of the centre of mass (mean of the 22 body joints) beyond the balance radius from
-the feet centre (horizontal): the trunk may lean for the target only as far as the body's Adam lets it."""
-REGULARIZER = 2.0
-"""Residual per radian of change from the starting pose (picks the nearest pose among the solutions)."""
-STALL = 1e-3
-"""Stop once a step lowers the cost by less than this fraction."""
-FD_STEP = 1e-3
-"""Forward-difference step, radians."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +65,7 @@ class _Problem:
         side: str,
         margin: float,
         balance_radius: float | None = None,
+        config: PlaceIkConfig = PlaceIkConfig(),
     ) -> None:
         names = list(SMPLX_JOINT_NAMES)
         self.model = model
@@ -96,6 +82,7 @@ class _Problem:
         self.collision = np.setdiff1d(model.regions.collision_vertices, hand)
         self.obstacles = obstacles
         self.margin = margin
+        self.config = config
         self.balance_radius = balance_radius
         with torch.no_grad():
             soles = model(self.base).vertices[0, torch.as_tensor(model.regions.soles)]
@@ -133,9 +120,16 @@ class _Problem:
         """``(B, M)`` residuals of ``(B, N)`` joint values: wrist position, rotation, clearances, regularizer."""
         pos, rot, clearance, lean = self.evaluate(X)
         deficit_mm = 1e3 * np.maximum(self.margin - clearance, 0.0)
-        reg = REGULARIZER * (X - self.x0)
+        c = self.config
+        reg = c.regularizer * (X - self.x0)
         return np.concatenate(
-            [POSITION_WEIGHT * pos, ROTATION_WEIGHT * rot, COLLISION_WEIGHT * deficit_mm, BALANCE_WEIGHT * lean, reg],
+            [
+                c.position_weight * pos,
+                c.rotation_weight * rot,
+                c.collision_weight * deficit_mm,
+                c.balance_weight * lean,
+                reg,
+            ],
             axis=1,
         )
 
@@ -158,6 +152,7 @@ def reach_wrist(
     iterations: int = 10,
     tol_mm: float = 0.1,
     balance_radius: float | None = None,
+    config: PlaceIkConfig = PlaceIkConfig(),
 ) -> ReachResult:
     """The trunk and the ``side`` arm turned so its wrist joint frame is ``T_world_wrist`` ``(4, 4)``.
 
@@ -169,7 +164,7 @@ def reach_wrist(
     With ``balance_radius`` (metres), the centre of mass (mean of the 22 body joints) is kept within it of
     the feet centre, horizontally (or within the starting pose's distance, when that is larger).
     """
-    problem = _Problem(model, params, T_world_wrist, obstacles, side, margin, balance_radius)
+    problem = _Problem(model, params, T_world_wrist, obstacles, side, margin, balance_radius, config)
     x = np.clip(problem.x0, problem.lower, problem.upper)
     n = x.size
     damping = 1e-3
@@ -177,14 +172,14 @@ def reach_wrist(
     r = problem.residuals(x[None])
     cost = float(np.square(r[0]).sum())
     for _ in range(iterations):
-        pos = np.linalg.norm(r[0, :3]) / POSITION_WEIGHT
-        rot = np.linalg.norm(r[0, 3:6]) / ROTATION_WEIGHT
+        pos = np.linalg.norm(r[0, :3]) / config.position_weight
+        rot = np.linalg.norm(r[0, 3:6]) / config.rotation_weight
         clear = not np.any(r[0, 6:-n] > 0)  # no vertex inside the margin, no lean beyond the balance radius
         if pos < tol_mm and rot < 0.1 and clear:
             break
-        R = problem.residuals(x[None] + FD_STEP * np.eye(n))
+        R = problem.residuals(x[None] + config.fd_step_rad * np.eye(n))
         evaluations += 1
-        J = (R - r[0]).T / FD_STEP  # (M, N)
+        J = (R - r[0]).T / config.fd_step_rad  # (M, N)
         g = J.T @ r[0]
         # a joint at a bound that the gradient pushes further out is held there
         free = ~(((x <= problem.lower + 1e-9) & (g > 0)) | ((x >= problem.upper - 1e-9) & (g < 0)))
@@ -202,7 +197,7 @@ def reach_wrist(
             evaluations += 1
             c = float(np.square(r_try[0]).sum())
             if c < cost:
-                stalled = c > (1.0 - STALL) * cost
+                stalled = c > (1.0 - config.stall) * cost
                 x, r, cost = trial, r_try, c
                 damping = max(damping / 3.0, 1e-7)
                 improved = True

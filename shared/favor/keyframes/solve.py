@@ -25,13 +25,12 @@ from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
 from favor.geometry.symmetry import least_turn
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
-from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.config import KeyframeOptions, SolveConfig
 from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
 from favor.keyframes.grasp_choice import GraspPlan, grasp_candidates, preshape
 from favor.keyframes.losses import SdfFn
 from favor.keyframes.mirror import SagittalMirror
 from favor.keyframes.optimize import (
-    CLEAR_MM,
     Scenery,
     Solution,
     close_contact,
@@ -101,30 +100,26 @@ class StepKeyframes:
         ]
 
 
-def object_sdf(obj: SceneObject, mesh: trimesh.Trimesh | None = None, grasp_type: str | None = None) -> SdfFn:
+def object_sdf(
+    obj: SceneObject,
+    mesh: trimesh.Trimesh | None = None,
+    grasp_type: str | None = None,
+    config: SolveConfig = SolveConfig(),
+) -> SdfFn:
     """The SDF a grasping hand keeps out of: exact analytic for box / cylinder / sphere objects, the
     mesh SDF for meshes and assets (``mesh``, world frame, replaces the object's own), the convex
     hull's for an open container grasped from the side (:func:`grasp_shell`); exact within
-    :data:`EXACT_WITHIN_M` of the object."""
+    ``config.exact_within_m`` of the object."""
     if mesh is None and obj.shape.type in ("box", "cylinder", "sphere"):
         return PrimitiveSet(object_primitives(obj))
     mesh = world_mesh(obj) if mesh is None else mesh
-    return MeshSDF(mesh.convex_hull if grasp_shell(obj, grasp_type) else mesh, exact_within=EXACT_WITHIN_M)
+    shell = grasp_shell(obj, grasp_type, config)
+    return MeshSDF(mesh.convex_hull if shell else mesh, exact_within=config.exact_within_m)
 
 
-EXACT_WITHIN_M = 0.05
-"""A grasp reads the object's mesh SDF exactly within this of the object's box (metres; the contact
-radius is 3 cm), a lower bound farther out (:class:`~favor.geometry.sdf.MeshSDF`)."""
-
-
-HULL_SPAN_M = 0.10
-"""An open container this narrow (metres, its smaller horizontal extent) is grasped by its hull from above too:
-the palm spans the opening and rests on the rim."""
-
-
-def grasp_shell(obj: SceneObject, grasp_type: str | None) -> bool:
+def grasp_shell(obj: SceneObject, grasp_type: str | None, config: SolveConfig = SolveConfig()) -> bool:
     """Whether the hand grasps ``obj`` by its convex hull rather than its surface: an open container
-    grasped from the side, or one narrower than :data:`HULL_SPAN_M` (a glass, a cup, a mug) from above.
+    grasped from the side, or one narrower than ``config.hull_span_m`` (a glass, a cup, a mug) from above.
 
     Container walls are 2.5-6 mm thin, and inside a wall the SDF's gradient flips at the wall's
     middle: a palm pressed in that far is pushed on through the wall by every gradient step, and
@@ -137,7 +132,7 @@ def grasp_shell(obj: SceneObject, grasp_type: str | None) -> bool:
     if obj.shape.type != "asset" or not asset_spec(obj.shape.name).is_container:
         return False
     lo, hi = shape_local_aabb(obj.shape)
-    return grasp_type == "side" or float(min(hi[:2] - lo[:2])) <= HULL_SPAN_M
+    return grasp_type == "side" or float(min(hi[:2] - lo[:2])) <= config.hull_span_m
 
 
 def _contact_targets(
@@ -146,8 +141,8 @@ def _contact_targets(
     """eq. 2's object points: samples of the surface; of its outside only when the hand grasps the hull
     (the samples on a container's inner walls and floor lie inside it)."""
     points = torch.as_tensor(np.asarray(mesh.sample(options.object_samples, seed=options.seed)), dtype=torch.float32)
-    if grasp_shell(obj, grasp_type):
-        points = points[sdf(points) > -SHELL_DEPTH_M]
+    if grasp_shell(obj, grasp_type, options.solve):
+        points = points[sdf(points) > -options.solve.shell_depth_m]
     return points
 
 
@@ -193,17 +188,17 @@ def _solve_right(
     def grasp_with(turned: bool, fraction: float = 0.5) -> tuple[list[GraspPlan], Solution, float]:
         plans = grasp_candidates(
             obj, spot.shoulder("right"), "right", options.seed, options.palm_candidates, T_carry if turned else None,
-            fraction,
+            fraction, options.grasp,
         )  # fmt: skip
         centre = torch.as_tensor(plans[0].object_centre, dtype=torch.float32)
         kind = plans[0].type
         if kind not in prepared:
-            shell = object_sdf(obj, mesh, kind)
+            shell = object_sdf(obj, mesh, kind, options.solve)
             prepared[kind] = shell, _contact_targets(obj, surface, shell, kind, options)
         sdf, points = prepared[kind]
         solution = solve_grasp(
             model, rest, plans, sdf, points, Scenery(obstacles, centre, carry),
-            preshape(plans[0].type, model.hand_mean, "right"), options, "right",
+            preshape(plans[0].type, model.hand_mean, "right", options.grasp), options, "right",
         )  # fmt: skip
         with torch.no_grad():
             gap = float(sdf(model(solution.params).vertices[0, hand_ids]).min())
@@ -211,7 +206,7 @@ def _solve_right(
 
     plans, grasp, gap = grasp_with(options.split_turn)
     fraction = 0.5 if options.split_turn else 0.0
-    if options.split_turn and gap > TURNED_MISS_M:
+    if options.split_turn and gap > options.solve.turned_miss_m:
         # the approach turned for the place could not be reached at the grasp: the plain one instead
         plain_plans, plain, plain_gap = grasp_with(False)
         if plain_gap < gap:
@@ -242,16 +237,16 @@ def _solve_right(
     if options.regrasp and place.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg and _turns(T_carry):
         # the place leaves the wrist's range: the grasp is chosen for both keyframes, so grasp again with
         # the approach taking the whole turn, and keep the grasp whose place fits best
-        for other in REGRASP_FRACTIONS:
+        for other in options.solve.regrasp_fractions:
             if other == fraction:
                 continue
             tried += 1
             o_plans, o_grasp, o_gap = grasp_with(other > 0.0, other)
-            if o_gap > TURNED_MISS_M:  # the hand does not reach the object with that approach
+            if o_gap > options.solve.turned_miss_m:  # the hand does not reach the object with that approach
                 extra_grasp_s += o_grasp.seconds
                 continue
             o_plan, o_place = place_for(o_plans, o_grasp)
-            if _place_fit(o_place) < _place_fit(place):
+            if _place_fit(o_place, options) < _place_fit(place, options):
                 (plan, grasp, place, fraction), (o_grasp, o_place) = (o_plan, o_grasp, o_place, other), (grasp, place)
             extra_grasp_s += o_grasp.seconds  # the solutions not kept still cost their time
             extra_place_s += o_place.seconds
@@ -264,25 +259,21 @@ def _solve_right(
     return plan, rest, grasp, place
 
 
-REGRASP_FRACTIONS = (1.0,)
-"""Shares of the carry's turn a regrasp's approach takes (:func:`favor.keyframes.grasp_choice.place_twist`),
-in the order tried: the whole turn at the grasp (none at the grasp only moves the misfit to the place)."""
-
-
 def _turns(T_carry: np.ndarray, min_deg: float = 1.0) -> bool:
     """Whether the carry turns the object about the vertical by more than ``min_deg``."""
     return abs(math.degrees(math.atan2(T_carry[1, 0], T_carry[0, 0]))) > min_deg
 
 
-def _place_fit(place: Solution) -> tuple[bool, bool, float]:
+def _place_fit(place: Solution, options: KeyframeOptions) -> tuple[bool, bool, float]:
     """Order of place solutions for one step: clear of the static objects, on target, then the rotation
     misfit (the smaller position miss when both miss their target)."""
     t = place.terms
     miss = t.get("place_position_mm", 0.0)
+    limit = options.solve.place_miss_mm
     return (
-        t.get("place_collision_mm", 0.0) >= CLEAR_MM,
-        miss >= PLACE_MISS_MM,
-        miss if miss >= PLACE_MISS_MM else t.get("place_rotation_deg", 0.0),
+        t.get("place_collision_mm", 0.0) >= options.follow.clear_mm,
+        miss >= limit,
+        miss if miss >= limit else t.get("place_rotation_deg", 0.0),
     )
 
 
@@ -302,14 +293,6 @@ def moved_to(model: BodyModel, params: BodyParams, a: StandingSpot, b: StandingS
         out.global_orient = roma.rotmat_to_rotvec(R @ roma.rotvec_to_rotmat(params.global_orient[0]))[None].clone()
         out.transl = (params.transl + (moved - pelvis)[None]).clone()
     return out
-
-
-SHELL_DEPTH_M = 0.001
-"""A container's surface samples deeper than this inside its hull (metres) are its inside: no contact target."""
-
-TURNED_MISS_M = 0.003
-"""A grasp whose approach was turned for the place (``options.split_turn``) and whose hand ends farther than
-this from the object (metres) is solved again with the plain approach; the nearer of the two is kept."""
 
 
 def _settle_left(
@@ -333,7 +316,7 @@ def _settle_left(
     obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
     centre = torch.as_tensor(_centre(obj), dtype=torch.float32)
     if options.close_contact:
-        sdf = object_sdf(obj, grasp_type=grasp_type)
+        sdf = object_sdf(obj, grasp_type=grasp_type, config=options.solve)
         grasp, _ = close_contact(model, start, grasp, sdf, Scenery(obstacles, centre), options, "left")
     T_obj = T_from_pose(obj.position, obj.rotation)
     T_wrist = T_target @ invert_T(T_obj) @ wrist_pose(model, grasp, "left")
@@ -349,7 +332,9 @@ def _spots_for(
 ) -> list[tuple[StandingSpot, str]]:
     grasp_point = _centre(obj)
     place_point = _centre(_posed(obj, T_target))
-    return ranked_standing_spots(scene, [grasp_point, place_point], options.hand, options.reach, start=start)
+    return ranked_standing_spots(
+        scene, [grasp_point, place_point], options.hand, options.reach, start=start, spots=options.spots
+    )
 
 
 def carry_spots(
@@ -361,26 +346,27 @@ def carry_spots(
     and places from the spot that reaches the target cheapest from there, with the same hand.  Raises
     ``unreachable`` when no spot reaches the object, or none reaches its target.
     """
-    grasps = ranked_standing_spots(scene, [_centre(obj)], options.hand, options.reach, start=start)
+    grasps = ranked_standing_spots(scene, [_centre(obj)], options.hand, options.reach, start=start, spots=options.spots)
     place_point = _centre(_posed(obj, T_target))
     out: list[tuple[StandingSpot, StandingSpot, str]] = []
     for spot, hand in grasps[: max(options.spot_attempts, 1)]:
-        place, _ = ranked_standing_spots(scene, [place_point], hand, options.reach, start=spot)[0]
+        place, _ = ranked_standing_spots(scene, [place_point], hand, options.reach, start=spot, spots=options.spots)[0]
         out.append((spot, place, hand))
     return out
 
 
-PLACE_MISS_MM = 2.0
-"""A place whose wrist ends farther than this from its held pose (millimetres) is tried from another spot."""
-
-
-def _place_key(step: StepKeyframes) -> tuple[bool, bool, bool, float]:
+def _place_key(step: StepKeyframes, options: KeyframeOptions) -> tuple[bool, bool, bool, float]:
     """Order of a step's results: a grasp in contact with the object, then the place clear of the static
     objects, then holding the object, then the miss.  (A place that misses by less is no use when the
     hand never closed on the object: the motion would carry it without touching it.)"""
     terms = step.place_solution.terms
     miss = terms.get("place_position_mm", 0.0)
-    return (not step.metrics.contact, terms.get("place_collision_mm", 0.0) >= CLEAR_MM, miss >= PLACE_MISS_MM, miss)
+    return (
+        not step.metrics.contact,
+        terms.get("place_collision_mm", 0.0) >= options.follow.clear_mm,
+        miss >= options.solve.place_miss_mm,
+        miss,
+    )
 
 
 def _solve_at(
@@ -469,7 +455,7 @@ def solve_step(
     ``previous_spot``: where the avatar stands before the step (the previous step's spot); ``scene.human``
     when None (see :func:`favor.keyframes.standing.choose_standing_spot`).  The step is solved from
     the cheapest standing spot; when its grasp is not in contact or its place cannot hold the object
-    there (the wrist ends more than :data:`PLACE_MISS_MM` from its held pose inside the joint limits and
+    there (the wrist ends more than ``options.solve.place_miss_mm`` from its held pose inside the joint limits and
     out of the static objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
     ``options.spot_attempts`` spots; the best result is kept.
 
@@ -483,9 +469,9 @@ def solve_step(
     ranked = step_spots(scene, obj, T_target, options, previous_spot)
     for spot, hand, place_spot in ranked[: max(options.spot_attempts, 1)]:
         result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target, place_spot)
-        if best is None or _place_key(result) < _place_key(best):
+        if best is None or _place_key(result, options) < _place_key(best, options):
             best = result
-        if not any(_place_key(result)[:3]):
+        if not any(_place_key(result, options)[:3]):
             break
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from favor.units import Metres, MetresPerSecond, Radians, Seconds, SquareMetres
+
 StartPose = Literal["rest", "t-pose"]
 
 
@@ -16,21 +18,21 @@ StartPose = Literal["rest", "t-pose"]
 class Timing:
     """How long each phase lasts: ``max(minimum, base + distance / speed)`` for moving phases."""
 
-    base_s: float = 0.35
+    base_s: Seconds = 0.35
     """Fixed part of a reach or carry, seconds (reaction and settling)."""
-    hand_speed_m_s: float = 0.55
+    hand_speed_m_s: MetresPerSecond = 0.55
     """Mean wrist speed of a reach, m/s (minimum-jerk peaks at 1.875 times this)."""
-    carry_speed_m_s: float = 0.45
+    carry_speed_m_s: MetresPerSecond = 0.45
     """Mean wrist speed while carrying, m/s."""
-    min_move_s: float = 0.5
+    min_move_s: Seconds = 0.5
     """Shortest reach, carry or return, seconds."""
-    approach_s: float = 0.45
+    approach_s: Seconds = 0.45
     """Pre-grasp point to the grasp (and the retreat after the release), seconds."""
-    fingers_s: float = 0.35
+    fingers_s: Seconds = 0.35
     """Fingers closing at the grasp or opening at the release, seconds."""
-    lift_s: float = 0.45
+    lift_s: Seconds = 0.45
     """Lifting the object off its support and lowering it onto the target, seconds each."""
-    hold_s: float = 0.3
+    hold_s: Seconds = 0.3
     """Standing still at the start and at the end, seconds."""
 
 
@@ -38,19 +40,19 @@ class Timing:
 class Gait:
     """How the avatar walks."""
 
-    step_m: float = 0.25
+    step_m: Metres = 0.25
     """Longest distance a foot may land ahead of the other; a stride is twice this, metres."""
-    turn_rad: float = 0.6
+    turn_rad: Radians = 0.6
     """Largest turn of a foot in one step, radians."""
-    swing_s: float = 0.6
+    swing_s: Seconds = 0.6
     """One foot in the air, seconds."""
-    double_support_s: float = 0.12
+    double_support_s: Seconds = 0.12
     """Both feet on the floor between steps, seconds."""
-    lift_m: float = 0.07
+    lift_m: Metres = 0.07
     """Peak height of a swinging foot above its path, metres."""
-    min_move_m: float = 0.02
+    min_move_m: Metres = 0.02
     """Spots closer than this (and turns under 3 degrees) need no walk, metres."""
-    arm_swing_rad: float = 0.2
+    arm_swing_rad: Radians = 0.2
     """A hanging arm's counter-swing while walking: the shoulder turns it back by up to this as the leg on its
     side leads, forward as the other leg leads (radians, about the body's left-right axis; 0 = none)."""
 
@@ -59,13 +61,13 @@ class Gait:
 class RouteConfig:
     """How walking routes are planned (metres)."""
 
-    inflate_m: float = 0.30
+    inflate_m: Metres = 0.30
     """A route's pelvis line keeps this far from every footprint: body radius 0.25 + 5 cm clearance."""
-    near_m: float = 0.12
+    near_m: Metres = 0.12
     """No pelvis line, straight or routed, comes closer to a footprint than this."""
-    floor_contact_m: float = 0.05
+    floor_contact_m: Metres = 0.05
     """An object whose lowest point is at most this high stands on the floor and blocks walks."""
-    simplify_m: float = 0.05
+    simplify_m: Metres = 0.05
     """Footprints are simplified to this tolerance (a round table keeps ~8 corners: a small graph, few turns)."""
 
 
@@ -82,43 +84,43 @@ class MotionOptions:
     """How walks between standing spots go round the furniture (:mod:`favor.motion.route`)."""
     gait: Gait = Gait()
     """How the avatar walks between standing spots (from ``scene.human`` to the first, between steps)."""
-    approach_m: float = 0.08
+    approach_m: Metres = 0.08
     """Pre-grasp offset of the wrist from the grasp, against the palm normal, metres."""
-    approach_rise_m: float = 0.04
+    approach_rise_m: Metres = 0.04
     """Extra height of the pre-grasp point above the grasp, metres."""
-    lift_m: float = 0.08
+    lift_m: Metres = 0.08
     """Height the object is lifted above its support before it travels, metres."""
-    clearance_m: float = 0.05
+    clearance_m: Metres = 0.05
     """Wanted gap between the moving hand (and carried object) and obstacles along a path, metres."""
-    max_arc_m: float = 0.45
+    max_arc_m: Metres = 0.45
     """Highest clearance arc a path may take, metres."""
-    max_swerve_m: float = 0.4
+    max_swerve_m: Metres = 0.4
     """Largest horizontal detour of a path (towards the body, or sideways), metres."""
     open_hand: float = 0.6
     """Finger opening before a grasp / after a release: the share of the mean hand's curl removed."""
     ik_iters: int = 8
     """Damped least-squares iterations of the arm (and leg) IK per frame batch."""
-    ik_damping: float = 1e-3
-    """Damping lambda^2 of the least-squares IK (metres^2)."""
+    ik_damping_m2: SquareMetres = 1e-3
+    """Damping lambda^2 of the least-squares IK."""
     avoid: bool = True
     """Run eq. 5 obstacle avoidance."""
     avoid_iters: int = 25
     """Adam iterations of eq. 5 on the frames near obstacles."""
     avoid_lr: float = 0.01
-    """Adam step of eq. 5, radians."""
-    avoid_margin_m: float = 0.005
+    """Adam's step size of eq. 5 (on the joints' axis-angle values)."""
+    avoid_margin_m: Metres = 0.005
     """Vertices are pushed this far outside obstacles (eq. 5's min(SDF, 0) shifted by the margin), metres."""
-    cull_m: float = 0.03
+    cull_m: Metres = 0.03
     """Spatial culling: only vertices within this distance of an obstacle take part in eq. 5, metres."""
     avoid_reg: float = 0.02
     """Weight of eq. 5's L1 term to the predicted pose, per radian (penetration per metre is 1)."""
     avoid_smooth: float = 2.0
     """Weight of the frame-to-frame change of eq. 5's corrections, per radian^2."""
-    avoid_ease_s: float = 0.2
+    avoid_ease_s: Seconds = 0.2
     """Frames this close (seconds) to one near an obstacle join eq. 5, so corrections ease in and out."""
     free_arm: bool = True
     """Plan the free (non-grasping) arm around obstacles where the interpolation takes its hand near one."""
-    free_arm_trigger_m: float = 0.02
+    free_arm_trigger_m: Metres = 0.02
     """A phase whose free forearm or hand comes closer than this to an obstacle gets a planned wrist path, metres."""
     carry_refine: bool = True
     """Run eq. 6 (hand-to-object transform against hand penetration) per carried frame."""

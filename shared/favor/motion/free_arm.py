@@ -150,7 +150,7 @@ def plan_free_arm(
         active[0] = active[-1] = False  # the ends stay where the neighbouring phases put them
         solved = solve_chain(
             kin, local, transl, chain, target, torch.as_tensor(T[:, :3, :3], dtype=local.dtype),
-            iters=options.ik_iters, damping=options.ik_damping, active=active,
+            iters=options.ik_iters, damping=options.ik_damping_m2, active=active,
         )  # fmt: skip
         eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
         after = _gaps(kin, eased, transl, check, sdf)

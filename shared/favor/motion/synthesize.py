@@ -349,7 +349,7 @@ def synthesize_detailed(
                 continue
             result = solve_chain(
                 kin, track.local, track.transl, arm_chain(side), torch.nan_to_num(target[:, :3, 3]),
-                torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping,
+                torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping_m2,
                 active=torch.as_tensor(mask),
             )  # fmt: skip
             track.local, _ = ease_branch_flips(result.local, arm_chain(side), torch.as_tensor(mask), options.fps)

@@ -18,7 +18,7 @@ Per step, from the first ranked standing spot (:func:`favor.keyframes.solve._spo
    (:func:`score_places`), and the best follows the wrist there
    (:func:`favor.keyframes.optimize.follow_wrist`).
 5. **Gates** (:func:`gate_failures`): hand-object > 5 mm, SIV > 2 cm^3, static penetration > 5 mm or a
-   place wrist more than :data:`favor.keyframes.solve.PLACE_MISS_MM` off its held pose fall back to the
+   place wrist more than ``options.solve.place_miss_mm`` off its held pose fall back to the
    full optimizer (:func:`favor.keyframes.solve.solve_step`), reported as ``fallback``.
 
 ``StepKeyframes.extra`` holds the seconds of each part (``knet_decode_s``, ``knet_score_s``,
@@ -57,7 +57,6 @@ from favor.keyframes.optimize import (
     wrist_pose,
 )
 from favor.keyframes.solve import (
-    PLACE_MISS_MM,
     StepKeyframes,
     _centre,
     _contact_targets,
@@ -247,7 +246,7 @@ def score_places(
     return Scores(total, parts)
 
 
-def gate_failures(metrics: KeyframeMetrics, place: Solution) -> list[str]:
+def gate_failures(metrics: KeyframeMetrics, place: Solution, options: KeyframeOptions) -> list[str]:
     """Why refined keyframes cannot stand (empty: they pass)."""
     out = []
     if not metrics.hand_object_distance_mm <= HAND_OBJECT_GATE_MM:
@@ -257,7 +256,7 @@ def gate_failures(metrics: KeyframeMetrics, place: Solution) -> list[str]:
     if not metrics.static_penetration_mm <= STATIC_GATE_MM:
         out.append(f"static penetration {metrics.static_penetration_mm:.1f} mm")
     miss = place.terms.get("place_position_mm", 0.0)
-    if not miss < PLACE_MISS_MM:
+    if not miss < options.solve.place_miss_mm:
         out.append(f"place wrist {miss:.1f} mm off")
     return out
 
@@ -278,7 +277,9 @@ def approach_of(obj: SceneObject, spot: StandingSpot, hand: str, T_carry: np.nda
         mirrored = _posed(obj, mirror.pose(T_from_pose(obj.position, obj.rotation)))
         T_carry = mirror.M @ T_carry @ mirror.M
     turned = T_carry if options.split_turn else None
-    return grasp_candidates(mirrored, spot.shoulder("right"), "right", options.seed, 1, turned)[0].type
+    return grasp_candidates(mirrored, spot.shoulder("right"), "right", options.seed, 1, turned, config=options.grasp)[
+        0
+    ].type
 
 
 def _with_hand(params: BodyParams, side: str, hand_pose: torch.Tensor) -> BodyParams:
@@ -324,7 +325,7 @@ class KnetEngine(KeyframeEngine):
         result = self._solve(
             runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target, place_spot
         )
-        failures = gate_failures(result.metrics, result.place_solution)
+        failures = gate_failures(result.metrics, result.place_solution, options)
         if not failures or not options.knet.fallback:
             return result
         spent = time.perf_counter() - t0
@@ -377,7 +378,7 @@ class KnetEngine(KeyframeEngine):
         with torch.no_grad():
             soles_ref = model(rest).vertices[0, torch.as_tensor(model.regions.soles)]
             place_soles = model(place_rest).vertices[0, torch.as_tensor(model.regions.soles)]
-        sdf = object_sdf(obj, grasp_type=approach)
+        sdf = object_sdf(obj, grasp_type=approach, config=options.solve)
         obstacles = PrimitiveSet.from_scene(scene, exclude=[obj.id])
         j = HandFrame.of(model, hand).wrist
         with torch.no_grad():
@@ -433,7 +434,7 @@ class KnetEngine(KeyframeEngine):
             t0 = time.perf_counter()
             metrics = measure(model, scene, obj, T_target, rest, grasp.params, place.params, hand, place_rest)
             t_gate += time.perf_counter() - t0
-            if not gate_failures(metrics, place):
+            if not gate_failures(metrics, place, options):
                 break
         # the decode made both keyframes: half its time is each one's
         grasp.seconds = t_decode / 2 + t_score + t_refine
