@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from favor.inet.rollout import RolloutConfig
 from favor.keyframes import config as keyframe_config
 from favor.keyframes import standing
 from favor.keyframes.config import KeyframeOptions
@@ -16,7 +17,8 @@ from favor.units import Metres, Seconds, config_classes, name_suffix, unit_viola
 
 pytestmark = pytest.mark.unit
 
-CONFIGS = config_classes(KeyframeOptions, MotionOptions)
+CONFIGS = config_classes(KeyframeOptions, MotionOptions, RolloutConfig)
+"""The keyframe and in-between options with everything nested in them, and the INET engine's rollout config."""
 
 
 def _module_dataclasses(*modules: object) -> set[type]:

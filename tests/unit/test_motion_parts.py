@@ -158,7 +158,8 @@ def test_obstacle_avoidance_eases_a_correction_in_and_out_over_time(kin: PoseKin
 
 def test_finger_opening_is_held_back_where_the_open_hand_would_enter_a_box(kin: PoseKinematics, rest) -> None:
     """Open (flat) fingers reach lower than curled ones: a box top just above the flat tips stops the opening."""
-    from favor.motion.fingers import MARGIN_M, limit_opening
+    from favor.motion.config import FingerLimit
+    from favor.motion.fingers import limit_opening
 
     model = get_body_model()
     ids = model.regions.right_hand.vertices
@@ -180,7 +181,7 @@ def test_finger_opening_is_held_back_where_the_open_hand_would_enter_a_box(kin: 
         d = box(kin.vertices_local(track.local, track.transl, ids)).min(dim=1).values
     assert report.depth_before_m > 0.008
     assert report.frames_limited > 0
-    assert float(-d.min()) <= MARGIN_M + 1e-4  # no frame sinks into the box any more
+    assert float(-d.min()) <= FingerLimit().margin_m + 1e-4  # no frame sinks into the box any more
     opening = (track.right_hand - curl).flatten(1).norm(dim=1)
     assert float(opening[0]) < 1e-6 and bool((opening[1:] >= opening[:-1] - 1e-6).all())  # still opens, monotonically
 
@@ -313,15 +314,14 @@ def test_eq6_culling_gives_the_same_correction_as_every_vertex(monkeypatch: pyte
     import favor.motion.carry as carry
 
     T, hand, box, window = _carry_case()
-    culled = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
-    monkeypatch.setattr(carry, "CULL_M", math.inf)
-    full = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
+    o = MotionOptions()
+    culled = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20, reg=o.carry_reg, cull_m=o.carry_cull_m)
+    full = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20, reg=o.carry_reg, cull_m=math.inf)
     assert culled[3] == full[3] == 10  # the ten inner frames refined
     assert torch.allclose(culled[0], full[0], atol=1e-12)
     assert culled[2] == pytest.approx(full[2])
     # leave out the shallow vertices on the far face: pushing the deep ones out drives them in, the
     # check sees a left-out vertex inside and re-runs with all of them -- the full answer again
-    monkeypatch.setattr(carry, "CULL_M", -0.001)
     loops: list[int] = []
     real_loop = carry._adam_correction
 
@@ -330,7 +330,7 @@ def test_eq6_culling_gives_the_same_correction_as_every_vertex(monkeypatch: pyte
         return real_loop(pts, *args)  # type: ignore[arg-type]
 
     monkeypatch.setattr(carry, "_adam_correction", counted)
-    fallback = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20)
+    fallback = carry.refine_binding(T, hand, np.eye(4), box, window, iters=20, reg=o.carry_reg, cull_m=-0.001)
     assert loops == [10, 95]
     assert torch.allclose(fallback[0], full[0], atol=1e-12)
 

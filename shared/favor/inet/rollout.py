@@ -8,7 +8,7 @@ whose grasping-hand vertices are within ``tolerance_m`` (mean) of the keyframe's
 is within ``pelvis_tolerance_m``, or when, near the keyframe, a chunk barely brings the hand closer
 (``stall_m``); the last ``blend`` frames are then eased onto the exact keyframe
 (geodesic per joint, minimum-jerk weights), so the segment ends on it.  A rollout that runs out of
-``max_seconds`` first appends a blend whose length follows the remaining hand distance, and says
+``max_s`` first appends a blend whose length follows the remaining hand distance, and says
 it did not arrive (``reached``); the motion gate decides whether that is acceptable.
 """
 
@@ -29,29 +29,40 @@ from favor.motion.config import MotionOptions
 from favor.motion.interpolate import PoseTrack, geodesic
 from favor.motion.kinematics import PoseKinematics
 from favor.motion.trajectories import minimum_jerk
+from favor.units import Metres, MetresPerSecond, Seconds
 
 
 @dataclass(frozen=True)
 class RolloutConfig:
     """When the rollout has arrived, and how it lands."""
 
-    tolerance_m: float = 0.06
+    tolerance_m: Metres = 0.06
     """Mean distance of the grasping hand's vertices from the keyframe's.  The network slows down as
     it arrives (the data's approaches end slowly), so the last few centimetres are the blend's."""
-    pelvis_tolerance_m: float = 0.08
-    max_seconds: float = 6.0
-    stall_radius_m: float = 0.15
-    stall_m: float = 0.015
+    pelvis_tolerance_m: Metres = 0.08
+    """Pelvis distance from the keyframe's that counts as arrived (with the hand's)."""
+    max_s: Seconds = 6.0
+    """Longest rollout before the closing blend."""
+    stall_radius_m: Metres = 0.15
+    stall_m: Metres = 0.015
     """Within ``stall_radius_m`` of the keyframe, a chunk that brings the hand less than ``stall_m`` closer ends
     the rollout too: the network is creeping in, and the blend covers the rest at a walking hand's speed."""
     blend_frames: int = 10
     """Frames eased onto the exact keyframe at the end of an arrived rollout."""
-    blend_speed_m_s: float = 0.35
+    blend_speed_m_s: MetresPerSecond = 0.35
     """Hand speed that sizes the blend of a rollout that did not arrive."""
     avoid: bool = True
     """Eq. 5 after every chunk."""
-    diverge_m: float = 1.0
+    diverge_m: Metres = 1.0
     """A rollout whose pelvis ends a chunk this much farther from the goal than it started is abandoned."""
+    plan_factor: float = 2.5
+    """A rollout may take this many times the synthesizer's planned frames for the phases it replaces ..."""
+    min_frames: int = 30
+    """... and at least this many frames."""
+    approach_share: float = 0.25
+    """Share of a 0:G rollout named ``approach`` (the rest is ``reach``)."""
+    gp_shares: tuple[float, float] = (0.15, 0.15)
+    """Shares of a G:P rollout named ``lift`` and ``place`` (the rest is ``carry``)."""
 
 
 @dataclass
@@ -101,7 +112,7 @@ def rollout(
         side: the grasping hand.
         betas: ``(10,)`` the body shape.
         obstacles: eq. 5's primitives (the carried or grasped object excluded).
-        max_frames: the most frames to generate before the closing blend (default ``config.max_seconds``).
+        max_frames: the most frames to generate before the closing blend (default ``config.max_s``).
 
     Raises:
         FavorError: ``motion-infeasible`` when the rollout diverges (see ``RolloutConfig.diverge_m``),
@@ -120,7 +131,7 @@ def rollout(
         goal = F.pose_frames(kin, sets, goal_local[None], goal_transl[None])
         posed = F.pose_frames(kin, sets, L, T)
     root = kin.bind_joints[0].to(dtype)
-    max_frames = max(F.HORIZON, int(cfg.max_seconds * fps) if max_frames is None else max_frames)
+    max_frames = max(F.HORIZON, int(cfg.max_s * fps) if max_frames is None else max_frames)
     start_d = float((posed.pelvis[-1] - goal.pelvis[0]).norm())
     out_l: list[torch.Tensor] = []
     out_t: list[torch.Tensor] = []

@@ -35,15 +35,6 @@ UPPER_BODY = tuple(
     )
 )  # fmt: skip
 TRUNK = frozenset(SMPLX_JOINT_NAMES.index(n) for n in ("spine1", "spine2", "spine3", "neck", "head"))
-TRUNK_REG = 10.0
-"""How much more eq. 5's L1 term costs on the spine, neck and head than on the collars and arms.
-
-The penetration term sums over vertices and a spine rotation moves every vertex above it, so
-without this a forearm grazing the table is escaped by bending the whole torso."""
-COARSE_M = 0.25
-"""A frame whose joints are all farther than this from every obstacle cannot touch one (limb radius bound)."""
-WRIST_WEIGHT = 20000.0
-"""Per m^2 of wrist displacement from its target during avoidance."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +71,7 @@ def avoid_obstacles(
     idx = torch.as_tensor(frames)
     with torch.no_grad():
         posed = kin.pose_rotmats(track.local[idx], track.transl[idx])
-        joint_near = obstacles(posed.positions) < COARSE_M  # (F, 55)
+        joint_near = obstacles(posed.positions) < options.avoid_coarse_m  # (F, 55)
         cand = idx[joint_near.any(dim=1)]
         # a vertex can only be near an obstacle if the joint that carries most of it is
         ids = torch.as_tensor(np.asarray(vertex_ids))
@@ -108,7 +99,7 @@ def avoid_obstacles(
     delta = torch.zeros(len(opt_frames), len(UPPER_BODY), 3, dtype=base.dtype, requires_grad=True)
     targets = {side: t[opt_frames] for side, t in wrist_targets.items()}
     wrist_ids = {side: SMPLX_JOINT_NAMES.index(f"{side}_wrist") for side in targets}
-    joint_reg = torch.as_tensor([TRUNK_REG if j in TRUNK else 1.0 for j in UPPER_BODY], dtype=base.dtype)
+    joint_reg = torch.as_tensor([options.avoid_trunk_reg if j in TRUNK else 1.0 for j in UPPER_BODY], dtype=base.dtype)
     adam = torch.optim.Adam([delta], lr=options.avoid_lr)
     runs = _runs(opt_frames.numpy())
     for _ in range(options.avoid_iters):
@@ -123,7 +114,7 @@ def avoid_obstacles(
             keep = ~torch.isnan(target[:, 0])
             if bool(keep.any()):
                 err = posed.positions[keep, wrist_ids[side]] - target[keep]
-                loss = loss + WRIST_WEIGHT * (err * err).sum()
+                loss = loss + options.avoid_wrist_weight * (err * err).sum()
         adam.zero_grad()
         loss.backward()
         adam.step()

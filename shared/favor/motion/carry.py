@@ -28,15 +28,6 @@ from favor.geometry.transforms import invert_T
 from favor.motion.trajectories import SdfFn
 from favor.schemas.scene import SceneObject
 
-REG = 10.0
-"""Pull of eq. 6's correction to the identity, per (m^2 + rad^2)."""
-
-CULL_M = 0.02
-"""Hand vertices farther than this outside the object in every refined frame are left out of the
-loop (spatial culling): a hinge term that is zero has no gradient, and the correction moves a
-vertex by millimetres.  Checked after the loop; a left-out vertex that ends inside re-runs it
-with every vertex."""
-
 
 def object_frame_sdf(obj: SceneObject) -> SdfFn:
     """The object's SDF in its own frame (origin at its bottom centre), positive outside."""
@@ -75,6 +66,9 @@ def refine_binding(
     sdf_object: SdfFn,
     window: torch.Tensor,
     iters: int,
+    *,
+    reg: float,
+    cull_m: float,
 ) -> tuple[torch.Tensor, float, float, int]:
     """Eq. 6 per frame.
 
@@ -85,6 +79,10 @@ def refine_binding(
         sdf_object: the object's SDF in its own frame.
         window: ``(F,)`` in [0, 1]: how much of the correction a frame may take (0 at grasp and release).
         iters: Adam iterations.
+        reg: pull of the correction to the identity (``MotionOptions.carry_reg``).
+        cull_m: hand vertices farther than this outside the object in every refined frame are left out of
+            the loop (``MotionOptions.carry_cull_m``; the result is checked and rerun with all of them when a
+            left-out vertex ends inside).
 
     Returns:
         ``(F, 4, 4)`` corrections ``D``, depth before and after (metres), frames refined.
@@ -103,10 +101,10 @@ def refine_binding(
     if len(rows) == 0 or iters == 0:
         return eye, before, before, 0
     w = window[rows]
-    near = (d[rows] < CULL_M).any(dim=0)
+    near = (d[rows] < cull_m).any(dim=0)
     every = torch.ones_like(near)
     for columns in (near, every) if bool(near.any()) else (every,):
-        xi = _adam_correction(local[rows][:, columns], w, sdf_object, iters)
+        xi = _adam_correction(local[rows][:, columns], w, sdf_object, iters, reg)
         with torch.no_grad():
             D = exp_se3(xi * w[:, None])
             eye[rows] = D
@@ -120,7 +118,7 @@ def refine_binding(
     return eye, before, after, len(rows)
 
 
-def _adam_correction(pts: torch.Tensor, w: torch.Tensor, sdf_object: SdfFn, iters: int) -> torch.Tensor:
+def _adam_correction(pts: torch.Tensor, w: torch.Tensor, sdf_object: SdfFn, iters: int, reg: float) -> torch.Tensor:
     """Eq. 6's Adam loop over ``(R, H', 3)`` object-frame hand points; the ``(R, 6)`` correction."""
     xi = torch.zeros(len(pts), 6, dtype=pts.dtype, requires_grad=True)
     adam = torch.optim.Adam([xi], lr=1e-3)
@@ -128,7 +126,7 @@ def _adam_correction(pts: torch.Tensor, w: torch.Tensor, sdf_object: SdfFn, iter
         step = xi * w[:, None]
         R = roma.rotvec_to_rotmat(step[:, :3])
         q = torch.einsum("fhj,fji->fhi", pts - step[:, None, 3:], R)  # D^-1 p = R^T (p - t)
-        loss = torch.relu(-sdf_object(q)).sum() + REG * (xi * xi).sum()
+        loss = torch.relu(-sdf_object(q)).sum() + reg * (xi * xi).sum()
         adam.zero_grad()
         loss.backward()
         adam.step()

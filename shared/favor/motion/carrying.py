@@ -10,11 +10,10 @@ fixed in the body's heading frame: the wrist follows the pelvis, eq. 6 binds the
 as in every carried frame) -> carry (from the hold to above the target) -> place -> release ->
 retreat -> return, the feet pinned on the place spot after the walk.
 
-The hold (:func:`hold_pose`): the object's centre :data:`HOLD_AHEAD_M` ahead of the pelvis and
-:data:`HOLD_SIDE_M` out to the grasping side, upright as it was grasped, its bottom at least as high
-as it was lifted over its support and over the target's, and raised in 5 cm steps (up to
-:data:`HOLD_TOP_M`) until the object and the hand stay :data:`HOLD_CLEAR_M` off everything along the
-route (sampled every 5 cm).
+The hold (:func:`hold_pose`, :class:`favor.motion.config.Hold`): the object's centre ``ahead_m`` ahead of
+the pelvis and ``side_m`` out to the grasping side, upright as it was grasped, its bottom at least as high
+as it was lifted over its support and over the target's, and raised in 5 cm steps (up to ``top_m``) until
+the object and the hand stay ``clear_m`` off everything along the route (sampled every ``route_sample_m``).
 """
 
 from __future__ import annotations
@@ -27,21 +26,8 @@ import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel, BodyParams, facing_yaw, standing_at
 from favor.geometry.sdf import PrimitiveSet
-from favor.motion.config import Gait
+from favor.motion.config import Gait, Hold
 from favor.motion.kinematics import PoseKinematics
-
-HOLD_AHEAD_M = 0.32
-"""The held object's centre ahead of the pelvis while walking, metres (forearm forward, elbow at the side)."""
-HOLD_SIDE_M = 0.14
-"""... and out to the grasping side of the body's midline, metres."""
-HOLD_CENTRE_M = 1.0
-"""Lowest height of the held object's centre, metres (about the navel)."""
-HOLD_TOP_M = 1.3
-"""Highest the hold is raised to clear what stands along the route, metres (object centre)."""
-HOLD_CLEAR_M = 0.03
-"""Gap the held object and hand keep to every obstacle along the route, metres."""
-ROUTE_SAMPLE_M = 0.05
-"""Spacing of the heading frames the hold is checked at, metres."""
 
 ANKLES = (SMPLX_JOINT_NAMES.index("left_ankle"), SMPLX_JOINT_NAMES.index("right_ankle"))
 
@@ -71,11 +57,11 @@ def interpolate_heading(H_a: np.ndarray, H_b: np.ndarray, s: float) -> np.ndarra
     return heading(H_a[:2, 3] + (H_b[:2, 3] - H_a[:2, 3]) * s, ya + turn * s)
 
 
-def route_headings(headings: list[np.ndarray]) -> np.ndarray:
-    """``(K, 4, 4)`` heading frames every :data:`ROUTE_SAMPLE_M` along the polyline of ``headings``."""
+def route_headings(headings: list[np.ndarray], sample_m: float) -> np.ndarray:
+    """``(K, 4, 4)`` heading frames every ``sample_m`` (metres) along the polyline of ``headings``."""
     out = [headings[0]]
     for a, b in itertools.pairwise(headings):
-        n = max(1, math.ceil(float(np.linalg.norm(b[:2, 3] - a[:2, 3])) / ROUTE_SAMPLE_M))
+        n = max(1, math.ceil(float(np.linalg.norm(b[:2, 3] - a[:2, 3])) / sample_m))
         out += [interpolate_heading(a, b, k / n) for k in range(1, n + 1)]
     return np.stack(out)
 
@@ -128,6 +114,7 @@ def hold_pose(
     hand_local: np.ndarray,
     route: np.ndarray,
     obstacles: PrimitiveSet,
+    config: Hold,
 ) -> np.ndarray:
     """The object's world pose held in front of the body in heading frame ``H`` (see the module docstring).
 
@@ -139,7 +126,8 @@ def hold_pose(
         T_object_wrist: the wrist in the object's frame (the grasp binding).
         hand_local: ``(M, 3)`` hand points, wrist frame.
         route: ``(K, 4, 4)`` heading frames along the walk; the hold moves rigidly with them.
-        obstacles: what the object and hand keep :data:`HOLD_CLEAR_M` off.
+        obstacles: what the object and hand keep ``config.clear_m`` off.
+        config: where the hold goes (:class:`~favor.motion.config.Hold`).
     """
     R = T_grasped[:3, :3]
     pts = points_local @ R.T
@@ -149,11 +137,11 @@ def hold_pose(
     moving = np.concatenate([points_local, hand_obj])
     sign = 1.0 if side == "right" else -1.0
     forward, right = H[:3, 0], -H[:3, 1]
-    ahead = H[:3, 3] + HOLD_AHEAD_M * forward + sign * HOLD_SIDE_M * right
-    z0 = max(HOLD_CENTRE_M, lowest - bottom + centre[2])
+    ahead = H[:3, 3] + config.ahead_m * forward + sign * config.side_m * right
+    z0 = max(config.centre_m, lowest - bottom + centre[2])
     inv_H = np.linalg.inv(H)
     best, best_gap = None, -np.inf
-    for z in np.arange(z0, max(z0, HOLD_TOP_M) + 1e-9, 0.05):
+    for z in np.arange(z0, max(z0, config.top_m) + 1e-9, 0.05):
         T = np.eye(4)
         T[:3, :3] = R
         T[:3, 3] = np.array([ahead[0], ahead[1], z]) - centre
@@ -163,7 +151,7 @@ def hold_pose(
         world = np.einsum("kij,nj->kni", poses[:, :3, :3], moving) + poses[:, None, :3, 3]
         with torch.no_grad():
             gap = float(obstacles(torch.as_tensor(world.reshape(-1, 3), dtype=torch.float32)).min())
-        if gap >= HOLD_CLEAR_M:
+        if gap >= config.clear_m:
             return T
         if gap > best_gap:
             best, best_gap = T, gap

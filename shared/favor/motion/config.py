@@ -1,7 +1,9 @@
 """Options of the in-betweening synthesizer: timing, path shapes, optimizer budgets.
 
-Every field carries its unit.  The defaults are the product's; :meth:`MotionOptions.fast`
-is a small optimizer budget for unit tests.
+Every tuning value of the in-between stage is a field here, reached through the :class:`MotionOptions`
+passed down (the INET engine's own in :class:`favor.inet.rollout.RolloutConfig`).  Names follow the one
+unit-suffix rule of :mod:`favor.units` (``step_m: Metres``; no suffix: dimensionless).  The defaults are the
+product's; :meth:`MotionOptions.fast` is a small optimizer budget for unit tests.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from favor.units import Metres, MetresPerSecond, Radians, Seconds, SquareMetres
+from favor.units import Metres, MetresPerSecond, Radians, RadiansPerSecond, Seconds, SquareMetres
 
 StartPose = Literal["rest", "t-pose"]
 
@@ -54,7 +56,46 @@ class Gait:
     """Spots closer than this (and turns under 3 degrees) need no walk, metres."""
     arm_swing_rad: Radians = 0.2
     """A hanging arm's counter-swing while walking: the shoulder turns it back by up to this as the leg on its
-    side leads, forward as the other leg leads (radians, about the body's left-right axis; 0 = none)."""
+    side leads, forward as the other leg leads (about the body's left-right axis; 0 = none)."""
+    arm_swing_margin_m: Metres = 0.02
+    """A swinging arm keeps this much beyond the free-arm planning's trigger and eq. 5's culling distance off the
+    obstacles, so neither of them has to move it (both then leave the walk as it was without the swing)."""
+    penetration_ok_m: Metres = 0.005
+    """A walk that keeps every collision vertex within this depth of the obstacles needs no detour."""
+    detour_clearance_m: Metres = 0.02
+    """Gap a walk's detour leaves beyond the deepest penetration."""
+    knee_hint_rad: Radians = 0.5
+    """Knee flexion (about its local x axis) the leg IK starts from at mid-swing."""
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Where a carried object is held while the avatar walks (:mod:`favor.motion.carrying`)."""
+
+    ahead_m: Metres = 0.32
+    """The held object's centre ahead of the pelvis (forearm forward, elbow at the side)."""
+    side_m: Metres = 0.14
+    """... and out to the grasping side of the body's midline."""
+    centre_m: Metres = 1.0
+    """Lowest height of the held object's centre (about the navel)."""
+    top_m: Metres = 1.3
+    """Highest the hold is raised to clear what stands along the route (object centre)."""
+    clear_m: Metres = 0.03
+    """Gap the held object and hand keep to every obstacle along the route."""
+    route_sample_m: Metres = 0.05
+    """Spacing of the heading frames the hold is checked at."""
+
+
+@dataclass(frozen=True)
+class FingerLimit:
+    """How an opening hand is kept out of obstacles near a grasp or release (:mod:`favor.motion.fingers`)."""
+
+    levels: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
+    """Shares of the planned opening tried per frame, most open first."""
+    margin_m: Metres = 0.002
+    """Finger vertices may come this close to (this deep into) an obstacle."""
+    smooth_frames: int = 2
+    """Radius of the erosion and of the box average of the chosen share over time, frames."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +121,10 @@ class MotionOptions:
     start_pose: StartPose = "rest"
     """Pose the avatar starts (and ends) in: arms relaxed, or the paper's T-pose."""
     timing: Timing = Timing()
+    hold: Hold = Hold()
+    """Where a carried object is held on a walk."""
+    fingers: FingerLimit = FingerLimit()
+    """Fingers kept out of obstacles as the hand opens and closes."""
     route: RouteConfig = RouteConfig()
     """How walks between standing spots go round the furniture (:mod:`favor.motion.route`)."""
     gait: Gait = Gait()
@@ -96,12 +141,20 @@ class MotionOptions:
     """Highest clearance arc a path may take, metres."""
     max_swerve_m: Metres = 0.4
     """Largest horizontal detour of a path (towards the body, or sideways), metres."""
+    clearance_search_m: Metres = 0.05
+    """The clearance search of a path looks at the obstacles within ``clearance_m`` + this of its candidates."""
+    reach_share: float = 0.85
+    """Share of the rest->grasp joint interpolation done by the end of the reach (the rest in the approach)."""
     open_hand: float = 0.6
     """Finger opening before a grasp / after a release: the share of the mean hand's curl removed."""
     ik_iters: int = 8
     """Damped least-squares iterations of the arm (and leg) IK per frame batch."""
     ik_damping_m2: SquareMetres = 1e-3
     """Damping lambda^2 of the least-squares IK."""
+    ik_max_joint_step_rad_s: RadiansPerSecond = 8.0
+    """An arm joint turning faster than this between two IK'd frames has flipped branch."""
+    ik_ease_s: Seconds = 0.15
+    """A branch flip is spread over this long either side."""
     avoid: bool = True
     """Run eq. 5 obstacle avoidance."""
     avoid_iters: int = 25
@@ -118,14 +171,34 @@ class MotionOptions:
     """Weight of the frame-to-frame change of eq. 5's corrections, per radian^2."""
     avoid_ease_s: Seconds = 0.2
     """Frames this close (seconds) to one near an obstacle join eq. 5, so corrections ease in and out."""
+    avoid_trunk_reg: float = 10.0
+    """How much more eq. 5's L1 term costs on the spine, neck and head than on the collars and arms.
+
+    The penetration term sums over vertices and a spine rotation moves every vertex above it, so
+    without this a forearm grazing the table is escaped by bending the whole torso."""
+    avoid_coarse_m: Metres = 0.25
+    """A frame whose joints are all farther than this from every obstacle cannot touch one (limb radius bound)."""
+    avoid_wrist_weight: float = 20000.0
+    """Per m^2 of wrist displacement from its target during avoidance."""
     free_arm: bool = True
     """Plan the free (non-grasping) arm around obstacles where the interpolation takes its hand near one."""
     free_arm_trigger_m: Metres = 0.02
     """A phase whose free forearm or hand comes closer than this to an obstacle gets a planned wrist path, metres."""
+    free_arm_coarse_m: Metres = 0.15
+    """Every forearm or hand vertex lies within this distance of its elbow, wrist or a finger joint (the coarse
+    test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
+    free_arm_leash_m: Metres = 0.2
+    """On a walk, a re-planned free wrist stays within this of where the interpolation holds it relative to the
+    pelvis (see :func:`favor.motion.free_arm.plan_free_arm`)."""
     carry_refine: bool = True
     """Run eq. 6 (hand-to-object transform against hand penetration) per carried frame."""
     carry_iters: int = 20
     """Adam iterations of eq. 6."""
+    carry_reg: float = 10.0
+    """Pull of eq. 6's correction to the identity, per (m^2 + rad^2)."""
+    carry_cull_m: Metres = 0.02
+    """Hand vertices farther than this outside the object in every refined frame are left out of eq. 6's loop
+    (spatial culling; :func:`favor.motion.carry.refine_binding`)."""
 
     def avoid_ease_frames(self, fps: int) -> int:
         """:attr:`avoid_ease_s` in frames at ``fps``."""

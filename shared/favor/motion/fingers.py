@@ -18,15 +18,9 @@ import roma
 import torch
 
 from favor.geometry.sdf import PrimitiveSet
+from favor.motion.config import FingerLimit
 from favor.motion.interpolate import PoseTrack
 from favor.motion.kinematics import PoseKinematics
-
-LEVELS = (1.0, 0.75, 0.5, 0.25, 0.0)
-"""Shares of the planned opening tried per frame, most open first."""
-MARGIN_M = 0.002
-"""Finger vertices may come this close to (this deep into) an obstacle, metres."""
-SMOOTH_FRAMES = 2
-"""Radius of the erosion and of the box average of ``alpha`` over time, frames."""
 
 
 @dataclass(frozen=True)
@@ -47,6 +41,7 @@ def limit_opening(
     grasp_fingers: torch.Tensor,
     obstacles: PrimitiveSet,
     hand_ids: np.ndarray,
+    config: FingerLimit = FingerLimit(),
 ) -> FingerReport:
     """Scale back the finger opening of ``side`` in ``frames`` where it enters ``obstacles`` (edits ``track``).
 
@@ -54,6 +49,7 @@ def limit_opening(
         frames: ``(F,)`` consecutive frame indices around one grasp or release.
         grasp_fingers: ``(15, 3)`` the grasp keyframe's fingers (offsets from the mean hand).
         hand_ids: vertices of that hand.
+        config: the shares tried, the depth allowed, the smoothing (``MotionOptions.fingers``).
     """
     frames = np.asarray(frames, dtype=np.int64)
     if len(frames) == 0 or len(obstacles) == 0:
@@ -62,8 +58,8 @@ def limit_opening(
     hand = track.hand(side)
     planned = hand[idx].clone()  # (F, 15, 3)
     g = grasp_fingers.to(planned)[None]
-    levels = torch.as_tensor(LEVELS, dtype=planned.dtype)
-    F, L = len(frames), len(LEVELS)
+    levels = torch.as_tensor(config.levels, dtype=planned.dtype)
+    F, L = len(frames), len(config.levels)
     finger_slice = slice(25, 40) if side == "left" else slice(40, 55)
     mean = kin.hand_mean[:15] if side == "left" else kin.hand_mean[15:]
 
@@ -81,14 +77,14 @@ def limit_opening(
     # the planned opening first: only the frames where it enters something try the other levels
     depth = torch.zeros(F, L, dtype=planned.dtype)
     depth[:, 0] = depth_of(torch.arange(F), levels[:1])[:, 0]
-    deep = torch.nonzero(depth[:, 0] > MARGIN_M).flatten()
+    deep = torch.nonzero(depth[:, 0] > config.margin_m).flatten()
     if len(deep):
         depth[deep, 1:] = depth_of(deep, levels[1:])
-    allowed = torch.maximum(depth[:, -1], torch.as_tensor(MARGIN_M, dtype=depth.dtype))
+    allowed = torch.maximum(depth[:, -1], torch.as_tensor(config.margin_m, dtype=depth.dtype))
     ok = depth <= allowed[:, None] + 1e-6  # the last level (the grasp curl) is always ok
     first_ok = ok.to(torch.int64).argmax(dim=1)
     alpha = levels[first_ok].double().numpy()
-    alpha = _smooth_below(alpha, SMOOTH_FRAMES)
+    alpha = _smooth_below(alpha, config.smooth_frames)
     limited = int((alpha < 1.0 - 1e-9).sum())
     if limited == 0:
         return FingerReport(F, 0, float(depth[:, 0].max()), float(depth[:, 0].max()))

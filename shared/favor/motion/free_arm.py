@@ -33,17 +33,7 @@ from favor.motion.steps import StepInfo, hand_side, towards_body
 from favor.motion.trajectories import clearance_path, detour_positions, minimum_jerk, phase_taus
 
 J = SMPLX_JOINT_NAMES.index
-COARSE_M = 0.15
-"""Every forearm or hand vertex lies within this distance of its elbow, wrist or a finger joint (the coarse
-test: the middle of a 25 cm forearm is ~13 cm from both ends)."""
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")
-
-
-LEASH_M = 0.2
-"""On a walk, a re-planned free wrist stays within this of where the interpolation holds it relative to the pelvis
-(metres): the straight line from a walk's first wrist position to its last cuts across the body's turns, and flung
-the arm 0.45 m behind the body on the dining room's walks; such a phase is left to eq. 5.  (Standing, the plan
-moves the hand out from under a trunk bending towards a shelf by more than this, on purpose.)"""
 
 
 def _leash(kin: PoseKinematics, before: torch.Tensor, after: torch.Tensor, transl: torch.Tensor, joint: int) -> float:
@@ -124,7 +114,7 @@ def plan_free_arm(
         rows = torch.arange(max(ph.first - 1, 0), ph.last + 1)
         with torch.no_grad():  # no forearm or hand vertex can be near if none of its joints is
             coarse = sdf(joints[rows][:, _arm_joints(side)].float())
-        if float(coarse.min()) >= trigger + COARSE_M:
+        if float(coarse.min()) >= trigger + options.free_arm_coarse_m:
             continue
         local, transl = track.local[rows], track.transl[rows]
         check = arm_ids(side)
@@ -142,7 +132,7 @@ def plan_free_arm(
         detour = clearance_path(
             sdf, T[0], T[-1], hand_local, options.clearance_m, options.max_arc_m,
             back=towards_body(body_xy, a, b), body_xy=body_xy,
-            max_offset=options.max_swerve_m,
+            max_offset=options.max_swerve_m, search_margin_m=options.clearance_search_m,
         )  # fmt: skip
         s = np.concatenate([[0.0], minimum_jerk(phase_taus(len(rows) - 1))])
         target = torch.as_tensor(detour_positions(a, b, s, detour), dtype=local.dtype)
@@ -152,11 +142,11 @@ def plan_free_arm(
             kin, local, transl, chain, target, torch.as_tensor(T[:, :3, :3], dtype=local.dtype),
             iters=options.ik_iters, damping=options.ik_damping_m2, active=active,
         )  # fmt: skip
-        eased, _ = ease_branch_flips(solved.local, chain, active, options.fps)
+        eased, _ = ease_branch_flips(solved.local, chain, active, options)
         after = _gaps(kin, eased, transl, check, sdf)
         kept = float(after.min()) > float(before.min())
         if kept and ph.name == "walk":  # the body walks (and turns) under the arm: the wrist keeps with it
-            kept = _leash(kin, local, eased, transl, chain.effector) <= LEASH_M
+            kept = _leash(kin, local, eased, transl, chain.effector) <= options.free_arm_leash_m
         if kept:
             track.local[rows] = eased
         reports.append(FreeArmReport(ph.name, ph.step, side, float(before.min()), float(after.min()), kept))

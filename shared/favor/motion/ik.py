@@ -18,6 +18,7 @@ import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, SMPLX_PARENTS
+from favor.motion.config import MotionOptions
 from favor.motion.kinematics import PoseKinematics
 
 J = SMPLX_JOINT_NAMES.index
@@ -187,15 +188,14 @@ def ease_jumps(
     return out, count
 
 
-MAX_JOINT_STEP_RAD_S = 8.0
-"""An arm joint turning faster than this (rad/s) between two IK'd frames has flipped branch."""
-EASE_S = 0.15
-"""A branch flip is spread over this long either side, seconds."""
-
-
-def ease_branch_flips(local: torch.Tensor, chain: Chain, active: torch.Tensor, fps: int) -> tuple[torch.Tensor, int]:
-    """:func:`ease_jumps` on an IK'd chain at ``fps`` with the arm's branch-flip limits."""
-    return ease_jumps(local, chain.joints, active, max_step_rad=MAX_JOINT_STEP_RAD_S / fps, radius=round(EASE_S * fps))
+def ease_branch_flips(
+    local: torch.Tensor, chain: Chain, active: torch.Tensor, options: MotionOptions
+) -> tuple[torch.Tensor, int]:
+    """:func:`ease_jumps` on an IK'd chain at ``options.fps`` with the arm's branch-flip limits
+    (``options.ik_max_joint_step_rad_s``, ``options.ik_ease_s``)."""
+    fps = options.fps
+    step = options.ik_max_joint_step_rad_s / fps
+    return ease_jumps(local, chain.joints, active, max_step_rad=step, radius=round(options.ik_ease_s * fps))
 
 
 def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, torch.Tensor]:

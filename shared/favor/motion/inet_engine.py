@@ -31,13 +31,6 @@ from favor.motion.steps import StepInfo, hand_side
 
 REPLACED = {"reach": ("reach", "approach"), "lift": ("lift", "carry", "place")}
 """First phase of a replaced run -> the synthesizer phases the rollout stands for."""
-PLAN_FACTOR = 2.5
-"""A rollout may take this many times the synthesizer's planned frames for the phases it replaces."""
-MIN_FRAMES = 30
-APPROACH_SHARE = 0.25
-"""Share of a 0:G rollout named ``approach`` (the rest is ``reach``)."""
-GP_SHARES = (0.15, 0.15)
-"""Shares of a G:P rollout named ``lift`` and ``place`` (the rest is ``carry``)."""
 
 
 @dataclass
@@ -97,7 +90,7 @@ class InetHook:
                     self.runtime, "0g" if p.name == "reach" else "gp", kin, sets, ctx_l, ctx_t, key_local[goal],
                     key_transl[goal].to(kin.dtype), hand_side(info.side), track.betas, info.obstacles,
                     regions.collision_vertices, options, self.config,
-                    max(MIN_FRAMES, round(PLAN_FACTOR * (last + 1 - p.first))),
+                    max(self.config.min_frames, round(self.config.plan_factor * (last + 1 - p.first))),
                 )  # fmt: skip
             except FavorError as e:
                 self.chunks += int(e.extra.get("chunks", 0))
@@ -116,12 +109,12 @@ class InetHook:
             start = new.num_frames
             s = np.linspace(0.0, 1.0, n + 1)[1:]
             if p.name == "reach":
-                n_approach = min(n - 1, max(1, round(APPROACH_SHARE * n)))
+                n_approach = min(n - 1, max(1, round(self.config.approach_share * n)))
                 named: tuple[tuple[str, int], ...] = (("reach", n - n_approach), ("approach", n_approach))
                 key_a, key_b, carried = info.key_start, info.key_grasp, None
             else:
-                n_lift = max(1, round(GP_SHARES[0] * n))
-                n_place = max(1, round(GP_SHARES[1] * n))
+                n_lift = max(1, round(self.config.gp_shares[0] * n))
+                n_place = max(1, round(self.config.gp_shares[1] * n))
                 n_carry = n - n_lift - n_place
                 if n_carry < 1:
                     n_lift, n_carry, n_place = 1, max(1, n - 2), 1

@@ -47,7 +47,14 @@ def object_poses(
         window = torch.as_tensor(np.minimum(ramp_in, ramp_in[::-1]))
         sdf = object_frame_sdf(objects[info.object_id])
         D, before, after, refined = refine_binding(
-            T_wrist, hand, T_wo, sdf, window, options.carry_iters if options.carry_refine else 0
+            T_wrist,
+            hand,
+            T_wo,
+            sdf,
+            window,
+            options.carry_iters if options.carry_refine else 0,
+            reg=options.carry_reg,
+            cull_m=options.carry_cull_m,
         )
         poses = (T_wrist @ torch.as_tensor(T_wo) @ D).numpy()
         poses[0] = info.T_start

@@ -41,9 +41,6 @@ from favor.schemas.scene import Scene, SceneObject
 
 UP = np.array([0.0, 0.0, 1.0])
 
-REACH_SHARE = 0.85
-"""Share of the rest->grasp joint interpolation done by the end of the reach (the rest in the approach)."""
-
 
 def hand_side(side: str) -> Literal["right", "left"]:
     """The contract's hand literal for a step's side string."""
@@ -193,6 +190,7 @@ def plan_step(
     """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`); ``carry`` when the step walks
     its object from the grasp spot to the place spot (``info.key_stand``)."""
     side, fps, timing = info.side, options.fps, options.timing
+    share = options.reach_share  # of the rest->grasp joint interpolation done by the end of the reach
     Tw = key_wrist[side]
     T_rest, T_grasp, T_end = Tw[info.key_start], Tw[info.key_grasp], Tw[info.key_end]
     hand = (keys.right_hand_pose if side == "right" else keys.left_hand_pose).detach().double().numpy()
@@ -232,20 +230,21 @@ def plan_step(
         detour = clearance_path(
             obst, Ta, Tb, points, options.clearance_m, rise,
             back=towards_body(at, Ta[:3, 3], Tb[:3, 3]), body_xy=at, max_offset=swerve,
+            search_margin_m=options.clearance_search_m,
         )  # fmt: skip
         return s, _wrist_path(Ta, Tb, s, detour)
 
     # reach and approach: rest -> pre-grasp (arc) -> grasp (straight)
     d = float(np.linalg.norm(T_pre[:3, 3] - T_rest[:3, 3]))
     s, wrist = move(T_rest, T_pre, move_seconds(d, timing), hand_local, sdf)
-    tl.add("reach", step, ks, kg, REACH_SHARE * s, wrist=wrist, fingers=lerp(f_start, f_open, s), side=side)
+    tl.add("reach", step, ks, kg, share * s, wrist=wrist, fingers=lerp(f_start, f_open, s), side=side)
     s, wrist = move(T_pre, T_grasp, timing.approach_s, hand_local, None)
     tl.add(
         "approach",
         step,
         ks,
         kg,
-        REACH_SHARE + (1 - REACH_SHARE) * s,
+        share + (1 - share) * s,
         wrist=wrist,
         fingers=hold(f_open, len(s)),
         side=side,
@@ -294,7 +293,7 @@ def plan_step(
     # than its own length so it stays as slow as the approach
     s, wrist = move(T_place, T_post, timing.approach_s, hand_local, back_sdf, bend=options.approach_m)
     tl.add(
-        "retreat", step, kp, ke, (1 - REACH_SHARE) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side,
+        "retreat", step, kp, ke, (1 - share) * s, wrist=wrist, fingers=hold(f_open, len(s)), side=side,
         pin_key=pin,
     )  # fmt: skip
     d = float(np.linalg.norm(T_end[:3, 3] - T_post[:3, 3]))
@@ -306,7 +305,7 @@ def plan_step(
         torch.allclose(keys.global_orient[kr], keys.global_orient[ke], atol=1e-3)
     )
     tl.add(
-        "return", step, kp, ke, (1 - REACH_SHARE) + REACH_SHARE * s, wrist=wrist, fingers=lerp(f_open, f_end, s),
+        "return", step, kp, ke, (1 - share) + share * s, wrist=wrist, fingers=lerp(f_open, f_end, s),
         side=side, pinned=same_spot, pin_key=pin,
     )  # fmt: skip
 
@@ -336,7 +335,7 @@ def _carry_walk(
     lowest = max(float((object_local @ T[:3, :3].T)[:, 2].min() + T[2, 3]) for T in (O_lift, O_above))
     O_hold = hold_pose(
         O_lift, lowest, H_a, side, object_local, T_ow, hand_local, carry.route,
-        info.obstacles,
+        info.obstacles, options.hold,
     )  # fmt: skip
     O_hold_b = H_b @ np.linalg.inv(H_a) @ O_hold
     carry_sdf = info.obstacles if len(info.obstacles) else None

@@ -154,11 +154,6 @@ def _route_walks(
     ]
 
 
-SWING_MARGIN_M = 0.02
-"""A swinging arm keeps this much beyond the free-arm planning's trigger and eq. 5's culling distance off the
-obstacles (metres), so neither of them has to move it (both then leave the walk as it was without the swing)."""
-
-
 def _with_stands(
     model: BodyModel, kin: PoseKinematics, keys: BodyParams, steps: list[StepInfo], options: MotionOptions
 ) -> tuple[BodyParams, list[StepInfo]]:
@@ -299,9 +294,10 @@ def synthesize_detailed(
             carry = None
             if info.key_stand is not None:
                 via = routes[(info.key_start, info.key_stand)]
+                route = [headings[k] for k in (info.key_start, *via, info.key_stand)]
                 carry = CarryWalk(
                     _carry_walker(walks, info, via, key_posed, options),
-                    headings, route_headings([headings[k] for k in (info.key_start, *via, info.key_stand)]),
+                    headings, route_headings(route, options.hold.route_sample_m),
                 )  # fmt: skip
             plan_step(
                 tl, replace(info, key_end=info.key_rest) if walk_after else info, key_wrist, keys, kin,
@@ -352,7 +348,7 @@ def synthesize_detailed(
                 torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping_m2,
                 active=torch.as_tensor(mask),
             )  # fmt: skip
-            track.local, _ = ease_branch_flips(result.local, arm_chain(side), torch.as_tensor(mask), options.fps)
+            track.local, _ = ease_branch_flips(result.local, arm_chain(side), torch.as_tensor(mask), options)
         lap("ik")
 
         for info in steps:
@@ -365,18 +361,18 @@ def synthesize_detailed(
         for walk in walks:
             rows = torch.as_tensor(walk.frames)
             straight = track.local[rows].clone(), track.transl[rows].clone()
-            solve_legs(kin, track, walk.frames, walk.plan, key_local[walk.key_from])
-            away = clearance_detour(kin, track, walk.frames, walk.obstacles, regions.collision_vertices)
+            solve_legs(kin, track, walk.frames, walk.plan, key_local[walk.key_from], options.gait.knee_hint_rad)
+            away = clearance_detour(kin, track, walk.frames, walk.obstacles, regions.collision_vertices, options.gait)
             if away is not None:  # the legs or hips brush a table edge: bow the walk out and solve again
                 track.local[rows], track.transl[rows] = straight
                 plan = plan_walk(walk.start, walk.end, options.fps, options.gait, away)
-                solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from])
+                solve_legs(kin, track, walk.frames, plan, key_local[walk.key_from], options.gait.knee_hint_rad)
             # the hanging arms counter-swing (not the one carrying the object)
             holding = any(tl.carried[int(f)] is not None for f in walk.frames)
             free = [s for s in ("left", "right") if not (holding and s == tl.side[int(walk.frames[0])])]
             swing_arms(
                 kin, track, walk.frames, walk.plan.lead, free, options.gait.arm_swing_rad, walk.obstacles,
-                max(options.free_arm_trigger_m, options.cull_m) + SWING_MARGIN_M,
+                max(options.free_arm_trigger_m, options.cull_m) + options.gait.arm_swing_margin_m,
             )  # fmt: skip
         lap("feet")
 
@@ -410,7 +406,7 @@ def synthesize_detailed(
                     )
                 )
         for info in steps:
-            finger_reports += _limit_fingers(kin, track, tl, info, keys, regions, around[info.index])
+            finger_reports += _limit_fingers(kin, track, tl, info, keys, regions, around[info.index], options)
         lap("avoidance")
 
         object_tracks, carry_reports = object_poses(tl, steps, kin, track, objects, regions, options)
@@ -433,6 +429,7 @@ def _limit_fingers(
     keys: BodyParams,
     regions: Any,
     around: tuple[PrimitiveSet, PrimitiveSet],
+    options: MotionOptions,
 ) -> list[FingerReport]:
     """Keep the opening hand out of the scene around the grasp (object at its start) and the release (at its target)."""
     side = hand_side(info.side)
@@ -441,7 +438,8 @@ def _limit_fingers(
     out = []
     for phases, obstacles in ((("approach", "grasp"), around[0]), (("release", "retreat"), around[1])):
         first, last = tl.span(phases[0], info.index).first, tl.span(phases[1], info.index).last
-        out.append(limit_opening(kin, track, np.arange(first, last + 1), side, hand[info.key_grasp], obstacles, ids))
+        frames = np.arange(first, last + 1)
+        out.append(limit_opening(kin, track, frames, side, hand[info.key_grasp], obstacles, ids, options.fingers))
     return out
 
 

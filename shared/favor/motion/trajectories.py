@@ -20,13 +20,10 @@ import roma
 import torch
 
 from favor.geometry.sdf import PrimitiveSet
-from favor.motion.config import Timing
+from favor.motion.config import MotionOptions, Timing
 
 SdfFn = Callable[[torch.Tensor], torch.Tensor]
 UP = np.array([0.0, 0.0, 1.0])
-
-SEARCH_MARGIN_M = 0.05
-"""The clearance search looks at the obstacles within ``clearance`` + this of its candidates."""
 
 
 def minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -132,6 +129,7 @@ def clearance_path(
     max_points: int = 64,
     batch: int = 48,
     coarse: tuple[int, int] = (4, 8),
+    search_margin_m: float = MotionOptions.clearance_search_m,
 ) -> Detour:
     """The shortest detour keeping rigid points ``clearance`` off the obstacles.
 
@@ -160,6 +158,8 @@ def clearance_path(
         batch: candidates evaluated per SDF call.
         coarse: every how many samples and points the first pass looks at (``(1, 1)``: the first
             pass is the full one -- the exhaustive reference; the answer is the same).
+        search_margin_m: the search looks at the obstacles within ``clearance`` + this of its candidates
+            (``MotionOptions.clearance_search_m``).
     """
     if sdf is None or len(points_local) == 0:
         return STRAIGHT
@@ -182,7 +182,7 @@ def clearance_path(
         spread = rotated.reshape(-1, 3).numpy()
         lo = reach.min(axis=0) + np.minimum(spread.min(axis=0), 0.0)
         hi = reach.max(axis=0) + np.maximum(spread.max(axis=0), 0.0)
-        sdf = sdf.near(lo, hi, clearance + SEARCH_MARGIN_M)
+        sdf = sdf.near(lo, hi, clearance + search_margin_m)
     length = np.linalg.norm(np.diff(paths, axis=1), axis=-1).sum(axis=1)
     keep = np.ones(len(vecs), dtype=bool)
     if body_xy is not None:

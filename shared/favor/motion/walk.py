@@ -40,12 +40,6 @@ SIDES = ("right", "left")
 ANKLE = {s: SMPLX_JOINT_NAMES.index(f"{s}_ankle") for s in SIDES}
 HIP = {s: SMPLX_JOINT_NAMES.index(f"{s}_hip") for s in SIDES}
 KNEE = {s: SMPLX_JOINT_NAMES.index(f"{s}_knee") for s in SIDES}
-PENETRATION_OK_M = 0.005
-"""A walk that keeps every collision vertex within this depth of the obstacles needs no detour, metres."""
-CLEARANCE_M = 0.02
-"""Gap a detour leaves beyond the deepest penetration, metres."""
-KNEE_HINT_RAD = 0.5
-"""Knee flexion (about its local x axis) the leg IK starts from at mid-swing, radians."""
 TOES = {s: SMPLX_JOINT_NAMES.index(f"{s}_foot") for s in SIDES}
 
 
@@ -151,6 +145,7 @@ def solve_legs(
     frames: np.ndarray,
     plan: WalkPlan,
     toes_local: torch.Tensor,
+    knee_hint_rad: float,
     *,
     iters: int = 10,
     damping: float = 1e-4,
@@ -159,7 +154,7 @@ def solve_legs(
 
     The pelvis first drops by however much the longer leg would otherwise have to over-stretch
     (a walking body is a little lower than a standing one).  Each leg is one hip-knee-ankle
-    chain; a swinging leg starts from a knee flexed by up to :data:`KNEE_HINT_RAD` (with the
+    chain; a swinging leg starts from a knee flexed by up to ``knee_hint_rad`` (``Gait.knee_hint_rad``; with the
     swing, so nothing jumps as the foot leaves the floor), so the solution bends it forwards.
 
     Args:
@@ -187,7 +182,7 @@ def solve_legs(
         # a straight knee is a singular start: the least-squares step would shorten the leg by
         # swinging the hip out; a slight flexion, growing with the swing, makes it bend forwards
         bend = torch.zeros(len(idx), 3, dtype=local.dtype)
-        bend[:, 0] = KNEE_HINT_RAD * torch.as_tensor(plan.swing[side], dtype=local.dtype)
+        bend[:, 0] = knee_hint_rad * torch.as_tensor(plan.swing[side], dtype=local.dtype)
         local[:, KNEE[side]] = local[:, KNEE[side]] @ roma.rotvec_to_rotmat(bend)
         local = solve_chain(
             kin, local, transl, leg_chain(side), target[:, :3, 3], target[:, :3, :3], iters=iters, damping=damping,
@@ -199,9 +194,15 @@ def solve_legs(
 
 
 def clearance_detour(
-    kin: PoseKinematics, track: PoseTrack, frames: np.ndarray, obstacles: PrimitiveSet, vertex_ids: np.ndarray
+    kin: PoseKinematics,
+    track: PoseTrack,
+    frames: np.ndarray,
+    obstacles: PrimitiveSet,
+    vertex_ids: np.ndarray,
+    gait: Gait,
 ) -> np.ndarray | None:
-    """The horizontal detour that keeps the walking body ``CLEARANCE_M`` off ``obstacles``, or None.
+    """The horizontal detour that keeps the walking body ``gait.detour_clearance_m`` off ``obstacles``, or None
+    (none needed: no collision vertex deeper than ``gait.penetration_ok_m``).
 
     Measured on the straight walk (``track`` with its legs solved): the deepest collision vertex
     inside an obstacle sets the size, the obstacle's outward normal there the direction.
@@ -214,7 +215,7 @@ def clearance_detour(
         d = obstacles(verts)
     worst = int(torch.argmin(d))
     depth = -float(d[worst])
-    if depth <= PENETRATION_OK_M:
+    if depth <= gait.penetration_ok_m:
         return None
     p = verts[worst].detach().clone().requires_grad_(True)
     obstacles(p[None]).sum().backward()
@@ -224,7 +225,7 @@ def clearance_detour(
     norm = float(np.linalg.norm(out))
     if norm < 1e-6:
         return None
-    return out / norm * (depth + CLEARANCE_M)
+    return out / norm * (depth + gait.detour_clearance_m)
 
 
 @dataclass(frozen=True)
