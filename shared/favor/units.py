@@ -1,7 +1,7 @@
 """The one unit-suffix rule of the typed configs, and its checker.
 
 The rule (docs/development.md#configuration-units): a config field that holds a quantity with a unit ends
-in that unit's suffix (:data:`SUFFIXES`: ``_m``, ``_mm``, ``_m2``, ``_s``, ``_rad``, ``_deg``, ``_m_s``,
+in that unit's suffix (:data:`SUFFIXES`: ``_m``, ``_mm``, ``_m2``, ``_cm3``, ``_s``, ``_rad``, ``_deg``, ``_m_s``,
 ``_rad_s``) and is annotated with the matching type below (``contact_radius_m: Metres = 0.03``; a tuple of
 them, ``tuple[Metres, ...]``, for a list of values).  A field without a suffix is dimensionless — a weight,
 a count, a fraction or ratio, a learning rate, a flag, a name — and is a plain ``float``, ``int``, ``bool``
@@ -36,13 +36,14 @@ class Unit:
 Metres = Annotated[float, Unit("m")]
 Millimetres = Annotated[float, Unit("mm")]
 SquareMetres = Annotated[float, Unit("m2")]
+CubicCentimetres = Annotated[float, Unit("cm3")]
 Seconds = Annotated[float, Unit("s")]
 Radians = Annotated[float, Unit("rad")]
 Degrees = Annotated[float, Unit("deg")]
 MetresPerSecond = Annotated[float, Unit("m_s")]
 RadiansPerSecond = Annotated[float, Unit("rad_s")]
 
-SUFFIXES = ("m_s", "rad_s", "mm", "m2", "m", "s", "rad", "deg")
+SUFFIXES = ("m_s", "rad_s", "cm3", "mm", "m2", "m", "s", "rad", "deg")
 """Unit suffixes of field names, longest match first (``_m_s`` before ``_s``)."""
 
 _UNIT_WORDS = re.compile(

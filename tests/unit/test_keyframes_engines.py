@@ -255,7 +255,7 @@ def test_knet_seed_selects_the_latents(tiny) -> None:  # type: ignore[no-untyped
     assert float((a.grasp.body_pose - b.grasp.body_pose).abs().max()) > 1e-3
     # the place carries the grasp's hand: the object moves rigidly with it
     assert torch.equal(a.place.left_hand_pose, a.grasp.left_hand_pose)
-    if not gate_failures(a.metrics, a.place_solution):
+    if not gate_failures(a.metrics, a.place_solution, options):
         assert a.place_solution.terms["place_position_mm"] < 2.0
 
 

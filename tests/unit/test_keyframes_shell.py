@@ -67,7 +67,7 @@ def test_the_grasp_sdf_is_exact_near_the_object_and_a_lower_bound_far_from_it() 
     rng = np.random.default_rng(1)
     points = torch.as_tensor(world_mesh(bowl).bounds.mean(axis=0) + 0.1 * rng.normal(size=(400, 3))).float()
     e, g = exact(points).numpy(), grasp(points).numpy()
-    near = e < 0.05  # within EXACT_WITHIN_M of the mesh, so of its box
+    near = e < 0.05  # within SolveConfig.exact_within_m of the mesh, so of its box
     assert near.sum() > 50 and (~near).sum() > 50
     np.testing.assert_allclose(g[near], e[near], atol=1e-6)
     assert np.all(g[~near] <= e[~near] + 1e-6) and np.all(g[~near] > 0.0)

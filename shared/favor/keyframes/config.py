@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from favor.keyframes.standing import ReachModel, SpotSearch
-from favor.units import Degrees, Metres, Millimetres, Radians
+from favor.units import CubicCentimetres, Degrees, Metres, Millimetres, Radians
 
 HandChoice = Literal["right", "left", "auto"]
 
@@ -200,6 +200,19 @@ class KnetOptions:
     """Samples refined at most, best score first: the next is tried when one's keyframes fail the gates."""
     fallback: bool = True
     """Solve the step with the full optimizer when the refined keyframes fail the gates."""
+    hand_object_gate_mm: Millimetres = 5.0
+    """Gate: the grasp's nearest hand vertex at most this far from the object."""
+    siv_gate_cm3: CubicCentimetres = 2.0
+    """Gate: the object's volume inside the body at the grasp at most this."""
+    static_gate_mm: Millimetres = 5.0
+    """Gate: no body vertex deeper than this inside a static object, grasp and place."""
+    refined_gap_m: Metres = 0.002
+    """Refine: Adam stops once the hand's nearest vertex is this close to the object ..."""
+    refined_depth_m: Metres = 0.002
+    """... the hand and forearm's summed depth inside it below this and no body vertex in a static object
+    (the closing phase does the last millimetres)."""
+    collision_margin_m: Metres = 0.004
+    """Scoring: body vertices closer than this to a static object count as inside (the optimizer's margin)."""
 
 
 @dataclass(frozen=True)

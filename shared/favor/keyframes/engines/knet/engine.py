@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Protocol
 
@@ -40,7 +41,7 @@ from favor.body.limits import absolute_full_pose
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
 from favor.geometry.transforms import T_from_pose, invert_T
-from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.config import KeyframeOptions, KnetOptions
 from favor.keyframes.engines import KeyframeEngine, register_engine
 from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
 from favor.keyframes.grasp_choice import grasp_candidates
@@ -73,21 +74,6 @@ if TYPE_CHECKING:
     from favor.schemas.motion import GroundingStep
     from favor.schemas.scene import Scene, SceneObject
 
-HAND_OBJECT_GATE_MM = 5.0
-"""Gate: the grasp's nearest hand vertex at most this far from the object, millimetres."""
-SIV_GATE_CM3 = 2.0
-"""Gate: the object's volume inside the body at the grasp at most this, cm^3."""
-STATIC_GATE_MM = 5.0
-"""Gate: no body vertex deeper than this inside a static object, grasp and place, millimetres."""
-REFINED_GAP_M = 0.002
-"""Refine: Adam stops once the hand's nearest vertex is this close to the object (metres) ...
-"""
-REFINED_DEPTH_M = 0.002
-"""... the hand and forearm's summed depth inside it below this (metres) and no body vertex in a static object
-(the closing phase does the last millimetres)."""
-COLLISION_MARGIN_M = 0.004
-"""Scoring: body vertices closer than this to a static object count as inside (the optimizer's margin)."""
-
 
 class Decoder(Protocol):
     """What the engine needs of :class:`favor.knet.runtime.KnetRuntime`."""
@@ -117,13 +103,13 @@ class Scores:
     parts: dict[str, torch.Tensor]
 
 
-def _static_depth(points: torch.Tensor, obstacles: SdfFn | None) -> torch.Tensor:
-    """``(K, P, 3)`` -> ``(K,)`` summed depth (metres) of the points inside the obstacles (with the margin)."""
+def _static_depth(points: torch.Tensor, obstacles: SdfFn | None, margin_m: float) -> torch.Tensor:
+    """``(K, P, 3)`` -> ``(K,)`` summed depth (metres) of the points inside the obstacles (with ``margin_m``)."""
     if obstacles is None or (isinstance(obstacles, PrimitiveSet) and len(obstacles) == 0):
         return torch.zeros(points.shape[0], dtype=points.dtype)
     k, p, _ = points.shape
     sdf = obstacles(points.reshape(-1, 3)).reshape(k, p)
-    return torch.relu(COLLISION_MARGIN_M - sdf).sum(dim=1)
+    return torch.relu(margin_m - sdf).sum(dim=1)
 
 
 def _common(
@@ -173,7 +159,7 @@ def score_grasps(
         parts = {
             "gap": hand_sdf.min(dim=1).values.clamp(min=0.0),
             "penetration": torch.relu(-hand_sdf).sum(dim=1) + torch.relu(-forearm_sdf).sum(dim=1),
-            "collision": _static_depth(rows(regions.collision_vertices), obstacles),
+            "collision": _static_depth(rows(regions.collision_vertices), obstacles, options.knet.collision_margin_m),
             "palm": sdf(rows(hand.palm).mean(dim=1)).abs(),
             **_common(model, params, rows(regions.soles), soles_ref),
         }
@@ -233,7 +219,9 @@ def score_places(
         parts = {
             "wrist": (out.joints[:, j] - p_t).norm(dim=1),
             "wrist_rotation": (out.joint_rotmats[:, j] - R_t).square().sum(dim=(1, 2)),
-            "collision": _static_depth(out.vertices[:, skinned.rows(regions.collision_vertices)], obstacles),
+            "collision": _static_depth(
+                out.vertices[:, skinned.rows(regions.collision_vertices)], obstacles, options.knet.collision_margin_m
+            ),
             **_common(model, params, out.vertices[:, skinned.rows(regions.soles)], soles_ref),
         }
     total = (
@@ -249,11 +237,12 @@ def score_places(
 def gate_failures(metrics: KeyframeMetrics, place: Solution, options: KeyframeOptions) -> list[str]:
     """Why refined keyframes cannot stand (empty: they pass)."""
     out = []
-    if not metrics.hand_object_distance_mm <= HAND_OBJECT_GATE_MM:
+    knet = options.knet
+    if not metrics.hand_object_distance_mm <= knet.hand_object_gate_mm:
         out.append(f"hand-object {metrics.hand_object_distance_mm:.1f} mm")
-    if not metrics.siv_cm3 <= SIV_GATE_CM3:
+    if not metrics.siv_cm3 <= knet.siv_gate_cm3:
         out.append(f"SIV {metrics.siv_cm3:.2f} cm^3")
-    if not metrics.static_penetration_mm <= STATIC_GATE_MM:
+    if not metrics.static_penetration_mm <= knet.static_gate_mm:
         out.append(f"static penetration {metrics.static_penetration_mm:.1f} mm")
     miss = place.terms.get("place_position_mm", 0.0)
     if not miss < options.solve.place_miss_mm:
@@ -261,10 +250,11 @@ def gate_failures(metrics: KeyframeMetrics, place: Solution, options: KeyframeOp
     return out
 
 
-def _refined(terms: dict[str, torch.Tensor]) -> bool:
-    return (
-        float(terms["touch"].detach()) < REFINED_GAP_M**2
-        and float(terms["penetration"].detach()) < REFINED_DEPTH_M
+def _refined(knet: KnetOptions) -> Callable[[dict[str, torch.Tensor]], bool]:
+    """The refine's early stop: the hand on the object, not in it, the body out of the static objects."""
+    return lambda terms: (
+        float(terms["touch"].detach()) < knet.refined_gap_m**2
+        and float(terms["penetration"].detach()) < knet.refined_depth_m
         and float(terms["collision"].detach()) == 0.0
     )
 
@@ -409,7 +399,7 @@ class KnetEngine(KeyframeEngine):
             grasp = refine_grasp(
                 model, rest, start, [centre, normal, axis], sdf, points, scenery,
                 getattr(start, hand_field)[0].detach(), budget, hand, reference=start, whole_body=True,
-                done=_refined,
+                done=_refined(knet),
             )  # fmt: skip
             grasp.candidate = best
             grasp.terms["knet_sample_score"] = float(scores.total[best])
