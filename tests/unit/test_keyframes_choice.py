@@ -236,7 +236,13 @@ def test_place_fit_orders_clear_then_on_target_then_the_rotation_misfit() -> Non
         terms = {"place_collision_mm": collision, "place_position_mm": position, "place_rotation_deg": rotation}
         return Solution(None, 0, 0.0, 0.0, terms)  # type: ignore[arg-type]
 
-    ranked = sorted([sol(0, 0.1, 40), sol(3, 0.1, 1), sol(0, 5, 2), sol(0, 0.2, 12), sol(0, 9, 0)], key=_place_fit)
+    from favor.keyframes.config import KeyframeOptions
+
+    options = KeyframeOptions()
+    ranked = sorted(
+        [sol(0, 0.1, 40), sol(3, 0.1, 1), sol(0, 5, 2), sol(0, 0.2, 12), sol(0, 9, 0)],
+        key=lambda s: _place_fit(s, options),
+    )
     assert [s.terms["place_rotation_deg"] for s in ranked] == [12, 40, 2, 0, 1]  # both missing: the nearer first
     from favor.geometry.transforms import T_from_pose
 
