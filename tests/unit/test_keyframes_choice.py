@@ -292,3 +292,25 @@ def test_a_place_past_the_wrist_range_is_regrasped_and_never_worse() -> None:
     assert regrasped.regrasps >= 1
     assert regrasped.follow_deg <= plain.follow_deg + 1e-6
     assert regrasped_step.metrics.contact
+
+
+def test_leans_needed_is_the_first_bend_whose_shoulder_reaches_each_point() -> None:
+    """The batched reach test against its definition: the first of the bends from upright to the support's
+    limit at which the bent shoulder (``ReachModel.shoulders``) is within the arm of the point."""
+    from favor.keyframes.standing import ReachModel
+
+    model = ReachModel()
+    rng = np.random.default_rng(7)
+    spots = [StandingSpot(float(x), float(y), float(a), False) for x, y, a in rng.uniform(-1, 1, (40, 3)) * [1, 1, 3]]
+    points = [np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), z]) for z in (0.45, 0.8, 1.1)]
+    tops = [0.4, 0.75, 1.0]
+    for side in ("right", "left"):
+        got = model.leans_needed(spots, points, side, tops)
+        assert got.shape == (40, 3) and np.isfinite(got).any() and np.isinf(got).any()
+        for i, spot in enumerate(spots):
+            for j, (p, top) in enumerate(zip(points, tops, strict=True)):
+                leans = np.linspace(0.0, model.max_lean(top), 31)
+                near = np.linalg.norm(model.shoulders(spot, side, leans) - p, axis=1) <= model.arm_m
+                want = leans[np.flatnonzero(near)[0]] if near.any() else math.inf
+                assert got[i, j] == want and model.lean_needed(spot, p, side, top) == want
+    assert model.leans_needed([], points, "right", tops).shape == (0, 3)

@@ -119,10 +119,33 @@ class ReachModel:
 
     def lean_needed(self, spot: StandingSpot, point: np.ndarray, side: str, support_top: float) -> float:
         """The smallest forward bend (radians) at which ``point`` is within ``arm_m`` of the shoulder; inf if none."""
-        leans = np.linspace(0.0, self.max_lean(support_top), 31)
-        shoulders = self.shoulders(spot, side, leans)
-        ok = np.flatnonzero(np.linalg.norm(shoulders - np.asarray(point, dtype=np.float64), axis=1) <= self.arm_m)
-        return float(leans[ok[0]]) if ok.size else float("inf")
+        return float(self.leans_needed([spot], [point], side, [support_top])[0, 0])
+
+    def leans_needed(
+        self, spots: Sequence[StandingSpot], points: Sequence[np.ndarray], side: str, support_tops: Sequence[float]
+    ) -> np.ndarray:
+        """``(S, P)`` :meth:`lean_needed` of every spot and point in one pass (inf where none): the first of 31
+        bends from upright to :meth:`max_lean` at which the shoulder comes within ``arm_m`` of the point.
+
+        A ranking asks this of a few hundred spots; one array per point instead of a call per spot and point."""
+        out = np.full((len(spots), len(points)), np.inf)
+        if not len(spots):
+            return out
+        sign = 1.0 if side == "right" else -1.0
+        rise = SHOULDER_HEIGHT - HIP_HEIGHT
+        base = np.stack([np.array([sp.x, sp.y, 0.0]) + sign * SHOULDER_OFFSET * sp.right for sp in spots])
+        ahead = np.stack([sp.forward for sp in spots])
+        for j, (point, top) in enumerate(zip(points, support_tops, strict=True)):
+            leans = np.linspace(0.0, self.max_lean(top), 31)
+            forward = -self.hip_shift_m * np.sin(leans) + rise * np.sin(leans)
+            up = HIP_HEIGHT + rise * np.cos(leans)
+            shoulders = (
+                base[:, None] + forward[None, :, None] * ahead[:, None] + up[None, :, None] * np.array([0.0, 0.0, 1.0])
+            )
+            ok = np.linalg.norm(shoulders - np.asarray(point, dtype=np.float64), axis=-1) <= self.arm_m  # (S, 31)
+            hit = ok.any(axis=1)
+            out[hit, j] = leans[ok[hit].argmax(axis=1)]
+        return out
 
     def shoulders(self, spot: StandingSpot, side: str, leans: np.ndarray) -> np.ndarray:
         """``(N, 3)`` world shoulder positions of ``side`` bent forward by ``leans`` ``(N,)`` radians."""
@@ -309,21 +332,21 @@ def ranked_standing_spots(
             float(scene.human.position[0]), float(scene.human.position[1]), float(scene.human.yaw), False
         )
 
-    def effort(spot: StandingSpot, s: str) -> float:
-        return max(model.lean_needed(spot, p, s, top) for p, top in zip(pts, tops, strict=True))
-
-    def best_side(spot: StandingSpot) -> tuple[float, str]:
-        options = [(effort(spot, s), max(spot.reach_distance(p, s) for p in pts), s) for s in _sides(side)]
-        e, _, s = min(options)
-        return e, s
-
     footprints = _footprints(scene, search)
     candidates = [s for s in candidate_spots(scene, pts, search) if not _blocked(scene, s, footprints)]
     centre = np.mean(pts, axis=0)
     ordered = ([start, advance_to_table(scene, start, search=search)] if start is not None else []) + candidates
+    # per side, the bend each spot needs for its hardest point
+    efforts = {s: model.leans_needed(ordered, pts, s, tops).max(axis=1, initial=0.0) for s in _sides(side)}
+
+    def best_side(k: int, spot: StandingSpot) -> tuple[float, str]:
+        options = [(float(efforts[s][k]), max(spot.reach_distance(p, s) for p in pts), s) for s in _sides(side)]
+        e, _, s = min(options)
+        return e, s
+
     scored: list[tuple[float, int, StandingSpot, str]] = []
     for k, spot in enumerate(ordered):
-        e, s = best_side(spot)
+        e, s = best_side(k, spot)
         if not math.isfinite(e):
             continue
         if start is not None:
