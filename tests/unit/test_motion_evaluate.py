@@ -200,3 +200,54 @@ def test_report_counts_the_keyframe_engines_and_their_fallbacks(case, tmp_path: 
     }  # fmt: skip
     assert [k["engine"] for k in report["results"][0]["keyframes"]] == ["knet", "optimize"]
     assert report["results"][1]["keyframes"] == []  # the failed case made none
+
+
+def test_a_motion_broken_on_learned_keyframes_is_made_again_on_the_optimizers(case, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Every plan breaks a bound on knet's keyframes: the stage asks the optimizer for the keyframes of the same
+    request and returns that motion, every keyframe marked a fallback and the reason given."""
+    import favor.keyframes.stage as keyframe_stage
+    import favor.motion.stage as stage
+    from favor.schemas.motion import Generator, KeyframeProvenance
+
+    scene, motion = case
+    bad = motion.model_copy(deep=True)
+    bad.frames.transl[motion.num_frames // 2][0] += 0.3
+    bad.metrics = {}
+
+    def keyframes(engine: str) -> dict:  # type: ignore[type-arg]
+        doc = motion.model_copy(deep=True)
+        doc.generator = Generator(
+            keyframes=[KeyframeProvenance(step=0, kind=k, engine=engine) for k in ("grasp", "place")]
+        )
+        return {"motion": doc.dump()}
+
+    solved: list[str | None] = []
+
+    def optimizer(inp):  # type: ignore[no-untyped-def]
+        solved.append(inp.options.keyframe_engine)
+        assert inp.previous == {"grounding": {"grounding": {"steps": []}}}
+        return keyframes("optimize")
+
+    def synth(inp, options):  # type: ignore[no-untyped-def]
+        engines = {k["engine"] for k in inp.previous["keyframe"]["motion"]["generator"]["keyframes"]}
+        return motion if engines == {"optimize"} else bad
+
+    monkeypatch.setattr(stage, "_synthesize", synth)
+    monkeypatch.setattr(keyframe_stage, "keyframe_stage", optimizer)
+    previous = {"grounding": {"grounding": {"steps": []}}, "keyframe": keyframes("knet")}
+    inp = StageInput(scene, "move the can", Options(fps=10, keyframe_engine="knet"), job_id="j", previous=previous)
+    for enforce in (True, False):  # the stage, and favor eval motion measuring what it would return
+        out = stage._engine_motion(inp, enforce)
+        assert out.num_frames == motion.num_frames and out.generator is not None and out.generator.inbetween
+        assert [(k.engine, k.fallback) for k in out.generator.keyframes] == [("optimize", True)] * 2
+        assert out.generator.inbetween.fallback and "knet's keyframes" in (out.generator.inbetween.reason or "")
+    assert solved == ["optimize", "optimize"]
+
+    # the optimizer's own keyframes are not solved again: the problem stands
+    inp = StageInput(
+        scene, "move the can", Options(fps=10), job_id="j", previous={**previous, "keyframe": keyframes("optimize")}
+    )
+    monkeypatch.setattr(stage, "_synthesize", lambda inp, options: bad)
+    with pytest.raises(FavorError) as e:
+        stage._engine_motion(inp)
+    assert e.value.type == "motion-infeasible" and len(solved) == 2

@@ -136,8 +136,64 @@ def _inet(inp: StageInput, enforce: bool = True) -> Motion:
     return _with_provenance(inp, synth, prov)
 
 
+def _learned_keyframes(inp: StageInput) -> str | None:
+    """The learned keyframe engine whose keyframes (none of them a fallback) the stage got, else None."""
+    kf = inp.previous.get("keyframe", {}).get("motion")
+    generator = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
+    if generator is None:
+        return None
+    keys = Generator.model_validate(generator).keyframes if isinstance(generator, dict) else generator.keyframes
+    learned = {k.engine for k in keys if k.engine != "optimize"}
+    return next(iter(sorted(learned))) if learned else None
+
+
+def _with_optimizer_keyframes(inp: StageInput) -> StageInput:
+    """``inp`` with the keyframe stage's output made again by the optimizer (the same request otherwise)."""
+    from favor.keyframes.stage import keyframe_stage  # the keyframe stage in this process, only when needed
+
+    options = inp.options.model_copy(update={"keyframe_engine": "optimize"})
+    again = StageInput(inp.scene, inp.instruction, options, inp.job_id, {"grounding": inp.previous["grounding"]})
+    return StageInput(
+        inp.scene, inp.instruction, inp.options, inp.job_id, {**inp.previous, "keyframe": keyframe_stage(again)}
+    )
+
+
+def _keyframes_fell_back(motion: Motion, reason: str) -> Motion:
+    """``motion`` (made from the optimizer's keyframes) saying so: every keyframe a fallback, the reason."""
+    g = motion.generator
+    assert g is not None and g.inbetween is not None
+    keys = [k.model_copy(update={"fallback": True}) for k in g.keyframes]
+    why = reason if g.inbetween.reason is None else f"{reason}; {g.inbetween.reason}"
+    inbetween = g.inbetween.model_copy(update={"fallback": True, "reason": why})
+    return motion.model_copy(update={"generator": Generator(keyframes=keys, inbetween=inbetween)})
+
+
 def _engine_motion(inp: StageInput, enforce: bool = True) -> Motion:
-    return get_inbetween_engine(engine_for(inp.options.inbetween_engine))(inp, enforce)
+    """The engine's motion; when every plan breaks a bound on a learned engine's keyframes, the motion on the
+    optimizer's keyframes for the same request (the optimizers catch what the networks miss).
+
+    Ungated, the synthesizer's motion is gated here without raising, so ``favor eval motion`` measures what the
+    stage would return; an ungated ``inet`` motion is INET's own (its eval counts its fallbacks)."""
+    name = engine_for(inp.options.inbetween_engine)
+    engine = get_inbetween_engine(name)
+    learned = _learned_keyframes(inp)
+    retry = learned is not None and "grounding" in inp.previous
+    try:
+        motion = engine(inp, enforce)
+    except FavorError as e:
+        if e.type != "motion-infeasible" or not retry:
+            raise
+        broken = e
+    else:
+        if enforce or not retry or name != "synth":
+            return motion
+        try:
+            gate(inp.scene, motion)
+            return motion
+        except FavorError as e:
+            broken = e
+    reason = f"the motion on {learned}'s keyframes breaks a bound ({broken.detail}); the optimizer's keyframes"
+    return _keyframes_fell_back(engine(_with_optimizer_keyframes(inp), enforce), reason)
 
 
 @register("inbetween")
