@@ -57,11 +57,12 @@ from functools import lru_cache
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import roma
 import torch
 
 from favor.body.base import SMPLX_JOINT_NAMES, SMPLX_PARENTS, BodyParams
 from favor.errors import FavorError
+from favor.geometry import rotations
+from favor.optim import Adam
 
 if TYPE_CHECKING:
     from favor.body.base import BodyModel
@@ -229,7 +230,7 @@ def fit_anny_shape(source: BodyModel, model: Any | None = None, *, steps: int = 
     stature = V[:, 1].max() - V[:, 1].min()
     names = [f"{a}-{b}" for a, b in FIT_SEGMENTS] + [f"{j} height" for j in FIT_HEIGHTS]
     logits = torch.zeros(len(PHENOTYPES), requires_grad=True)
-    opt = torch.optim.Adam([logits], lr=0.05)
+    opt = Adam([logits], lr=0.05)
 
     def measure(phen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         verts, _, heads = _rest(model, phen)
@@ -262,8 +263,8 @@ def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if c > 0:
             return np.eye(3)
         ortho = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return roma.rotvec_to_rotmat(torch.as_tensor(np.pi * ortho / np.linalg.norm(ortho))).numpy()
-    return roma.rotvec_to_rotmat(torch.as_tensor(axis / s * np.arctan2(s, c))).numpy()
+        return rotations.rotvec_to_rotmat(torch.as_tensor(np.pi * ortho / np.linalg.norm(ortho))).numpy()
+    return rotations.rotvec_to_rotmat(torch.as_tensor(axis / s * np.arctan2(s, c))).numpy()
 
 
 class AnnyRetarget:
@@ -358,7 +359,7 @@ class AnnyRetarget:
         ours = flat(J[n(f"{side}_index1")] - J[n(f"{side}_pinky1")])
         theirs = flat(C @ (head[f"{side}_index1"] - head[f"{side}_pinky1"]))
         angle = np.arctan2(np.cross(theirs, ours) @ axis, theirs @ ours)
-        return roma.rotvec_to_rotmat(torch.as_tensor(axis * angle)).numpy()
+        return rotations.rotvec_to_rotmat(torch.as_tensor(axis * angle)).numpy()
 
     def _joint_weights(self) -> np.ndarray:
         """``(V, 55)`` Anny's skin weights summed per driving SMPL-X joint."""

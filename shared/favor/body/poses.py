@@ -15,10 +15,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import replace
 
-import roma
 import torch
 
 from favor.body.base import NUM_BETAS, SMPLX_JOINT_NAMES, BodyModel, BodyParams
+from favor.geometry import rotations
 
 REST_ARM_DROP = math.radians(70.0)
 """Rest pose: each arm lowered this far from the T-pose (shoulder rotation about the body's forward axis).
@@ -38,14 +38,14 @@ def world_orient_rotmat(yaw: float | torch.Tensor, dtype: torch.dtype = torch.fl
     yaw = torch.as_tensor(yaw, dtype=dtype)
     half_pi = torch.full_like(yaw, math.pi / 2)
     zero = torch.zeros_like(yaw)
-    about_z = roma.rotvec_to_rotmat(torch.stack([zero, zero, yaw + half_pi], dim=-1))
-    about_x = roma.rotvec_to_rotmat(torch.stack([half_pi, zero, zero], dim=-1))
+    about_z = rotations.rotvec_to_rotmat(torch.stack([zero, zero, yaw + half_pi], dim=-1))
+    about_x = rotations.rotvec_to_rotmat(torch.stack([half_pi, zero, zero], dim=-1))
     return about_z @ about_x
 
 
 def world_orient(yaw: float | torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """``(..., 3)`` axis-angle ``global_orient`` of an upright body facing ``yaw`` in the world, zero body pose."""
-    return roma.rotmat_to_rotvec(world_orient_rotmat(yaw)).to(dtype)
+    return rotations.rotmat_to_rotvec(world_orient_rotmat(yaw)).to(dtype)
 
 
 def facing_yaw(joints: torch.Tensor) -> torch.Tensor:
@@ -196,9 +196,9 @@ def mirror_params(
     mirrored = pose[:, _MIRROR.to(device)] * flip
     if model is not None:
         mirrored = torch.cat([mirrored[:, :25], mirrored[:, 25:] - mean], dim=1)
-    rot = roma.rotvec_to_rotmat(params.global_orient)
+    rot = rotations.rotvec_to_rotmat(params.global_orient)
     mirrored_rot = reflect_n @ rot @ reflect_x
-    mirrored[:, 0] = roma.rotmat_to_rotvec(mirrored_rot)
+    mirrored[:, 0] = rotations.rotmat_to_rotvec(mirrored_rot)
 
     transl = params.transl @ reflect_n.T
     if model is not None:

@@ -29,13 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import roma
 import torch
 
 from favor.body.base import NUM_BETAS, SMPLX_JOINT_NAMES, SMPLX_PARENTS, BodyModel, BodyOutput, BodyParams
 from favor.body.kinematics import Skeleton, dense_skinning, skinning_affines
 from favor.body.registry import register_body_model
 from favor.errors import FavorError
+from favor.geometry.rotations import rotvec_to_rotmat
 
 _NUM_JOINTS = len(SMPLX_JOINT_NAMES)
 _KEYS = (
@@ -224,7 +224,7 @@ class SMPLXBody(BodyModel):
         pose = params.full_pose()
         if not self.flat_hand_mean:
             pose = torch.cat([pose[:, :25], pose[:, 25:] + buf["hand_mean"]], dim=1)
-        local = roma.rotvec_to_rotmat(pose)
+        local = rotvec_to_rotmat(pose)
         eye = torch.eye(3, dtype=params.dtype, device=params.device)
         pose_feature = (local[:, 1:] - eye).reshape(batch, -1)
         posed_rest = shaped + (pose_feature @ buf["posedirs"]).reshape(batch, -1, 3)

@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import roma
 import torch
 
 from favor.body.base import NUM_BETAS, BodyModel, BodyParams
@@ -38,6 +37,7 @@ from favor.capture.fit_init import (
 from favor.capture.resample import resample_params
 from favor.capture.types import FittedSequence
 from favor.errors import FavorError
+from favor.geometry import rotations
 
 MIN_MARKERS = 4
 """Fewer markers than this in the whole set cannot fix a root pose (6 DoF) with a body hanging off it."""
@@ -146,11 +146,11 @@ def _solve(
         floor = cfg.floor_weight * (floor_on * torch.relu(-lowest - cfg.floor_tolerance_m * _CM).square()).sum()
         loss = data + prior + limits + floor
         if smooth:
-            R = roma.rotvec_to_rotmat(orient)
+            R = rotations.rotvec_to_rotmat(orient)
             seq_pose, seq_R, seq_t = pose, R, transl * _CM / 10
             if anchor is not None:
                 seq_pose = torch.cat([anchor.body_pose, pose])
-                seq_R = torch.cat([roma.rotvec_to_rotmat(anchor.global_orient), R])
+                seq_R = torch.cat([rotations.rotvec_to_rotmat(anchor.global_orient), R])
                 seq_t = torch.cat([anchor.transl * _CM / 10, seq_t])
             if seq_pose.shape[0] > 1:
                 vel = (seq_pose[1:] - seq_pose[:-1]).square().sum() + (seq_R[1:] - seq_R[:-1]).square().sum()
@@ -264,8 +264,11 @@ def _chunks(prob: _Problem, positions: np.ndarray, frames: np.ndarray, init: Bod
         if anchor is not None:
             # carry the previous chunk's end correction (its fit vs its start) into this chunk's start
             prev = init.index(s - 1)
-            fix = roma.rotvec_to_rotmat(anchor.global_orient[0]) @ roma.rotvec_to_rotmat(prev.global_orient[0]).T
-            start.global_orient = roma.rotmat_to_rotvec(fix @ roma.rotvec_to_rotmat(start.global_orient))
+            fix = (
+                rotations.rotvec_to_rotmat(anchor.global_orient[0])
+                @ rotations.rotvec_to_rotmat(prev.global_orient[0]).T
+            )
+            start.global_orient = rotations.rotmat_to_rotvec(fix @ rotations.rotvec_to_rotmat(start.global_orient))
             start.transl = start.transl + (anchor.transl - prev.transl)
         out, _, _ = _solve(prob, chunk, positions[chunk], start, offsets, iters, anchor=anchor)
         fitted.append(out)

@@ -12,12 +12,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import roma
 import torch
 
 from favor.body.base import SMPLX_JOINT_NAMES, SMPLX_PARENTS, BodyModel, BodyOutput, BodyParams
 from favor.body.poses import rest_pose
 from favor.capture.resample import lerp, slerp_rotvecs
+from favor.geometry import rotations
 
 TRUNK = tuple(SMPLX_JOINT_NAMES.index(n) for n in ("pelvis", "spine1", "spine2", "spine3"))
 _TRUNK_WIDE = (
@@ -121,7 +121,7 @@ def kabsch_root(
     root = _root_markers(rig)
     T = positions.shape[0]
     R, tr, solved = kabsch_batch(template[root].numpy(), positions[:, root])
-    rotvecs = roma.rotmat_to_rotvec(torch.as_tensor(R))
+    rotvecs = rotations.rotmat_to_rotvec(torch.as_tensor(R))
     p = pelvis.numpy()
     # world = R (x - p) + p + transl  =>  transl = t + R p - p
     trans = torch.as_tensor(tr + R @ p - p)

@@ -294,9 +294,8 @@ def _read_npz(data: bytes, up: Up, limits: CaptureLimits, body: BodyModel | None
 
 def _turn_y_up(params: BodyParams, body: BodyModel | None) -> BodyParams:
     """World-frame params of y-up ``params``: the global turn and the translation about the pelvis joint."""
-    import roma
-
     from favor.body.registry import get_body_model
+    from favor.geometry import rotations
 
     model = body or get_body_model()
     # the pelvis joint of this shape at zero pose and translation (what global_orient turns about)
@@ -306,7 +305,7 @@ def _turn_y_up(params: BodyParams, body: BodyModel | None) -> BodyParams:
         pelvis = model(rest).joints[0, 0]
     turn = torch.as_tensor(Y_TO_Z, dtype=params.dtype)
     out = params.clone()
-    out.global_orient = roma.rotmat_to_rotvec(turn @ roma.rotvec_to_rotmat(params.global_orient))
+    out.global_orient = rotations.rotmat_to_rotvec(turn @ rotations.rotvec_to_rotmat(params.global_orient))
     # a vertex is R (v - j) + j + t; turned, R' (v - j) + turn (j + t): so t' = turn (j + t) - j
     out.transl = (params.transl + pelvis) @ turn.T - pelvis
     return out

@@ -21,12 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 import trimesh
 
 from favor.body.base import SMPLX_JOINT_NAMES, BodyModel, BodyParams
 from favor.capture.types import CaptureEvent, TrackedObject
+from favor.geometry import rotations
 from favor.geometry.primitives import shape_mesh
 from favor.geometry.transforms import invert_T
 from favor.keyframes import losses
@@ -189,9 +189,9 @@ def refine_and_bind(
         setattr(params, field, hold)
         # the wrist correction of the grasp frame holds until the release (a constant local turn)
         body_pose = params.body_pose.clone()
-        R = roma.rotvec_to_rotmat(body_pose[g : r + 1, wrist])
-        fix = R[0].T @ roma.rotvec_to_rotmat(refined.body_pose[0, wrist].to(R.dtype))
-        body_pose[g : r + 1, wrist] = roma.rotmat_to_rotvec(R @ fix)
+        R = rotations.rotvec_to_rotmat(body_pose[g : r + 1, wrist])
+        fix = R[0].T @ rotations.rotvec_to_rotmat(refined.body_pose[0, wrist].to(R.dtype))
+        body_pose[g : r + 1, wrist] = rotations.rotmat_to_rotvec(R @ fix)
         params.body_pose = body_pose
         T_wrist = wrist_transforms(body, params.index(slice(g, r + 1)), grasp.hand)
         tracked_release = poses[grasp.object][r].copy()

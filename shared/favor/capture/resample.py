@@ -1,8 +1,8 @@
 """Time resampling of fitted parameters, marker trajectories and object poses.
 
 Rotations (axis-angle parameters, object rotation matrices) are interpolated by quaternion slerp
-(``roma``), translations, shape and marker positions linearly; a marker sample next to a missing one
-stays missing (NaN never becomes a made-up position).
+(:mod:`favor.geometry.rotations`), translations, shape and marker positions linearly; a marker
+sample next to a missing one stays missing (NaN never becomes a made-up position).
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import fields
 
 import numpy as np
-import roma
 import torch
 
 from favor.body.base import BodyParams
+from favor.geometry import rotations
 
 _ROTATION_FIELDS = (
     "global_orient",
@@ -47,13 +47,13 @@ def _brackets(times: np.ndarray, num_frames: int) -> tuple[np.ndarray, np.ndarra
 def slerp_rotvecs(rotvecs: torch.Tensor, times: np.ndarray) -> torch.Tensor:
     """Sample ``(T, ..., 3)`` axis-angles at fractional frames ``times`` ``(N,)`` -> ``(N, ..., 3)``."""
     lo, hi, w = _brackets(np.asarray(times, dtype=np.float64), rotvecs.shape[0])
-    q0 = roma.rotvec_to_unitquat(rotvecs[lo])
-    q1 = roma.rotvec_to_unitquat(rotvecs[hi])
-    rel = roma.quat_product(roma.quat_conjugation(q0), q1)
-    rel = torch.where(rel[..., 3:4] < 0, -rel, rel)  # shortest arc (roma quaternions are xyzw)
+    q0 = rotations.rotvec_to_unitquat(rotvecs[lo])
+    q1 = rotations.rotvec_to_unitquat(rotvecs[hi])
+    rel = rotations.quat_product(rotations.quat_conjugation(q0), q1)
+    rel = torch.where(rel[..., 3:4] < 0, -rel, rel)  # shortest arc (quaternions are xyzw)
     weight = torch.as_tensor(w, dtype=rotvecs.dtype).reshape(-1, *([1] * (rotvecs.ndim - 1)))
-    step = roma.rotvec_to_unitquat(roma.unitquat_to_rotvec(rel) * weight)
-    return roma.unitquat_to_rotvec(roma.quat_product(q0, step))
+    step = rotations.rotvec_to_unitquat(rotations.unitquat_to_rotvec(rel) * weight)
+    return rotations.unitquat_to_rotvec(rotations.quat_product(q0, step))
 
 
 def lerp(values: np.ndarray | torch.Tensor, times: np.ndarray) -> np.ndarray | torch.Tensor:
@@ -87,8 +87,8 @@ def resample_markers(positions: np.ndarray, times: np.ndarray) -> np.ndarray:
 def resample_poses(poses: np.ndarray, times: np.ndarray) -> np.ndarray:
     """``(T, 4, 4)`` rigid transforms at fractional frames ``times`` (slerp rotation, lerp translation)."""
     T = torch.as_tensor(poses, dtype=torch.float64)
-    rot = slerp_rotvecs(roma.rotmat_to_rotvec(T[:, :3, :3]), times)
+    rot = slerp_rotvecs(rotations.rotmat_to_rotvec(T[:, :3, :3]), times)
     out = np.tile(np.eye(4), (len(times), 1, 1))
-    out[:, :3, :3] = roma.rotvec_to_rotmat(rot).numpy()
+    out[:, :3, :3] = rotations.rotvec_to_rotmat(rot).numpy()
     out[:, :3, 3] = np.asarray(lerp(poses[:, :3, 3], times))
     return out

@@ -16,12 +16,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import roma
 import torch
 from bvhio import BvhContainer, BvhJoint, Pose, writeBvh
 from pyglm import glm
 
 from favor.export.rig import Z_UP_TO_Y_UP, Animation, Rig, animation_of, build_rig, motion_body
+from favor.geometry import rotations
 from favor.schemas.motion import Motion
 
 ROOT_CHANNELS = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
@@ -54,8 +54,8 @@ def bvh_hierarchy(rig: Rig, anim: Animation) -> BvhJoint:
         if not joint.Children:
             joint.EndSite = _end_site(rig, j)
     up = torch.as_tensor(Z_UP_TO_Y_UP)
-    R_root = up @ roma.rotvec_to_rotmat(torch.as_tensor(anim.rotvecs[:, 0]))
-    q_root = roma.rotmat_to_unitquat(R_root).numpy()
+    R_root = up @ rotations.rotvec_to_rotmat(torch.as_tensor(anim.rotvecs[:, 0]))
+    q_root = rotations.rotmat_to_unitquat(R_root).numpy()
     p_root = anim.root_translation @ Z_UP_TO_Y_UP.T
     for t in range(anim.num_frames):
         joints[0].Keyframes.append(Pose(glm.vec3(*(float(v) for v in p_root[t])), _quat(q_root[t])))

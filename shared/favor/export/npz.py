@@ -14,13 +14,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import BodyParams
 from favor.body.base import FRAME_COLUMNS
 from favor.dataset.sequence import SequenceRecord, write_sequence
 from favor.export.rig import motion_body
+from favor.geometry import rotations
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
 
@@ -31,7 +31,7 @@ def _object_poses(motion: Motion, oid: str) -> np.ndarray:
     wxyz = torch.as_tensor(np.asarray(track.rotation, dtype=np.float64))
     xyzw = wxyz[:, [1, 2, 3, 0]]
     poses = np.tile(np.eye(4), (motion.num_frames, 1, 1))
-    poses[:, :3, :3] = roma.unitquat_to_rotmat(xyzw / xyzw.norm(dim=-1, keepdim=True)).numpy()
+    poses[:, :3, :3] = rotations.unitquat_to_rotmat(xyzw / xyzw.norm(dim=-1, keepdim=True)).numpy()
     poses[:, :3, 3] = np.asarray(track.position, dtype=np.float64)
     return poses
 

@@ -21,13 +21,13 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 import trimesh
 
 from favor.body import SMPLX_JOINT_NAMES, SMPLX_PARENTS, BodyModel, BodyParams, get_body_model
 from favor.body.base import FRAME_COLUMNS
 from favor.errors import FavorError
+from favor.geometry import rotations
 from favor.schemas.motion import Motion
 
 MAX_INFLUENCES = 4
@@ -207,7 +207,7 @@ def animation_of(motion: Motion, rig: Rig, hand_mean: np.ndarray) -> Animation:
     params = BodyParams.from_frames(columns, motion.body.betas, dtype=torch.float64)
     pose = params.full_pose().numpy().copy()  # (T, 55, 3)
     pose[:, 25:55] += np.asarray(hand_mean, dtype=np.float64)[None]
-    quats = roma.rotvec_to_unitquat(torch.as_tensor(pose)).numpy()
+    quats = rotations.rotvec_to_unitquat(torch.as_tensor(pose)).numpy()
     # one hemisphere frame to frame: players interpolate (n)lerp/slerp between neighbours
     flip = np.sum(quats[1:] * quats[:-1], axis=-1) < 0
     sign = np.concatenate([np.ones((1, quats.shape[1])), np.cumprod(np.where(flip, -1.0, 1.0), axis=0)], axis=0)
@@ -218,7 +218,7 @@ def animation_of(motion: Motion, rig: Rig, hand_mean: np.ndarray) -> Animation:
 
 def world_joints(rig: Rig, anim: Animation, frame: int) -> np.ndarray:
     """``(55, 3)`` world (z-up) joint positions of the rig at ``frame`` by forward kinematics, metres."""
-    R_local = roma.rotvec_to_rotmat(torch.as_tensor(anim.rotvecs[frame])).numpy()
+    R_local = rotations.rotvec_to_rotmat(torch.as_tensor(anim.rotvecs[frame])).numpy()
     R = np.zeros_like(R_local)
     p = np.zeros((len(rig.names), 3))
     for j, parent in enumerate(rig.parents):

@@ -1,16 +1,16 @@
 """Rigid poses: unit quaternions ``[w, x, y, z]`` ↔ rotation matrices, 4×4 homogeneous transforms.
 
 Conventions (docs/contracts.md#scene): world frame right-handed, z up, metres.  Quaternions in
-the contract are scalar-first ``[w, x, y, z]``; roma works scalar-last
-``[x, y, z, w]``, so every call into roma converts explicitly here and nowhere
-else.  ``T_a_b`` maps points from frame ``b`` into frame ``a``:
+the contract are scalar-first ``[w, x, y, z]``; :mod:`favor.geometry.rotations` works
+scalar-last ``[x, y, z, w]`` (roma's layout), so every call into it with contract quaternions
+converts explicitly here and nowhere else.  ``T_a_b`` maps points from frame ``b`` into frame ``a``:
 ``p_a = T_a_b @ p_b`` (homogeneous), so ``T_world_object`` places an object.
 
 Functions accept numpy arrays (returned as float64 numpy) or torch tensors
 (returned as torch, same dtype and device, differentiable).  Numpy inputs go
 through :class:`scipy.spatial.transform.Rotation` (a few microseconds where a
 round trip through torch costs a few hundred: placement, standing spots and
-bounds convert thousands of single poses per job); tensors through roma.
+bounds convert thousands of single poses per job); tensors through :mod:`favor.geometry.rotations`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
-import roma
 import torch
 from scipy.spatial.transform import Rotation
+
+from favor.geometry import rotations
 
 if TYPE_CHECKING:
     from favor.schemas.scene import SceneObject
@@ -30,9 +31,9 @@ ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 
 
 def quat_wxyz_to_xyzw(quat_wxyz: ArrayT) -> ArrayT:
-    """``(..., 4)`` scalar-first → scalar-last (roma's layout)."""
+    """``(..., 4)`` scalar-first → scalar-last (:mod:`favor.geometry.rotations`' layout)."""
     if isinstance(quat_wxyz, torch.Tensor):
-        return roma.quat_wxyz_to_xyzw(quat_wxyz)
+        return rotations.quat_wxyz_to_xyzw(quat_wxyz)
     q = np.asarray(quat_wxyz, dtype=np.float64)
     return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
 
@@ -40,7 +41,7 @@ def quat_wxyz_to_xyzw(quat_wxyz: ArrayT) -> ArrayT:
 def quat_xyzw_to_wxyz(quat_xyzw: ArrayT) -> ArrayT:
     """``(..., 4)`` scalar-last → scalar-first (the contract's layout)."""
     if isinstance(quat_xyzw, torch.Tensor):
-        return roma.quat_xyzw_to_wxyz(quat_xyzw)
+        return rotations.quat_xyzw_to_wxyz(quat_xyzw)
     q = np.asarray(quat_xyzw, dtype=np.float64)
     return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
 
@@ -52,7 +53,7 @@ def quat_wxyz_to_rotmat(quat_wxyz: np.ndarray | torch.Tensor | Sequence[float]) 
     quaternion raises ``ValueError``.
     """
     if isinstance(quat_wxyz, torch.Tensor):
-        return roma.unitquat_to_rotmat(roma.quat_normalize(roma.quat_wxyz_to_xyzw(quat_wxyz)))
+        return rotations.unitquat_to_rotmat(rotations.quat_normalize(rotations.quat_wxyz_to_xyzw(quat_wxyz)))
     q = np.asarray(quat_wxyz, dtype=np.float64)
     R = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix()
     return R.reshape(*q.shape[:-1], 3, 3)
@@ -61,7 +62,7 @@ def quat_wxyz_to_rotmat(quat_wxyz: np.ndarray | torch.Tensor | Sequence[float]) 
 def rotmat_to_quat_wxyz(R: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
     """Rotation matrices ``(..., 3, 3)`` → unit quaternions ``(..., 4)`` ``[w, x, y, z]`` with ``w >= 0``."""
     if isinstance(R, torch.Tensor):
-        q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
+        q = rotations.quat_xyzw_to_wxyz(rotations.rotmat_to_unitquat(R))
         return torch.where(q[..., :1] < 0, -q, q)  # q and -q are the same rotation; pick one
     Rn = np.asarray(R, dtype=np.float64)
     qn = Rotation.from_matrix(Rn.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(*Rn.shape[:-2], 4)

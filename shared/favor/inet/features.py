@@ -29,10 +29,10 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyModel
+from favor.geometry import rotations
 from favor.geometry.bps import bps_basis, bps_encode
 from favor.motion.kinematics import PoseKinematics
 
@@ -167,7 +167,7 @@ def to_6d(R: torch.Tensor) -> torch.Tensor:
 
 def from_6d(x: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotations nearest the 6D ``(..., 6)`` (Gram-Schmidt)."""
-    return roma.special_gramschmidt(x.reshape(*x.shape[:-1], 3, 2))
+    return rotations.special_gramschmidt(x.reshape(*x.shape[:-1], 3, 2))
 
 
 @dataclass

@@ -24,6 +24,7 @@ from favor.keyframes import closing, losses, place_ik
 from favor.keyframes.config import KeyframeOptions
 from favor.keyframes.grasp_choice import GraspPlan
 from favor.keyframes.standing import StandingSpot
+from favor.optim import Adam
 
 _J = SMPLX_JOINT_NAMES.index
 REACHED_M = 0.002
@@ -241,7 +242,7 @@ def _adam(
     start from (a continued run) instead of zero moments; it is updated in place with the final state.
     ``warmup``: the learning rates ramp up linearly over this many first iterations.
     """
-    opt = torch.optim.Adam([{"params": v, "lr": lr} for v, lr in groups])
+    opt = Adam([{"params": v, "lr": lr} for v, lr in groups])
     tensors = [v for vs, _ in groups for v in vs]
     if moments:
         for v, state in zip(tensors, moments, strict=True):

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import BodyModel, BodyParams, get_body_model
 from favor.errors import FavorError
+from favor.geometry import rotations
 from favor.geometry.assets import asset_spec
 from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
@@ -299,7 +299,9 @@ def moved_to(model: BodyModel, params: BodyParams, a: StandingSpot, b: StandingS
     moved = R @ (pelvis - spot_a) + spot_b
     out = params.clone()
     with torch.no_grad():
-        out.global_orient = roma.rotmat_to_rotvec(R @ roma.rotvec_to_rotmat(params.global_orient[0]))[None].clone()
+        out.global_orient = rotations.rotmat_to_rotvec(R @ rotations.rotvec_to_rotmat(params.global_orient[0]))[
+            None
+        ].clone()
         out.transl = (params.transl + (moved - pelvis)[None]).clone()
     return out
 

@@ -40,11 +40,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import BodyModel, BodyParams, get_body_model, standing_at
 from favor.errors import FavorError
+from favor.geometry import rotations
 from favor.knet.data import KnetArrays, build_arrays, read_many, summary
 from favor.knet.features import POSE_SLICES, from_6d
 from favor.knet.model import CHECKPOINT_FILE, Knet, KnetConfig, kl_divergence, read_checkpoint, save_checkpoint
@@ -116,7 +116,7 @@ class StandingFrameBody:
         self.ids = np.asarray(vertex_ids, dtype=np.int64)
         rest = standing_at(model, None, 0.0, 0.0, 0.0)
         self.rest = rest
-        self.R_up = roma.rotvec_to_rotmat(rest.global_orient[0].to(torch.float32))
+        self.R_up = rotations.rotvec_to_rotmat(rest.global_orient[0].to(torch.float32))
         self._transl: dict[bytes, torch.Tensor] = {}
 
     def _rest_transl(self, betas: torch.Tensor) -> torch.Tensor:
@@ -141,9 +141,9 @@ def standing_frame_params(
     """``(B, 225)`` predicted poses as :class:`BodyParams` of a body at S's origin (differentiable in ``pose``)."""
     s = POSE_SLICES
     n = pose.shape[0]
-    go = roma.rotmat_to_rotvec(R_up @ from_6d(pose[:, s["global_orient"]]))
-    body = roma.rotmat_to_rotvec(from_6d(pose[:, s["body_pose"]].reshape(n, 21, 6)))
-    hand = roma.rotmat_to_rotvec(from_6d(pose[:, s["right_hand_pose"]].reshape(n, 15, 6)))
+    go = rotations.rotmat_to_rotvec(R_up @ from_6d(pose[:, s["global_orient"]]))
+    body = rotations.rotmat_to_rotvec(from_6d(pose[:, s["body_pose"]].reshape(n, 21, 6)))
+    hand = rotations.rotmat_to_rotvec(from_6d(pose[:, s["right_hand_pose"]].reshape(n, 15, 6)))
     base = rest.index([0] * n).to(pose.dtype)
     return BodyParams(
         global_orient=go, body_pose=body, left_hand_pose=base.left_hand_pose, right_hand_pose=hand,

@@ -18,14 +18,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES
+from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
 from favor.motion.interpolate import PoseTrack
 from favor.motion.kinematics import PoseKinematics
+from favor.optim import Adam
 
 UPPER_BODY = tuple(
     SMPLX_JOINT_NAMES.index(n)
@@ -109,11 +110,11 @@ def avoid_obstacles(
     targets = {side: t[opt_frames] for side, t in wrist_targets.items()}
     wrist_ids = {side: SMPLX_JOINT_NAMES.index(f"{side}_wrist") for side in targets}
     joint_reg = torch.as_tensor([TRUNK_REG if j in TRUNK else 1.0 for j in UPPER_BODY], dtype=base.dtype)
-    adam = torch.optim.Adam([delta], lr=options.avoid_lr)
+    adam = Adam([delta], lr=options.avoid_lr)
     runs = _runs(opt_frames.numpy())
     for _ in range(options.avoid_iters):
         local = base.clone()
-        local[:, joints] = base[:, joints] @ roma.rotvec_to_rotmat(delta)
+        local[:, joints] = base[:, joints] @ rotations.rotvec_to_rotmat(delta)
         posed = kin.pose_rotmats(local, transl)
         v = kin.skin(posed, vert_sel)
         reg = options.avoid_reg * (delta.abs().sum(dim=-1) * joint_reg).sum()
@@ -129,7 +130,7 @@ def avoid_obstacles(
         adam.step()
     with torch.no_grad():
         local = base.clone()
-        local[:, joints] = base[:, joints] @ roma.rotvec_to_rotmat(delta)
+        local[:, joints] = base[:, joints] @ rotations.rotvec_to_rotmat(delta)
         track.local[opt_frames] = local
         after = obstacles(kin.vertices_local(track.local[cand], track.transl[cand], vertex_ids))
         depth_after = float((-after.min()).clamp(min=0.0))

@@ -19,13 +19,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
+from favor.geometry import rotations
 from favor.geometry.primitives import shape_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
 from favor.geometry.transforms import invert_T
 from favor.motion.trajectories import SdfFn
+from favor.optim import Adam
 from favor.schemas.scene import SceneObject
 
 REG = 10.0
@@ -49,7 +50,7 @@ def object_frame_sdf(obj: SceneObject) -> SdfFn:
 def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     """``(B, 4, 4)`` transforms from ``(B, 6)`` (rotation vector, translation) -- first order is enough here."""
     T = torch.zeros(xi.shape[0], 4, 4, dtype=xi.dtype)
-    T[:, :3, :3] = roma.rotvec_to_rotmat(xi[:, :3])
+    T[:, :3, :3] = rotations.rotvec_to_rotmat(xi[:, :3])
     T[:, :3, 3] = xi[:, 3:]
     T[:, 3, 3] = 1.0
     return T
@@ -123,10 +124,10 @@ def refine_binding(
 def _adam_correction(pts: torch.Tensor, w: torch.Tensor, sdf_object: SdfFn, iters: int) -> torch.Tensor:
     """Eq. 6's Adam loop over ``(R, H', 3)`` object-frame hand points; the ``(R, 6)`` correction."""
     xi = torch.zeros(len(pts), 6, dtype=pts.dtype, requires_grad=True)
-    adam = torch.optim.Adam([xi], lr=1e-3)
+    adam = Adam([xi], lr=1e-3)
     for _ in range(iters):
         step = xi * w[:, None]
-        R = roma.rotvec_to_rotmat(step[:, :3])
+        R = rotations.rotvec_to_rotmat(step[:, :3])
         q = torch.einsum("fhj,fji->fhi", pts - step[:, None, 3:], R)  # D^-1 p = R^T (p - t)
         loss = torch.relu(-sdf_object(q)).sum() + REG * (xi * xi).sum()
         adam.zero_grad()
@@ -142,11 +143,11 @@ def ramp_to(T_world_object: np.ndarray, target: np.ndarray, weights: np.ndarray)
     """
     last = T_world_object[-1]
     E = invert_T(last) @ target
-    rv = roma.rotmat_to_rotvec(torch.as_tensor(E[:3, :3]))
+    rv = rotations.rotmat_to_rotvec(torch.as_tensor(E[:3, :3]))
     out = T_world_object.copy()
     for f, w in enumerate(weights):
         C = np.eye(4)
-        C[:3, :3] = roma.rotvec_to_rotmat(rv * float(w)).numpy()
+        C[:3, :3] = rotations.rotvec_to_rotmat(rv * float(w)).numpy()
         C[:3, 3] = E[:3, 3] * float(w)
         out[f] = T_world_object[f] @ C
     out[-1] = target

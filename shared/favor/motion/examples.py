@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyParams, get_body_model, standing_at
+from favor.geometry import rotations
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
 from favor.motion.ik import arm_chain, rotmats_to_pose, solve_chain
 from favor.motion.kinematics import PoseKinematics, transform_of_joint
@@ -57,7 +57,7 @@ def make_case(
     kin = PoseKinematics(model)
     rest = standing_at(model, None, 0.0, -0.65, math.pi / 2)
     shoulder = SMPLX_JOINT_NAMES.index("right_shoulder")
-    Rx = roma.rotvec_to_rotmat(torch.tensor([math.radians(shoulder_deg), 0.0, 0.0]))
+    Rx = rotations.rotvec_to_rotmat(torch.tensor([math.radians(shoulder_deg), 0.0, 0.0]))
     grasp = _set_world_rotation(kin, rest, shoulder, Rx)
     grasp.right_hand_pose = -0.5 * kin.hand_mean[None, 15:].clone()  # a flat, open hand against the can
     with torch.no_grad():

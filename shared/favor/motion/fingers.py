@@ -14,9 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
+from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.interpolate import PoseTrack
 from favor.motion.kinematics import PoseKinematics
@@ -72,7 +72,7 @@ def limit_opening(
         r, k = len(rows), len(shares)
         cand = g[:, None] + shares[None, :, None, None] * (planned[rows] - g)[:, None]  # (R, S, 15, 3)
         local = track.local[idx[rows]][:, None].expand(r, k, 55, 3, 3).clone()
-        local[:, :, finger_slice] = roma.rotvec_to_rotmat(cand + mean.to(cand))
+        local[:, :, finger_slice] = rotations.rotvec_to_rotmat(cand + mean.to(cand))
         transl = track.transl[idx[rows]][:, None].expand(r, k, 3)
         with torch.no_grad():
             verts = kin.vertices_local(local.reshape(r * k, 55, 3, 3), transl.reshape(r * k, 3), hand_ids)

@@ -19,10 +19,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, facing_yaw
+from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
 from favor.motion.ik import Chain, ease_branch_flips, solve_chain
@@ -209,7 +209,7 @@ def swing_arms(
             local = local0.clone()
             with torch.no_grad():
                 angle = sign * share * amplitude * torch.as_tensor(lead, dtype=posed.rotations.dtype)
-                turn = roma.rotvec_to_rotmat(right * angle[:, None])
+                turn = rotations.rotvec_to_rotmat(right * angle[:, None])
                 local[:, shoulder] = collar.transpose(1, 2) @ turn @ collar @ local0[:, shoulder]
             if sdf is not None and bool(np.any(_gaps(kin, local, transl, ids, sdf)[swinging] < clearance)):
                 continue  # the swinging arm comes closer to an obstacle than the clearance

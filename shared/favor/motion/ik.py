@@ -14,10 +14,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES, SMPLX_PARENTS
+from favor.geometry import rotations
 from favor.motion.kinematics import PoseKinematics
 
 J = SMPLX_JOINT_NAMES.index
@@ -117,7 +117,7 @@ def solve_chain(
         p_e = posed.positions[:, chain.effector]
         e_pos = tp - p_e
         if trot is not None:
-            e_rot = roma.rotmat_to_rotvec(trot @ posed.rotations[:, chain.effector].transpose(-1, -2))
+            e_rot = rotations.rotmat_to_rotvec(trot @ posed.rotations[:, chain.effector].transpose(-1, -2))
             error = torch.cat([e_pos, rot_scale * e_rot], dim=-1)
         else:
             error = e_pos
@@ -139,7 +139,7 @@ def solve_chain(
         w = step[..., 0].reshape(len(rows), len(chain.joints), 3)
         parent_rot = posed.rotations[:, parents]
         w_local = (parent_rot.transpose(-1, -2) @ w[..., None])[..., 0]
-        sub[:, joints] = roma.rotvec_to_rotmat(w_local) @ sub[:, joints]
+        sub[:, joints] = rotations.rotvec_to_rotmat(w_local) @ sub[:, joints]
     local[rows] = sub
     return IKResult(local, pos_err, rot_err)
 
@@ -169,7 +169,7 @@ def ease_jumps(
         if not (act[t] and act[t - 1]):
             t += 1
             continue
-        step = roma.rotmat_geodesic_distance(out[t, idx], out[t - 1, idx]).max()
+        step = rotations.rotmat_geodesic_distance(out[t, idx], out[t - 1, idx]).max()
         if float(step) <= max_step_rad:
             t += 1
             continue
@@ -180,8 +180,8 @@ def ease_jumps(
             last += 1
         a, b = out[first, idx], out[last, idx]
         w = torch.linspace(0.0, 1.0, last - first + 1, dtype=out.dtype)[:, None].expand(-1, len(idx))
-        rel = roma.rotmat_to_rotvec(a.transpose(-1, -2) @ b)  # (J, 3)
-        out[first : last + 1, idx] = a[None] @ roma.rotvec_to_rotmat(rel[None] * w[..., None])
+        rel = rotations.rotmat_to_rotvec(a.transpose(-1, -2) @ b)  # (J, 3)
+        out[first : last + 1, idx] = a[None] @ rotations.rotvec_to_rotmat(rel[None] * w[..., None])
         count += 1
         t = last + 1
     return out, count
@@ -200,7 +200,7 @@ def ease_branch_flips(local: torch.Tensor, chain: Chain, active: torch.Tensor, f
 
 def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, torch.Tensor]:
     """Axis-angle pose fields of ``(B, 55, 3, 3)`` local rotations (hands back to offsets from the mean)."""
-    rv = roma.rotmat_to_rotvec(local)
+    rv = rotations.rotmat_to_rotvec(local)
     hands = rv[:, 25:] - hand_mean.to(rv)
     return {
         "global_orient": rv[:, 0],

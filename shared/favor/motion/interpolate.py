@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import BodyParams
+from favor.geometry import rotations
 from favor.motion.kinematics import PoseKinematics
 
 BODY_JOINTS = 25
@@ -46,11 +46,11 @@ class PoseTrack:
 
     def refresh_hands(self, hand_mean: torch.Tensor) -> None:
         """Write the finger axis-angles into :attr:`local` (after editing ``left_hand``/``right_hand``)."""
-        self.local[:, 25:] = roma.rotvec_to_rotmat(torch.cat([self.left_hand, self.right_hand], dim=1) + hand_mean)
+        self.local[:, 25:] = rotations.rotvec_to_rotmat(torch.cat([self.left_hand, self.right_hand], dim=1) + hand_mean)
 
     def to_params(self) -> BodyParams:
         """SMPL-X parameters of every frame."""
-        rv = roma.rotmat_to_rotvec(self.local[:, :BODY_JOINTS])
+        rv = rotations.rotmat_to_rotvec(self.local[:, :BODY_JOINTS])
         n = self.num_frames
         return BodyParams(
             global_orient=rv[:, 0].contiguous(),
@@ -67,8 +67,8 @@ class PoseTrack:
 
 def geodesic(Ra: torch.Tensor, Rb: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotations a share ``s`` ``(...)`` of the way from ``Ra`` to ``Rb`` (same shapes)."""
-    rel = roma.rotmat_to_rotvec(Ra.transpose(-1, -2) @ Rb)
-    return Ra @ roma.rotvec_to_rotmat(rel * s[..., None])
+    rel = rotations.rotmat_to_rotvec(Ra.transpose(-1, -2) @ Rb)
+    return Ra @ rotations.rotvec_to_rotmat(rel * s[..., None])
 
 
 def interpolate_keys(

@@ -20,11 +20,11 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_PARENTS, BodyModel, BodyParams
 from favor.body.kinematics import Skeleton
+from favor.geometry import rotations
 
 INFLUENCES = 4
 """Skin weights kept per vertex (the mannequin uses 4; SMPL-X's fifth and later are tiny)."""
@@ -92,7 +92,7 @@ class PoseKinematics:
         """``(B, 55, 3, 3)`` local joint rotations (hands include the model's mean hand)."""
         pose = params.full_pose().to(self.dtype)
         hands = pose[:, 25:] + self.hand_mean
-        return roma.rotvec_to_rotmat(torch.cat([pose[:, :25], hands], dim=1))
+        return rotations.rotvec_to_rotmat(torch.cat([pose[:, :25], hands], dim=1))
 
     def pose(self, params: BodyParams) -> Posed:
         """Joint frames of ``params`` (differentiable in every pose field and ``transl``)."""

@@ -16,9 +16,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
+from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import Timing
 
@@ -55,7 +55,7 @@ def slerp_rotmats(Ra: np.ndarray, Rb: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotations from ``Ra`` to ``Rb`` (``(3, 3)`` each) at progress ``s`` ``(N,)``."""
     R0 = torch.as_tensor(Ra, dtype=torch.float64)[None]
     R1 = torch.as_tensor(Rb, dtype=torch.float64)[None]
-    out = roma.rotmat_slerp(R0, R1, torch.as_tensor(np.asarray(s, dtype=np.float64)))
+    out = rotations.rotmat_slerp(R0, R1, torch.as_tensor(np.asarray(s, dtype=np.float64)))
     return out[:, 0].numpy()
 
 

@@ -23,10 +23,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import roma
 import torch
 
 from favor.body import SMPLX_JOINT_NAMES
+from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import Gait, MotionOptions
 from favor.motion.ik import leg_chain, solve_chain
@@ -81,7 +81,7 @@ class WalkPlan:
 def needs_walk(T_a: np.ndarray, T_b: np.ndarray, gait: Gait) -> bool:
     """Whether two pelvis transforms stand at different spots (or face different ways)."""
     moved = float(np.linalg.norm(T_b[:2, 3] - T_a[:2, 3]))
-    turned = float(roma.rotmat_geodesic_distance(torch.as_tensor(T_a[:3, :3]), torch.as_tensor(T_b[:3, :3])))
+    turned = float(rotations.rotmat_geodesic_distance(torch.as_tensor(T_a[:3, :3]), torch.as_tensor(T_b[:3, :3])))
     return moved > gait.min_move_m or turned > math.radians(3.0)
 
 
@@ -102,7 +102,7 @@ def plan_walk(
     for side in SIDES:
         a, b = ankles_a[side], ankles_b[side]
         dist = float(np.linalg.norm(b[:2, 3] - a[:2, 3]))
-        turn = float(roma.rotmat_geodesic_distance(torch.as_tensor(a[:3, :3]), torch.as_tensor(b[:3, :3])))
+        turn = float(rotations.rotmat_geodesic_distance(torch.as_tensor(a[:3, :3]), torch.as_tensor(b[:3, :3])))
         steps = max(steps, math.ceil(dist / (2.0 * gait.step_m) - 1e-9), math.ceil(turn / gait.turn_rad - 1e-9))
     swing = max(2, round(gait.swing_s * fps))
     rest = max(1, round(gait.double_support_s * fps))
@@ -188,7 +188,7 @@ def solve_legs(
         # swinging the hip out; a slight flexion, growing with the swing, makes it bend forwards
         bend = torch.zeros(len(idx), 3, dtype=local.dtype)
         bend[:, 0] = KNEE_HINT_RAD * torch.as_tensor(plan.swing[side], dtype=local.dtype)
-        local[:, KNEE[side]] = local[:, KNEE[side]] @ roma.rotvec_to_rotmat(bend)
+        local[:, KNEE[side]] = local[:, KNEE[side]] @ rotations.rotvec_to_rotmat(bend)
         local = solve_chain(
             kin, local, transl, leg_chain(side), target[:, :3, 3], target[:, :3, :3], iters=iters, damping=damping,
             rot_scale=0.2,
