@@ -1,6 +1,6 @@
 """Cold ``favor rearrange`` process vs a warm job, side by side (issue 16 item 5: gap ≤ 4 s).
 
-    .venv/bin/python bench/bench_cold.py [--repeat 5] [--trees /work/main,.]
+    .venv/bin/python bench/bench_cold.py [--repeat 5] [--trees /work/main,.] [--bytecode]
 
 Each round runs, for every checkout in ``--trees`` one after the other (so all see the same load):
 
@@ -13,6 +13,11 @@ Each round runs, for every checkout in ``--trees`` one after the other (so all s
 
 On a loaded machine the wall times swell several times over; ``gap_cpu_s`` (cold CPU − warm CPU)
 is the steadier measure of what a cold start costs.
+
+``--bytecode`` lets the child processes write and read ``__pycache__`` (it drops
+``PYTHONDONTWRITEBYTECODE``, which this sandbox and the Dockerfile set), as an installed package
+has compiled modules; one untimed cold run per checkout first writes them.  Without it every cold
+process compiles favor's modules from source.
 
 Prints one JSON line per checkout: cold and warm medians, their gap (cold − warm), cold CPU, and
 the load average before and after.  ``PYTHONPATH`` is set to each checkout's ``shared`` and root, so
@@ -38,8 +43,14 @@ INSTRUCTION = "please put the wine bottle on top of the rack"
 FAVOR = [sys.executable, "-m", "favor.cli"]
 
 
+BYTECODE = False
+"""``--bytecode``: the children may write and read ``__pycache__``."""
+
+
 def _env(tree: Path) -> dict[str, str]:
     env = dict(os.environ)
+    if BYTECODE:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     env["PYTHONPATH"] = f"{tree / 'shared'}{os.pathsep}{tree}"
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
@@ -90,8 +101,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--trees", default=".", help="comma-separated checkouts to compare (default: this one)")
+    ap.add_argument("--bytecode", action="store_true", help="compiled modules, as an installed package has")
     args = ap.parse_args()
+    global BYTECODE
+    BYTECODE = args.bytecode
     trees = [Path(t).resolve() if t != "." else ROOT for t in args.trees.split(",")]
+    if BYTECODE:
+        for t in trees:  # writes each checkout's __pycache__ (untimed)
+            cold(t)
     load0 = os.getloadavg()
     runs: dict[Path, dict[str, list[float]]] = {
         t: {"cold": [], "cold_cpu": [], "warm": [], "warm_cpu": []} for t in trees
@@ -119,6 +136,7 @@ def main() -> None:
                     "gap_s": round(r["cold"] - r["warm"], 2),
                     "gap_cpu_s": round(r["cold_cpu"] - r["warm_cpu"], 2),
                     "target_gap_s": 4.0,
+                    "bytecode": BYTECODE,
                     "runs": args.repeat,
                     "cold_s": [round(x, 2) for x in runs[t]["cold"]],
                     "warm_s": [round(x, 2) for x in runs[t]["warm"]],

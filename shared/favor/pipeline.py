@@ -22,8 +22,10 @@ A stage whose library code is not present in this build is simply absent from :d
 
 from __future__ import annotations
 
+import gc
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -198,10 +200,28 @@ def _load_builtin_stages() -> None:
     if _loaded:
         return
     _loaded = True
-    for p in PIPELINES.values():
-        for module in p.modules:
-            try:
-                importlib.import_module(module)
-            except ModuleNotFoundError as e:
-                if e.name is None or not module.startswith(e.name):
-                    raise
+    with _imports_outside_gc():
+        for p in PIPELINES.values():
+            for module in p.modules:
+                try:
+                    importlib.import_module(module)
+                except ModuleNotFoundError as e:
+                    if e.name is None or not module.startswith(e.name):
+                        raise
+
+
+@contextmanager
+def _imports_outside_gc() -> Iterator[None]:
+    """The stage imports (torch, scipy, trimesh, ...: ~300k objects that live as long as the process)
+    with the cyclic garbage collector paused, then :func:`gc.freeze` d, so no later collection walks
+    them again.  Each full collection walks every tracked object, and the imports alone triggered
+    several (part of the cold start, docs/motion.md "Cold start"); a worker's or a batch's every
+    full collection afterwards walked them too."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()

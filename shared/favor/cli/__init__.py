@@ -7,6 +7,8 @@ errors exit 2 with argparse's message on stderr.  Progress goes to stderr.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import json
 import os
 import sys
@@ -76,7 +78,22 @@ def torch_threads() -> None:
     os.environ["OMP_NUM_THREADS"] = str(int(value))
 
 
+def _quick_exit() -> None:
+    """At interpreter exit, :func:`gc.freeze` everything: the shutdown's own collections then skip
+    the objects a job left (torch, the scene, the body model), which took 0.6–2.5 s of a cold
+    ``favor rearrange`` (docs/motion.md "Cold start").  Registered once per process; atexit handlers
+    registered later (``tempfile``, logging) still run first."""
+    global _exit_registered
+    if not _exit_registered:
+        atexit.register(gc.freeze)
+        _exit_registered = True
+
+
+_exit_registered = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _quick_exit()
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Command = args.handler
