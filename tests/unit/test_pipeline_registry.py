@@ -229,3 +229,41 @@ def test_the_ingest_stage_never_takes_a_marker_map_path(spec: str) -> None:
     assert "vicon-plug-in-gait" in e.value.extra["presets"]
     for ok in ("auto", "AUTO", "Vicon-Plug-In-Gait", {"schema": "favor.marker-map/v1"}):
         check_markers(CaptureInput(CaptureRequest(**capture_request(data, markers=ok)), data))
+
+
+def test_stage_imports_run_with_the_gc_paused_then_frozen_and_restore_its_state() -> None:
+    """The cold-start measure (docs/motion.md "Cold start"): no collection during the stage imports,
+    their objects frozen afterwards, the collector's on/off state as it was."""
+    import gc
+
+    was = gc.isenabled()
+    try:
+        for start in (True, False):
+            gc.enable() if start else gc.disable()
+            before = gc.get_freeze_count()
+            with pipeline._imports_outside_gc():
+                assert not gc.isenabled()
+                kept = [object() for _ in range(3)], {"a": [1]}  # tracked objects made during the imports
+            assert gc.isenabled() is start
+            assert gc.get_freeze_count() >= before + 1
+            del kept
+        with pytest.raises(RuntimeError), pipeline._imports_outside_gc():  # a failing import restores it too
+            raise RuntimeError("boom")
+        assert gc.isenabled() is False
+    finally:
+        gc.unfreeze()
+        gc.enable() if was else gc.disable()
+
+
+def test_the_cli_freezes_the_gc_at_exit_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    import atexit
+    import gc
+
+    from favor import cli
+
+    calls: list[object] = []
+    monkeypatch.setattr(atexit, "register", calls.append)
+    monkeypatch.setattr(cli, "_exit_registered", False)
+    cli._quick_exit()
+    cli._quick_exit()
+    assert calls == [gc.freeze]
