@@ -52,8 +52,9 @@ def create_app(
         socket_connect_timeout=5,
     )
     store = AsyncJobStore(client, queue, blocking)
-    # /metrics reports the ingest stream's lag, pending entries and stage latency too
-    metrics = GatewayMetrics([*settings.stages, *(s for s in captures.STAGES if s not in settings.stages)])
+    # /metrics reports the ingest and export streams' lag, pending entries and stage latency too
+    others = (*captures.STAGES, *exports.EXPORT_STAGES)
+    metrics = GatewayMetrics([*settings.stages, *(s for s in others if s not in settings.stages)])
 
     app = FastAPI(
         title="FAVORITE as a service",
@@ -63,7 +64,7 @@ def create_app(
     )
     app.state.settings, app.state.store, app.state.metrics = settings, store, metrics
     app.state.limiter = RateLimiter(store, settings)
-    app.state.exports, app.state.viewer = exports.Exports(store), exports.ViewerPage()
+    app.state.exports, app.state.viewer = exports.Exports(store, settings), exports.ViewerPage()
 
     problems.install(app)
     app.exception_handler(OverRateLimit)(over_rate_limit)

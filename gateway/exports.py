@@ -17,31 +17,35 @@ the conversion, its cache, and the viewer's page and files.  The routes are in
   (``?v=``), so they are cached for a year (``immutable``); other static files are revalidated
   (ETag).
 
-Exports run off the event loop; the last few are kept (a finished job's motion never changes), and
-one conversion per job and format serves every request that arrives while it runs.
+Exports are converted by the export worker (:class:`Exports`: one job of the ``export`` pipeline
+each; the gateway imports no torch); the last few are kept (a finished job's motion never changes),
+and one conversion per job and format serves every request that arrives while it runs.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
 import hashlib
-import json
 import mimetypes
 import stat
-import threading
 from collections import OrderedDict
 from pathlib import Path
+from typing import Any
 
 import anyio
 from fastapi import Request, Response
 from fastapi.responses import FileResponse
+from pydantic_core import from_json
 from starlette.datastructures import Headers, QueryParams
 from starlette.staticfiles import NotModifiedResponse, StaticFiles
 from starlette.types import Scope
 
 from favor.errors import FavorError
 from favor.export import MEDIA_TYPES
-from favor.schemas.scene import Scene
+from favor.pipeline import PIPELINES
+from gateway.problems import HeaderedProblem, StoredProblem
+from gateway.settings import GatewaySettings
 from gateway.store import AsyncJobStore
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -50,6 +54,8 @@ VERSIONED = (BUNDLE, "viewer.css")  # the files viewer.html names with ?v=
 CACHE_SIZE = 8
 YEAR_S = 365 * 24 * 3600
 MAX_DROPPED_BYTES = 64 * 1024 * 1024
+EXPORT_PIPELINE = "export"
+EXPORT_STAGES = PIPELINES[EXPORT_PIPELINE].stages
 _TRUE = {"1", "true", "yes"}
 _FALSE = {"0", "false", "no", ""}
 
@@ -99,52 +105,78 @@ def flag(request: Request, name: str) -> bool:
 
 
 class Exports:
-    """The export work of one app: the job's stored request, the conversion, a small cache."""
+    """The export work of one app: the job's stored request, the conversion, a small cache.
 
-    def __init__(self, store: AsyncJobStore) -> None:
+    A conversion is a job of the ``export`` pipeline (:mod:`favor.schemas.exports`): the gateway
+    creates it with the motion's JSON as its payload, waits for its end as ``Prefer: wait`` does
+    (a blocking read of its ``ended`` stream), takes the file from its output and deletes the job.
+    The export worker (``services/export/app.py``) runs :func:`favor.export.formats.export_motion`,
+    so the gateway imports no torch and the files are the ones it made itself before.
+    """
+
+    def __init__(self, store: AsyncJobStore, settings: GatewaySettings | None = None) -> None:
+        settings = settings or GatewaySettings()
         self.store = store
+        self.timeout_s = settings.export_timeout_s
+        self.block_s = settings.sse_keepalive_s
+        self.ttl_s = settings.export_ttl_s
         self._cache: OrderedDict[tuple[str, str, bool], bytes] = OrderedDict()
-        self._lock = threading.Lock()
         self._running: dict[tuple[str, str, bool], asyncio.Future[bytes]] = {}
 
-    async def job_request(self, job_id: str) -> tuple[Scene | None, str]:
-        """The job's scene and instruction from its stored request (None, "" when gone)."""
+    async def job_request(self, job_id: str) -> tuple[Any, str]:
+        """The job's scene (the stored JSON object) and instruction from its stored request (None, "" when gone)."""
         raw = await self.store.request_bytes(job_id)
         if raw is None:
             return None, ""
-        obj = json.loads(raw)
-        return Scene.model_validate(obj["scene"]), str(obj.get("instruction", ""))
+        obj = from_json(raw)
+        return obj["scene"], str(obj.get("instruction", ""))
 
-    def convert(
-        self, key: tuple[str, str, bool] | None, motion_json: bytes, scene: Scene | None, instruction: str
+    async def convert(
+        self, motion_json: bytes, fmt: str, scene: Any = None, instruction: str = "", include_static: bool = False
     ) -> bytes:
-        from favor.export.formats import export_motion, motion_from_bytes
+        """``motion_json`` as ``fmt``, converted by an export worker: one ``export`` job.
 
-        if key is not None and (cached := self.cached(key)) is not None:
-            return cached
-        motion = motion_from_bytes(motion_json)
-        data = export_motion(motion, key[1] if key else "glb", scene, include_static=bool(key and key[2]),
-                             instruction=instruction)  # fmt: skip
-        if key is not None:
-            with self._lock:
-                self._cache[key] = data
-                while len(self._cache) > CACHE_SIZE:
-                    self._cache.popitem(last=False)
-        return data
+        Raises:
+            StoredProblem: the conversion's own problem (``invalid-motion``, ...), answered as it is.
+            FavorError: 503 ``export-unavailable`` when no export worker ended the job in time.
+        """
+        request = {"format": fmt, "include_static": include_static, "instruction": instruction, "scene": scene}
+        created = await self.store.create(
+            request, EXPORT_STAGES, None, pipeline=EXPORT_PIPELINE, payload=motion_json, ttl_s=self.ttl_s
+        )
+        st, blob, _ = await self.store.wait_result(created.job_id, self.timeout_s, self.block_s)
+        if st is not None and st.status == "failed" and st.error:
+            await self.store.drop(created.job_id)
+            problem = {k: v for k, v in st.error.items() if k != "stage"}  # the worker's mark, not the route's
+            raise StoredProblem(problem, relocate=True)
+        if st is None or st.status != "succeeded" or blob is None:
+            raise HeaderedProblem(
+                "export-unavailable",
+                f"no export worker converted the motion to {fmt} within {self.timeout_s:g} s "
+                "(is the export service running?); retry shortly",
+                503,
+                "Export unavailable",
+                headers={"Retry-After": "5"},
+            )
+        await self.store.drop(created.job_id)
+        return base64.b64decode(from_json(blob)["data"])
 
     def cached(self, key: tuple[str, str, bool]) -> bytes | None:
-        with self._lock:
-            if key in self._cache:
-                self._cache.move_to_end(key)
-                return self._cache[key]
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
         return None
 
     async def _make(self, key: tuple[str, str, bool], motion_json: bytes) -> bytes:
-        job_id, _, static = key
+        job_id, fmt, static = key
         scene, instruction = await self.job_request(job_id)
         if static and scene is None:
             raise FavorError("job-expired", f"the scene of job {job_id} is no longer stored", 410)
-        return await asyncio.to_thread(self.convert, key, motion_json, scene, instruction)
+        data = await self.convert(motion_json, fmt, scene, instruction, static)
+        self._cache[key] = data
+        while len(self._cache) > CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return data
 
     async def export(self, job_id: str, fmt: str, motion_json: bytes, static: bool) -> bytes:
         """The job's motion as ``fmt``: from the cache, from a conversion already running, or made."""

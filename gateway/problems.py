@@ -50,11 +50,13 @@ def job_not_finished(what: str, status: str, stage: str | None, headers: dict[st
 
 
 class StoredProblem(Exception):
-    """A problem stored earlier (a failed job's ``error``): the answer is that problem, as it is."""
+    """A problem stored earlier (a failed job's ``error``): the answer is that problem, as it is
+    (``relocate``: with the request's path as its ``instance``, for a problem of work the route
+    handed to a worker, such as an export's)."""
 
-    def __init__(self, problem: dict[str, Any], headers: dict[str, str] | None = None) -> None:
+    def __init__(self, problem: dict[str, Any], headers: dict[str, str] | None = None, relocate: bool = False) -> None:
         super().__init__(problem.get("detail", "failed"))
-        self.problem, self.headers = problem, headers or {}
+        self.problem, self.headers, self.relocate = problem, headers or {}, relocate
 
 
 class ProblemResponse(JSONResponse):
@@ -75,8 +77,9 @@ async def _favor(request: Request, exc: FavorError) -> ProblemResponse:
     return problem_response(exc, request, exc.headers if isinstance(exc, HeaderedProblem) else None)
 
 
-async def _stored(_: Request, exc: StoredProblem) -> ProblemResponse:
-    return raw_problem_response(exc.problem, headers=exc.headers or None)
+async def _stored(request: Request, exc: StoredProblem) -> ProblemResponse:
+    problem = {**exc.problem, "instance": request.url.path} if exc.relocate else exc.problem
+    return raw_problem_response(problem, headers=exc.headers or None)
 
 
 async def _validation(request: Request, exc: RequestValidationError) -> ProblemResponse:

@@ -45,6 +45,15 @@ class GatewaySettings(BaseSettings):
     max_wait_s: float = Field(
         60.0, ge=0, description="longest a GET /jobs/{id}/motion with Prefer: wait=N is held (0: never waits)"
     )
+    export_timeout_s: float = Field(
+        120.0,
+        gt=0,
+        description="longest an export (motion.glb|npz|bvh|usdz, POST /exports/glb) waits for the export "
+        "worker; then 503 export-unavailable",
+    )
+    export_ttl_s: int = Field(
+        3600, ge=60, description="lifetime in Redis of an export job the gateway did not collect (it deletes the rest)"
+    )
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes")
 
     _split = field_validator("stages", "api_keys", "cors_origins", mode="before")(_csv)

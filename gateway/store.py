@@ -81,12 +81,15 @@ class AsyncJobStore:
         rate: RateArgs | None = None,
         pipeline: str = "rearrange",
         payload: bytes | None = None,
+        ttl_s: int | None = None,
     ) -> CreateResult:
+        """``ttl_s``: the job's lifetime when not the queue's ``job_ttl_s`` (the gateway's own export jobs)."""
         job_id = new_job_id()
         # stored in canonical form, so one encoding serves as the request and its fingerprint
         body = canonical_json(request_obj)
+        cfg = self.cfg if ttl_s is None else self.cfg.model_copy(update={"job_ttl_s": ttl_s})
         k, a = create_args(
-            self.keys, self.cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
+            self.keys, cfg, job_id, body, stages, fingerprint_of(body), idempotency, rate, pipeline, payload
         )
         # megabytes of payload go through the client whose timeout is sized for them
         outcome, jid = await self._create.run_async(self.r if payload is None else self.blocking, k, a)
@@ -164,6 +167,12 @@ class AsyncJobStore:
         """The job's stored request (canonical JSON), ``None`` once it has expired."""
         blob: bytes | None = await self.r.get(self.keys.request(job_id))
         return blob
+
+    async def drop(self, job_id: str, stages: Sequence[str] = ("export",)) -> None:
+        """Delete an ended job's keys (the gateway's export jobs, once their file is taken)."""
+        k = self.keys
+        names = [k.job(job_id), k.request(job_id), k.payload(job_id), k.events(job_id), k.ended(job_id)]
+        await self.r.delete(*names, *(k.output(job_id, s) for s in stages))
 
     async def output_bytes(self, job_id: str, stage: str) -> bytes | None:
         blob: bytes | None = await self.r.get(self.keys.output(job_id, stage))

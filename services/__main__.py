@@ -14,6 +14,7 @@ SERVICES = {
     "keyframe": "services.keyframe.app",
     "inbetween": "services.inbetween.app",
     "ingest": "services.ingest.app",
+    "export": "services.export.app",
 }
 """Service name -> the module ``python -m`` runs (deploy/install.toml's ``module`` of each target)."""
 

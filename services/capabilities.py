@@ -2,7 +2,7 @@
 
 The grounding stage's ``auto`` modes fall back quietly when a piece is missing (no rendered
 views without an EGL context, no embeddings without the MiniLM wheel, scene labels without the
-OWL-ViT model), and a keyframe or in-between worker needs the configured body model.  A worker
+OWL-ViT model), and a keyframe, in-between, ingest or export worker needs the configured body model.  A worker
 probes the pieces its stage uses once at start, logs them, reports them on ``/readyz``, and with
 ``FAVOR_<STAGE>_REQUIRE=renderer,embeddings,...`` refuses to start (exit 78) when one of those
 is missing, so an image built without a piece cannot pass for a complete one.
@@ -21,6 +21,7 @@ STAGE_CAPABILITIES: dict[str, tuple[str, ...]] = {
     "keyframe": ("body_model",),
     "inbetween": ("body_model",),
     "ingest": ("body_model",),
+    "export": ("body_model",),
 }
 """The capabilities each stage's worker probes (the ones its stage can use)."""
 

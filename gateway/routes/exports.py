@@ -60,7 +60,7 @@ async def export_dropped(request: Request, settings: SettingsDep, limiter: Limit
     body = await request.body()
     if len(body) > MAX_DROPPED_BYTES:
         raise FavorError("payload-too-large", f"the motion is over {MAX_DROPPED_BYTES} bytes", 413)
-    data = await asyncio.to_thread(exports.convert, None, body, None, "")
+    data = await exports.convert(body, "glb")
     return Response(data, media_type=MEDIA_TYPES["glb"])
 
 

@@ -1,6 +1,6 @@
 """The pipelines and their stages as plain functions over JSON-able payloads.
 
-A :class:`Pipeline` is a name, the model of its request, and its stages in order.  Two are
+A :class:`Pipeline` is a name, the model of its request, and its stages in order.  Three are
 defined (docs/contracts.md#services, #http-api):
 
 - ``rearrange`` (``POST /rearrange``, :class:`RearrangeRequest`): ``grounding`` → ``keyframe`` →
@@ -8,7 +8,11 @@ defined (docs/contracts.md#services, #http-api):
   the stages before it);
 - ``ingest`` (``POST /captures``, :class:`favor.schemas.captures.CaptureRequest`): one stage,
   ``ingest``, taking a :class:`CaptureInput` (the request and the capture file's bytes, which
-  travel beside the request as the job's *payload*).
+  travel beside the request as the job's *payload*);
+- ``export`` (the gateway's export routes, :class:`favor.schemas.exports.ExportRequest`): one
+  stage, ``export``, taking an :class:`ExportInput` (the format and the scene, the motion's JSON
+  bytes as the payload): the conversions that skin the body model run in a worker, not in the
+  gateway (docs/services.md, "Exports").
 
 Every stage returns its own output as a JSON-able dict.  The CLI chains them in-process; each
 worker wraps exactly one of them.  Stage names are the stream names, unique over all pipelines, so
@@ -32,6 +36,7 @@ from pydantic import BaseModel
 from favor.errors import FavorError
 from favor.schemas.api import Options, RearrangeRequest
 from favor.schemas.captures import CaptureRequest, capture_request_from_obj
+from favor.schemas.exports import ExportRequest
 from favor.schemas.scene import Scene
 
 ORDER = ("grounding", "keyframe", "inbetween")
@@ -76,6 +81,23 @@ class CaptureInput:
     max_frames: int | None = None
 
 
+@dataclass
+class ExportInput:
+    """What the ``export`` stage sees.
+
+    Attributes:
+        request: the validated export request (format, scene, instruction, static objects).
+        motion: the ``favor.motion/v1`` JSON bytes to convert (the job's payload; validated by the stage).
+        job_id: the export job, when run by a worker.
+        previous: earlier stages' outputs (none: ``export`` is the pipeline's only stage).
+    """
+
+    request: ExportRequest
+    motion: bytes
+    job_id: str | None = None
+    previous: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
 StageFn = Callable[[Any], dict[str, Any]]
 """``stage(input) -> output``: the input is the pipeline's input type (:class:`StageInput`,
 :class:`CaptureInput`); raises :class:`favor.errors.FavorError` for the caller's mistakes."""
@@ -95,6 +117,15 @@ def _capture_input(obj: Any, job_id: str | None, payload: bytes | None) -> Captu
     if payload is None:
         raise FavorError("job-expired", f"the capture file of job {job_id} is no longer stored", 410)
     return CaptureInput(request, payload, job_id)
+
+
+def _export_input(obj: Any, job_id: str | None, payload: bytes | None) -> ExportInput:
+    from favor.schemas.validate import export_request_from_obj
+
+    request = export_request_from_obj(obj)
+    if payload is None:
+        raise FavorError("job-expired", f"the motion of export {job_id} is no longer stored", 410)
+    return ExportInput(request, payload, job_id)
 
 
 @dataclass(frozen=True)
@@ -127,6 +158,7 @@ PIPELINES: dict[str, Pipeline] = {
         ("favor.grounding.stage", "favor.keyframes.stage", "favor.motion.stage"),
     ),
     "ingest": Pipeline("ingest", CaptureRequest, ("ingest",), _capture_input, ("favor.capture.stage",), payload=True),
+    "export": Pipeline("export", ExportRequest, ("export",), _export_input, ("favor.export.stage",), payload=True),
 }
 
 STAGES: dict[str, StageFn] = {}

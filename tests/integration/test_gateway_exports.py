@@ -1,4 +1,5 @@
-"""The gateway's export routes and viewer page (issue 17) in-process over ASGI, on a real Redis."""
+"""The gateway's export routes and viewer page (issue 17) in-process over ASGI, on a real Redis,
+with the real export stage served from a thread (:class:`ExportWorker`, as the export service runs it)."""
 
 from __future__ import annotations
 
@@ -7,18 +8,31 @@ import gzip
 import hashlib
 import io
 import json
+import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
+import redis
 
 from favor.queue import QueueConfig
 from gateway.app import create_app
 from gateway.exports import STATIC
 from gateway.settings import GatewaySettings
-from tests.integration.export_jobs import INSTRUCTION, REDIS_URL, drop_queue, new_queue, request_body, run_stages
+from tests.integration.export_jobs import (
+    INSTRUCTION,
+    REDIS_URL,
+    ExportWorker,
+    drop_queue,
+    new_queue,
+    request_body,
+    run_stages,
+)
 from tests.unit.export_case import can_motion
 from tests.unit.gltf_reading import Glb
 
@@ -29,7 +43,8 @@ GLB = "model/gltf-binary"
 @pytest.fixture
 def queue() -> Any:
     cfg = new_queue()
-    yield cfg
+    with ExportWorker(cfg):
+        yield cfg
     drop_queue(cfg)
 
 
@@ -153,12 +168,12 @@ def test_a_dropped_motion_and_the_viewer_page(queue: QueueConfig) -> None:
 def test_requests_that_arrive_together_share_one_conversion(queue: QueueConfig) -> None:
     app = create_app(GatewaySettings(redis_url=REDIS_URL, rate_limit_per_minute=0), queue)
     exports = app.state.exports
-    calls: list[tuple[str, str, bool] | None] = []
+    calls: list[tuple[str, bool]] = []
     convert = exports.convert
 
-    def counted(key: tuple[str, str, bool] | None, *args: Any) -> bytes:
-        calls.append(key)
-        return convert(key, *args)
+    async def counted(motion_json: bytes, fmt: str, scene: Any, instruction: str, static: bool) -> bytes:
+        calls.append((fmt, static))
+        return await convert(motion_json, fmt, scene, instruction, static)
 
     exports.convert = counted
 
@@ -170,7 +185,7 @@ def test_requests_that_arrive_together_share_one_conversion(queue: QueueConfig) 
             answers = await asyncio.gather(*(c.get(url) for _ in range(4)))
             assert [a.status_code for a in answers] == [200] * 4
             assert len({a.content for a in answers}) == 1
-            assert calls == [(jid, "glb", True)]
+            assert calls == [("glb", True)]
             assert (await c.get(url)).content == answers[0].content and len(calls) == 1  # the cache
             assert (await c.get(f"/jobs/{jid}/motion.glb")).status_code == 200 and len(calls) == 2
 
@@ -191,3 +206,76 @@ def test_the_viewer_page_without_its_bundle_says_how_to_build_it(
             assert "make setup-web" in page.json()["detail"]
 
     asyncio.run(go())
+
+
+def _in_process(motion_json: bytes, fmt: str, static: bool = False, with_job: bool = True) -> bytes:
+    """What the gateway answered before its exports went to the export worker: the library's
+    conversion, called in-process with the job's scene and instruction."""
+    from favor.export.formats import export_motion, motion_from_bytes
+    from favor.schemas.scene import Scene
+
+    scene = Scene.model_validate(request_body()["scene"]) if with_job else None
+    motion = motion_from_bytes(motion_json)
+    return export_motion(motion, fmt, scene, include_static=static, instruction=INSTRUCTION if with_job else "")
+
+
+def test_a_gateway_process_serves_the_exports_without_importing_torch(queue: QueueConfig) -> None:
+    """The gateway alone in a subprocess; the export worker (this process's thread) converts.  The
+    files are byte for byte the in-process conversion's, and the same check, run with the
+    conversion in the gateway's process (``--control``), does see torch."""
+    app = create_app(GatewaySettings(redis_url=REDIS_URL, rate_limit_per_minute=0), queue)
+
+    async def finished_job() -> tuple[str, bytes]:
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://gw") as c:
+            jid = (await c.post("/rearrange", json=request_body())).json()["job_id"]
+            await asyncio.to_thread(run_stages, queue)
+            return jid, (await c.get(f"/jobs/{jid}/motion")).content
+
+    jid, motion_json = asyncio.run(finished_job())
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root / "shared"), str(root)])}
+
+    def gateway_only(*extra: str) -> dict[str, Any]:
+        cmd = [sys.executable, "-m", "tests.integration.gateway_only", queue.prefix, jid, *extra]
+        proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        got: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+        return got
+
+    got = gateway_only()
+    assert got.pop("torch") is False, "the gateway imported torch"
+    want = {
+        "motion.glb": _in_process(motion_json, "glb"),
+        "motion.glb?scene=true": _in_process(motion_json, "glb", static=True),
+        "motion.npz": _in_process(motion_json, "npz"),
+        "motion.bvh": _in_process(motion_json, "bvh"),
+        "POST /exports/glb": _in_process(motion_json, "glb", with_job=False),
+    }
+    assert got == {k: [200, hashlib.sha256(v).hexdigest()] for k, v in want.items()}
+    assert gateway_only("--control")["torch"] is True  # the check sees torch where it is imported
+
+
+def test_export_jobs_are_deleted_once_served_and_a_missing_export_worker_is_a_503() -> None:
+    cfg = new_queue()
+    try:
+        r = redis.Redis.from_url(REDIS_URL)
+        app = create_app(GatewaySettings(redis_url=REDIS_URL, rate_limit_per_minute=0, export_timeout_s=0.5), cfg)
+        _, motion = can_motion()
+
+        async def go() -> None:
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://gw") as c:
+                resp = await c.post("/exports/glb", content=motion.model_dump_json(by_alias=True))
+                assert resp.status_code == 503 and resp.headers["retry-after"] == "5"
+                assert resp.json()["type"].endswith("/export-unavailable") and "export service" in resp.json()["detail"]
+                with ExportWorker(cfg):
+                    bad = await c.post("/exports/glb", content=b"[1, 2]")
+                    assert bad.status_code == 422 and bad.json()["type"].endswith("/invalid-motion")
+                    assert bad.json()["instance"] == "/exports/glb" and "stage" not in bad.json()
+
+        asyncio.run(go())
+        # the job nobody collected waits for a worker under the short export TTL; the served ones are gone
+        jobs = [k for k in r.scan_iter(f"{cfg.prefix}:job:*") if k.count(b":") == 2]
+        assert len(jobs) == 1 and 0 < r.ttl(jobs[0]) <= 3600, jobs
+        r.close()
+    finally:
+        drop_queue(cfg)

@@ -18,6 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from favor.errors import FavorError, FieldError, invalid_request, invalid_scene
 from favor.schemas.api import RearrangeRequest
+from favor.schemas.exports import ExportRequest
 from favor.schemas.motion import Motion
 from favor.schemas.scene import Scene
 from favor.settings import Limits, get_limits
@@ -218,6 +219,11 @@ def request_from_obj(obj: Any, limits: Limits | None = None) -> RearrangeRequest
     except FavorError as e:
         raise invalid_request(e.detail, e.errors) from e
     return req
+
+
+def export_request_from_obj(obj: Any) -> ExportRequest:
+    """A stored ``export`` job request (:mod:`favor.schemas.exports`), validated again (Redis is a boundary)."""
+    return _validate(ExportRequest, obj, invalid_request, "export request")
 
 
 def motion_from_obj(obj: Any) -> Motion:
