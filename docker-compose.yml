@@ -1,4 +1,5 @@
-# The whole stack: Redis, the gateway and one service per pipeline stage (docs/contracts.md#services).
+# The whole stack: Redis, the gateway and one service per pipeline stage (docs/contracts.md#services):
+# rearrange (grounding, keyframe, inbetween), ingest (captures) and export (the gateway's file exports).
 #   docker compose up --build            (gateway on 127.0.0.1:${FAVOR_GATEWAY_PORT:-8000})
 #   docker compose up --scale keyframe=3
 # `make up` runs the same commands and environment as local processes (scripts/localrun.py reads
@@ -54,6 +55,7 @@ services:
       FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: ${FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE:-600}
       FAVOR_GATEWAY_CORS_ORIGINS: ${FAVOR_GATEWAY_CORS_ORIGINS:-}
       FAVOR_GATEWAY_MAX_CAPTURE_BYTES: ${FAVOR_GATEWAY_MAX_CAPTURE_BYTES:-67108864}
+      FAVOR_GATEWAY_EXPORT_TIMEOUT_S: ${FAVOR_GATEWAY_EXPORT_TIMEOUT_S:-120}
     ports: ["127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}:${FAVOR_GATEWAY_PORT:-8000}"]
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_GATEWAY_PORT:-8000}/readyz"]
@@ -70,6 +72,8 @@ services:
       FAVOR_GROUNDING_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
       FAVOR_GROUNDING_HEALTH_PORT: ${FAVOR_GROUNDING_HEALTH_PORT:-8081}
       FAVOR_GROUNDING_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      # capabilities that must be there or the worker exits 78 (renderer,embeddings,detector,body_model)
+      FAVOR_GROUNDING_REQUIRE: ${FAVOR_GROUNDING_REQUIRE:-}
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_GROUNDING_HEALTH_PORT:-8081}/healthz"]
       interval: 10s
@@ -85,6 +89,8 @@ services:
       FAVOR_KEYFRAME_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
       FAVOR_KEYFRAME_HEALTH_PORT: ${FAVOR_KEYFRAME_HEALTH_PORT:-8082}
       FAVOR_KEYFRAME_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      # capabilities that must be there or the worker exits 78 (renderer,embeddings,detector,body_model)
+      FAVOR_KEYFRAME_REQUIRE: ${FAVOR_KEYFRAME_REQUIRE:-}
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_KEYFRAME_HEALTH_PORT:-8082}/healthz"]
       interval: 10s
@@ -100,6 +106,8 @@ services:
       FAVOR_INBETWEEN_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
       FAVOR_INBETWEEN_HEALTH_PORT: ${FAVOR_INBETWEEN_HEALTH_PORT:-8083}
       FAVOR_INBETWEEN_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      # capabilities that must be there or the worker exits 78 (renderer,embeddings,detector,body_model)
+      FAVOR_INBETWEEN_REQUIRE: ${FAVOR_INBETWEEN_REQUIRE:-}
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_INBETWEEN_HEALTH_PORT:-8083}/healthz"]
       interval: 10s
@@ -116,9 +124,30 @@ services:
       FAVOR_INGEST_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
       FAVOR_INGEST_HEALTH_PORT: ${FAVOR_INGEST_HEALTH_PORT:-8084}
       FAVOR_INGEST_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      # capabilities that must be there or the worker exits 78 (renderer,embeddings,detector,body_model)
+      FAVOR_INGEST_REQUIRE: ${FAVOR_INGEST_REQUIRE:-}
       FAVOR_INGEST_MAX_FRAMES: ${FAVOR_INGEST_MAX_FRAMES:-180000}
     healthcheck:
       test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_INGEST_HEALTH_PORT:-8084}/healthz"]
+      interval: 10s
+      timeout: 4s
+      retries: 5
+
+  # the gateway's exports (motion.glb|npz|bvh|usdz, POST /exports/glb): the export pipeline's one
+  # stage skins the body model here, so the gateway image carries no torch
+  export:
+    <<: *worker
+    build: {context: ., dockerfile: Dockerfile, args: {SERVICE: export}}
+    command: ["python", "-m", "services.export.app"]
+    environment:
+      <<: *queue-env
+      FAVOR_EXPORT_HEALTH_HOST: ${FAVOR_BIND_HOST:-0.0.0.0}
+      FAVOR_EXPORT_HEALTH_PORT: ${FAVOR_EXPORT_HEALTH_PORT:-8085}
+      FAVOR_EXPORT_STAGE_MODULES: ${FAVOR_STAGE_MODULES:-}
+      # capabilities that must be there or the worker exits 78 (body_model)
+      FAVOR_EXPORT_REQUIRE: ${FAVOR_EXPORT_REQUIRE:-}
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.healthcheck", "http://127.0.0.1:${FAVOR_EXPORT_HEALTH_PORT:-8085}/healthz"]
       interval: 10s
       timeout: 4s
       retries: 5

@@ -5,8 +5,9 @@
     python scripts/install.py requirements TARGET                   every pinned package it installs
 
 One definition for both, so an image cannot drift from the local install: the same extras, the
-same packages installed without their metadata's dependencies, torch first (from
-``PIP_TORCH_INDEX_URL`` when set: the CPU wheels in images).  Standard library only: it runs
+same packages installed without their metadata's dependencies, torch first for a target with the
+``torch`` extra (from ``PIP_TORCH_INDEX_URL`` when set: the CPU wheels in images; the gateway
+has none).  Standard library only: it runs
 before anything is installed.
 """
 
@@ -50,8 +51,8 @@ def _name(req: str) -> str:
 
 def requirements(spec: dict[str, Any], name: str, root: Path = ROOT) -> dict[str, str]:
     """name -> pinned requirement of every package the target asks for by name: the core
-    dependencies, its extras', torch and its no-deps packages (not their own dependencies, which
-    pip resolves; every one of ours is pinned exactly)."""
+    dependencies, its extras', torch (with the ``torch`` extra) and its no-deps packages (not
+    their own dependencies, which pip resolves; every one of ours is pinned exactly)."""
     with (root / "pyproject.toml").open("rb") as f:
         project = tomllib.load(f)["project"]
     t = target(spec, name)
@@ -60,7 +61,8 @@ def requirements(spec: dict[str, Any], name: str, root: Path = ROOT) -> dict[str
         if extra not in project["optional-dependencies"]:
             raise SystemExit(f"install.py: target {name} names extra {extra!r}, which pyproject.toml lacks")
         reqs += project["optional-dependencies"][extra]
-    reqs.append(f"torch=={spec['torch']['version']}")
+    if has_torch(t):
+        reqs.append(f"torch=={spec['torch']['version']}")
     reqs += [spec["no_deps"][k] for k in t["no_deps"]]
     out: dict[str, str] = {}
     for r in reqs:
@@ -71,15 +73,22 @@ def requirements(spec: dict[str, Any], name: str, root: Path = ROOT) -> dict[str
     return out
 
 
+def has_torch(t: dict[str, Any]) -> bool:
+    """Whether a target installs torch (its ``torch`` extra)."""
+    return "torch" in t["extras"]
+
+
 def pip_commands(spec: dict[str, Any], name: str, editable: bool, project: Path = ROOT) -> list[list[str]]:
     t = target(spec, name)
     pip = [sys.executable, "-m", "pip", "install", "-q"]
-    torch = [*pip, f"torch=={spec['torch']['version']}"]
-    if os.environ.get("PIP_TORCH_INDEX_URL"):
-        torch += ["--index-url", os.environ["PIP_TORCH_INDEX_URL"]]
+    cmds = [[*pip, f"pip=={PIP_VERSION}"]]
+    if has_torch(t):
+        torch = [*pip, f"torch=={spec['torch']['version']}"]
+        if os.environ.get("PIP_TORCH_INDEX_URL"):
+            torch += ["--index-url", os.environ["PIP_TORCH_INDEX_URL"]]
+        cmds.append(torch)
     extras = ",".join(t["extras"])
-    proj = [*pip, *(["-e"] if editable else []), f"{project}[{extras}]"]
-    cmds = [[*pip, f"pip=={PIP_VERSION}"], torch, proj]
+    cmds.append([*pip, *(["-e"] if editable else []), f"{project}[{extras}]"])
     if t["no_deps"]:
         cmds.append([*pip, "--no-deps", *(spec["no_deps"][k] for k in t["no_deps"])])
     return cmds

@@ -14,7 +14,14 @@ data:
   FAVOR_GATEWAY_STAGES: grounding,keyframe,inbetween
   FAVOR_GATEWAY_RATE_LIMIT_PER_MINUTE: "600"
   FAVOR_GATEWAY_MAX_CAPTURE_BYTES: "67108864"   # 64 MiB per POST /captures (held in Redis with the job)
+  FAVOR_GATEWAY_EXPORT_TIMEOUT_S: "120"         # an export waits this long for the export worker (503 after)
   FAVOR_INGEST_MAX_FRAMES: "180000"             # 15 min at 200 Hz
+  # the images carry these: a worker missing one exits 78 instead of serving without it
+  FAVOR_GROUNDING_REQUIRE: renderer,embeddings
+  FAVOR_KEYFRAME_REQUIRE: body_model
+  FAVOR_INBETWEEN_REQUIRE: body_model
+  FAVOR_INGEST_REQUIRE: body_model
+  FAVOR_EXPORT_REQUIRE: body_model
   OMP_NUM_THREADS: "1"
 ---
 apiVersion: v1

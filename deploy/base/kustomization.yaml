@@ -1,5 +1,5 @@
-# FAVORITE on Kubernetes: Redis, the gateway and one Deployment per stage, each worker scaled by
-# KEDA on its stream's lag.  Build: kubectl kustomize deploy/overlays/production
+# FAVORITE on Kubernetes: Redis, the gateway and one Deployment per stage (rearrange's three,
+# ingest, export), each worker scaled by KEDA on its stream's lag.  Build: kubectl kustomize deploy/overlays/production
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 labels:
@@ -13,3 +13,4 @@ resources:
   - keyframe.yaml
   - inbetween.yaml
   - ingest.yaml
+  - export.yaml

@@ -79,6 +79,7 @@ class Stack:
             "FAVOR_KEYFRAME_HEALTH_PORT": "0",
             "FAVOR_INBETWEEN_HEALTH_PORT": "0",
             "FAVOR_INGEST_HEALTH_PORT": "0",
+            "FAVOR_EXPORT_HEALTH_PORT": "0",
             **(environ or {}),
             **env,
         }
@@ -108,6 +109,8 @@ class Stack:
         stages: tuple[str, ...] = ("grounding", "keyframe", "inbetween")
         if (self.root / "services" / "ingest" / "app.py").is_file():
             stages = (*stages, "ingest")
+        if (self.root / "services" / "export" / "app.py").is_file():
+            stages = (*stages, "export")
 
         def missing() -> list[str]:
             out: list[str] = []

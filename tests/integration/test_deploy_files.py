@@ -20,7 +20,13 @@ from tests.integration.stack import ROOT
 pytestmark = pytest.mark.integration
 
 COMPOSE = ROOT / "docker-compose.yml"
-WORKERS = {"grounding": "worker,grounding", "keyframe": "worker", "inbetween": "worker", "ingest": "worker,ingest"}
+WORKERS = {
+    "grounding": "worker,grounding",
+    "keyframe": "worker",
+    "inbetween": "worker",
+    "ingest": "worker,ingest",
+    "export": "worker,export",
+}
 K8S_VERSION = "1.32"
 
 
@@ -57,6 +63,9 @@ def test_compose_structure() -> None:
     for name in WORKERS:
         assert services[name]["command"] == ["python", "-m", f"services.{name}.app"]
         assert services[name]["stop_grace_period"]  # covers a stage on SIGTERM
+        # the capabilities a worker must have reach its container (empty: none required)
+        var = f"FAVOR_{name.upper()}_REQUIRE"
+        assert services[name]["environment"][var] == f"${{{var}:-}}", name
     assert services["gateway"]["ports"][0].startswith("127.0.0.1:")
 
 

@@ -72,7 +72,7 @@ def test_pip_commands_install_torch_first_and_the_no_deps_packages_last(monkeypa
     cmds = install.pip_commands(SPEC, "grounding", editable=False, project=Path("/src"))
     flat = [" ".join(c[3:]) for c in cmds]
     assert flat[1] == f"install -q torch=={SPEC['torch']['version']} --index-url https://download.pytorch.org/whl/cpu"
-    assert flat[2] == "install -q /src[worker,grounding,render]"
+    assert flat[2] == "install -q /src[worker,torch,grounding,render]"
     assert flat[3].startswith("install -q --no-deps pyrender==")
     dev = [" ".join(c[3:]) for c in install.pip_commands(SPEC, "dev", editable=True)]
     assert any(c.startswith("install -q -e ") for c in dev)
@@ -98,3 +98,38 @@ def test_compose_the_dockerfile_make_and_python_m_services_follow_the_definition
         assert health_url(name, {var: str(t["port"])}) == f"http://127.0.0.1:{t['port']}{t['health']}"
     assert "scripts/install.py pip dev --editable" in (ROOT / "Makefile").read_text()
     assert 'install.py" apt dev' in (ROOT / "scripts" / "setup_system.sh").read_text()
+
+
+def _closure(reqs: dict[str, str]) -> set[str]:
+    """Every distribution ``reqs`` pull in here, following the installed packages' own
+    requirements (those without an extra marker) from their metadata."""
+    from packaging.requirements import Requirement
+
+    seen: set[str] = set()
+    todo = list(reqs)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            requires = importlib.metadata.requires(name) or []
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        for text in requires:
+            req = Requirement(text)
+            if req.marker is None or req.marker.evaluate({"extra": ""}):
+                todo.append(install._name(req.name))
+    return seen
+
+
+def test_the_gateway_image_installs_no_torch_and_every_worker_image_does() -> None:
+    gateway = install.requirements(SPEC, "gateway", ROOT)
+    assert "torch" not in gateway and "roma" not in gateway
+    assert not any("torch==" in " ".join(c) for c in install.pip_commands(SPEC, "gateway", editable=False))
+    # nor through a dependency of a dependency (the project itself: its core, resolved here)
+    pulled = _closure({k: v for k, v in gateway.items() if k != "favorite-service"})
+    assert "torch" not in pulled, sorted(pulled)
+    for name in SERVICES:
+        if name != "gateway":
+            assert "torch" in install.requirements(SPEC, name, ROOT), name

@@ -12,6 +12,7 @@ images:
   - {name: favorite/keyframe, newTag: "0.1.0"}
   - {name: favorite/inbetween, newTag: "0.1.0"}
   - {name: favorite/ingest, newTag: "0.1.0"}
+  - {name: favorite/export, newTag: "0.1.0"}
 replicas:
   - {name: gateway, count: 3}
 patches:
