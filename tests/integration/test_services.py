@@ -26,9 +26,24 @@ def test_a_job_runs_through_every_service_and_matches_the_in_process_run(stack: 
     assert without_job_id(motion) == without_job_id(reference(body(seed=11))["inbetween"])
 
 
+def test_a_jobs_exports_are_converted_by_the_export_worker_process(stack: Stack) -> None:
+    """The gateway process hands each conversion to the export service (the real export stage)."""
+    with stack.client() as c:
+        job = stack.submit(c, body(seed=12))
+        assert stack.wait_done(c, job["job_id"])["status"] == "succeeded"
+        motion = c.get(job["motion_url"])
+        bvh = c.get(f"{job['motion_url']}.bvh")
+        assert bvh.status_code == 200 and bvh.content.startswith(b"HIERARCHY"), bvh.text[:500]
+        glb = c.get(f"{job['motion_url']}.glb")
+        assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+        dropped = c.post("/exports/glb", content=motion.content)
+        assert dropped.status_code == 200 and dropped.content[:4] == b"glTF"
+    assert '"stage": "export"' in stack.log("export-1") or '"stage":"export"' in stack.log("export-1")
+
+
 def test_one_pid_file_per_replica_named_after_service_and_replica(stack: Stack) -> None:
     names = sorted(p.stem for p in stack.run_dir.glob("*-*.pid"))
-    assert names == ["gateway-1", "grounding-1", "inbetween-1", "ingest-1", "keyframe-1", "redis-1"]
+    assert names == ["export-1", "gateway-1", "grounding-1", "inbetween-1", "ingest-1", "keyframe-1", "redis-1"]
 
 
 def test_workers_log_json_with_the_job_id(stack: Stack) -> None:

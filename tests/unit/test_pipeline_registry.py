@@ -15,9 +15,10 @@ from favor.capture.stage import c3d_header_frames, check_frames, stage_output
 from favor.capture.types import IngestResult
 from favor.dataset.sequence import SequenceRecord, read_sequence
 from favor.errors import FavorError
-from favor.pipeline import CaptureInput, StageInput
+from favor.pipeline import CaptureInput, ExportInput, StageInput
 from favor.schemas.api import RearrangeRequest
 from favor.schemas.captures import CaptureRequest, capture_request_from_obj, options_from_obj
+from favor.schemas.exports import ExportRequest
 from favor.schemas.ingest import IngestReport
 
 pytestmark = pytest.mark.unit
@@ -42,8 +43,10 @@ def capture_request(data: bytes, name: str = "walk.c3d", **options: object) -> d
 
 
 def test_each_pipeline_has_its_request_model_and_stages() -> None:
-    assert set(pipeline.PIPELINES) == {"rearrange", "ingest"}
+    assert set(pipeline.PIPELINES) == {"rearrange", "ingest", "export"}
     rearrange, ingest = pipeline.get_pipeline("rearrange"), pipeline.get_pipeline("ingest")
+    export = pipeline.get_pipeline("export")
+    assert export.stages == ("export",) and export.request_model is ExportRequest and export.payload
     assert rearrange.stages == pipeline.ORDER == ("grounding", "keyframe", "inbetween")
     assert rearrange.request_model is RearrangeRequest and not rearrange.payload
     assert ingest.stages == ("ingest",) and ingest.request_model is CaptureRequest and ingest.payload
@@ -52,14 +55,14 @@ def test_each_pipeline_has_its_request_model_and_stages() -> None:
     for p in pipeline.PIPELINES.values():
         for s in p.stages:
             assert pipeline.pipeline_of(s) is p
-    with pytest.raises(KeyError, match="pipelines are rearrange, ingest"):
+    with pytest.raises(KeyError, match="pipelines are rearrange, ingest, export"):
         pipeline.get_pipeline("nope")
     with pytest.raises(KeyError, match="unknown stage"):
         pipeline.pipeline_of("render")
 
 
 def test_register_refuses_a_stage_of_no_pipeline_and_names_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="grounding, keyframe, inbetween, ingest"):
+    with pytest.raises(ValueError, match="grounding, keyframe, inbetween, ingest, export"):
         pipeline.register("render")
 
 
@@ -97,6 +100,16 @@ def test_each_pipeline_builds_its_own_stage_input_from_a_stored_request() -> Non
     with pytest.raises(FavorError) as bad:
         pipeline.get_pipeline("ingest").build_input({"scene": SCENE, "instruction": "x"}, "j4", data)
     assert bad.value.type == "invalid-request"
+    export = pipeline.get_pipeline("export")
+    exp = export.build_input({"format": "glb", "include_static": True, "scene": SCENE}, "j5", b"{}")
+    assert isinstance(exp, ExportInput) and exp.motion == b"{}" and exp.request.include_static
+    assert exp.request.scene is not None and exp.request.scene.objects[1].id == "cup"
+    with pytest.raises(FavorError) as bad:
+        export.build_input({"format": "obj"}, "j6", b"{}")
+    assert bad.value.type == "invalid-request" and bad.value.errors[0].loc == "format"
+    with pytest.raises(FavorError) as gone:
+        export.build_input({"format": "bvh"}, "j7", None)
+    assert gone.value.type == "job-expired"
 
 
 def test_capture_options_errors_name_the_field() -> None:
