@@ -197,7 +197,14 @@ def main() -> None:
     import redis
     from playwright.sync_api import sync_playwright
 
-    from tests.integration.export_jobs import REDIS_URL, drop_queue, new_queue, request_body, run_stages
+    from tests.integration.export_jobs import (
+        REDIS_URL,
+        ExportWorker,
+        drop_queue,
+        new_queue,
+        request_body,
+        run_stages,
+    )
     from tests.integration.stack import free_port
     from tests.integration.test_viewer_browser import CHROMIUM_ARGS  # software WebGL and compositing
 
@@ -216,7 +223,8 @@ def main() -> None:
         _wait_up(f"{gw}/healthz", gateway)
         job = httpx.post(f"{gw}/rearrange", json=request_body(), timeout=30).json()["job_id"]
         run_stages(queue)
-        with sync_playwright() as p:
+        # the job's GLB is converted by the export stage, in this process's thread (not the gateway's CPU)
+        with ExportWorker(queue), sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             try:
                 _warm_up(browser, f"{gw}/viewer")  # the browser's own start-up, untimed

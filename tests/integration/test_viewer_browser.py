@@ -26,7 +26,7 @@ from favor.export.rig import Z_UP_TO_Y_UP, motion_body
 from gateway.app import create_app
 from gateway.exports import STATIC
 from gateway.settings import GatewaySettings
-from tests.integration.export_jobs import REDIS_URL, drop_queue, new_queue, request_body, run_stages
+from tests.integration.export_jobs import REDIS_URL, ExportWorker, drop_queue, new_queue, request_body, run_stages
 from tests.integration.stack import free_port, wait_for
 from tests.unit.export_case import can_motion
 
@@ -47,7 +47,7 @@ VIEWPORT: Any = {"width": 1400, "height": 800}
 
 @pytest.fixture(scope="module")
 def gateway() -> Iterator[tuple[str, str]]:
-    """(base URL, job id) of a running gateway with one finished job."""
+    """(base URL, job id) of a running gateway with one finished job (and the export worker)."""
     cfg = new_queue()
     app = create_app(GatewaySettings(redis_url=REDIS_URL, rate_limit_per_minute=0), cfg)
     port = free_port()
@@ -55,6 +55,7 @@ def gateway() -> Iterator[tuple[str, str]]:
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     base = f"http://127.0.0.1:{port}"
+    exporter = ExportWorker(cfg).__enter__()
     try:
         wait_for(lambda: server.started, 20, "the gateway to start")
         import httpx
@@ -66,6 +67,7 @@ def gateway() -> Iterator[tuple[str, str]]:
     finally:
         server.should_exit = True
         thread.join(10)
+        exporter.__exit__(None, None, None)
         drop_queue(cfg)
 
 
