@@ -19,6 +19,7 @@ import favor
 from favor.queue import QueueConfig
 from favor.queue.connection import RedisSettings, async_client
 from gateway import exports, openapi, problems
+from gateway.deps import AppParts
 from gateway.metrics import GatewayMetrics, ObserveRequests
 from gateway.routes import captures, health, jobs
 from gateway.routes import exports as export_routes
@@ -65,6 +66,8 @@ def create_app(
     app.state.settings, app.state.store, app.state.metrics = settings, store, metrics
     app.state.limiter = RateLimiter(store, settings)
     app.state.exports, app.state.viewer = exports.Exports(store, settings), exports.ViewerPage()
+    state = app.state
+    app.state.parts = AppParts(state.settings, state.store, state.limiter, state.metrics, state.exports)
 
     problems.install(app)
     app.exception_handler(OverRateLimit)(over_rate_limit)

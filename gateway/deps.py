@@ -4,11 +4,16 @@ and rate count, and the request helpers and OpenAPI fragments more than one reso
 :func:`gateway.app.create_app` puts the settings, the job store, the rate limiter, the metrics
 and the export cache on ``app.state``; a route takes them as parameters (``store: StoreDep``).
 The accessors are ``async`` so FastAPI calls them on the event loop, not in its thread pool.
+The job routes (the per-job hot path: ``POST /rearrange``, ``GET /jobs/{id}``, ``/events``,
+``/motion``) take only the request and read the same objects with :func:`app_parts`: FastAPI
+solves every dependency again on each request, which for their four or five cost ~0.3 ms of CPU
+per request (measured: a quarter of the gateway's CPU per job; docs/services.md).
 """
 
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import Depends, Request, Security
@@ -55,6 +60,23 @@ async def _exports(request: Request) -> Exports:
 async def _viewer(request: Request) -> ViewerPage:
     page: ViewerPage = request.app.state.viewer
     return page
+
+
+@dataclass(frozen=True)
+class AppParts:
+    """The objects of ``app.state`` the job routes use, in one attribute (``app.state.parts``)."""
+
+    settings: GatewaySettings
+    store: AsyncJobStore
+    limiter: RateLimiter
+    metrics: GatewayMetrics
+    exports: Exports
+
+
+def app_parts(request: Request) -> AppParts:
+    """The app's :class:`AppParts` (what the Dep accessors give, without a dependency to solve)."""
+    parts: AppParts = request.app.state.parts
+    return parts
 
 
 SettingsDep = Annotated[GatewaySettings, Depends(_settings)]

@@ -84,9 +84,9 @@ def wants_glb(request: Request) -> bool:
     """Whether a ``/jobs/{id}/motion`` request's ``Accept`` prefers ``model/gltf-binary`` to JSON (a tie,
     ``*/*`` included, stays JSON).  The ``/motion.{fmt}`` routes call that route: never for them."""
     accept = request.headers.get("accept")
-    if not request.url.path.endswith("/motion"):
-        return False
     if not accept or "gltf" not in accept.lower():
+        return False
+    if not request.scope["path"].endswith("/motion"):  # the scope's path: request.url parses a URL
         return False
     q = _q_values(accept)
     glb = q.get("model/gltf-binary", q.get("model/*", 0.0))

@@ -47,10 +47,20 @@ class GatewayMetrics:
         )
         self._stage = _StageHistograms()
         self.registry.register(self._stage)
+        self._children: dict[tuple[str, str, int], tuple[Any, Any]] = {}
 
     def observe(self, method: str, route: str, status: int, seconds: float) -> None:
-        self.requests.labels(method, route, str(status)).inc()
-        self.latency.labels(method, route).observe(seconds)
+        # the labelled children, looked up once per label set (labels() takes a lock and builds
+        # the label tuple on every call); routes are templates, so the sets are few
+        key = (method, route, status)
+        children = self._children.get(key)
+        if children is None:
+            children = self._children[key] = (
+                self.requests.labels(method, route, str(status)),
+                self.latency.labels(method, route),
+            )
+        children[0].inc()
+        children[1].observe(seconds)
 
     async def render(self, store: AsyncJobStore) -> bytes:
         snap: dict[str, Any] = {}

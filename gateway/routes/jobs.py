@@ -25,11 +25,8 @@ from gateway.deps import (
     EVENT_ID,
     JOB_ID,
     Caller,
-    ExportsDep,
-    LimiterDep,
-    MetricsDep,
-    SettingsDep,
     StoreDep,
+    app_parts,
     applied_wait,
     documented,
     idempotency_key,
@@ -60,10 +57,10 @@ router = APIRouter()
         },
     ),
 )
-async def rearrange(
-    request: Request, settings: SettingsDep, store: StoreDep, limiter: LimiterDep, metrics: MetricsDep
-) -> Response:
+async def rearrange(request: Request) -> Response:
     """Accept a rearrangement job; the motion is fetched from ``motion_url`` when it succeeds."""
+    parts = app_parts(request)
+    settings, store, limiter, metrics = parts.settings, parts.store, parts.limiter, parts.metrics
     caller_id = who(request)
     try:
         key = idempotency_key(request.headers.get("idempotency-key"))
@@ -116,7 +113,9 @@ async def _well_formed(job_id: str, caller_id: str, limiter: RateLimiter) -> Non
     responses=problem_responses(401, 404, 429),
     openapi_extra=documented(),
 )
-async def job_status(request: Request, job_id: str, store: StoreDep, limiter: LimiterDep) -> Response:
+async def job_status(request: Request, job_id: str) -> Response:
+    parts = app_parts(request)
+    store, limiter = parts.store, parts.limiter
     caller_id = who(request)
     await _well_formed(job_id, caller_id, limiter)
     st = await store.status(job_id, limiter.args(caller_id))
@@ -134,10 +133,10 @@ async def job_status(request: Request, job_id: str, store: StoreDep, limiter: Li
     },
     openapi_extra=documented("Last-Event-ID"),
 )
-async def job_events(
-    request: Request, job_id: str, settings: SettingsDep, store: StoreDep, limiter: LimiterDep
-) -> StreamingResponse:
+async def job_events(request: Request, job_id: str) -> StreamingResponse:
     """Server-Sent Events: one ``status`` event (a JobStatus) per change, ending with the job."""
+    parts = app_parts(request)
+    settings, store, limiter = parts.settings, parts.store, parts.limiter
     caller_id = who(request)
     last_event_id = request.headers.get("last-event-id")
     await _well_formed(job_id, caller_id, limiter)
@@ -159,16 +158,15 @@ async def job_events(
     responses={200: {"description": "a favor.motion/v1 document"}, **problem_responses(401, 404, 409, 422, 429)},
     openapi_extra=documented("Prefer"),
 )
-async def job_motion(
-    request: Request, job_id: str, settings: SettingsDep, store: StoreDep, limiter: LimiterDep, exports: ExportsDep
-) -> Response:
+async def job_motion(request: Request, job_id: str) -> Response:
     """The motion when the job succeeded; 409 while it runs; the job's problem when it failed.
 
     ``Prefer: wait=N`` (RFC 7240) holds the request until the job ends, at most N seconds
     (capped by ``FAVOR_GATEWAY_MAX_WAIT_S``), then answers the same way: a client that only
     wants the motion needs no event stream.
     """
-    return await motion_answer(request, job_id, settings, store, limiter, exports)
+    p = app_parts(request)
+    return await motion_answer(request, job_id, p.settings, p.store, p.limiter, p.exports)
 
 
 async def motion_answer(
