@@ -86,3 +86,29 @@ def test_torch_threads_default_to_one_and_follow_the_setting(monkeypatch, capsys
     monkeypatch.setenv("FAVOR_TORCH_THREADS", "two")
     code, doc = run(["validate", str(ROOT / "examples" / "kitchen_counter.json")], capsys)
     assert code == 2 and doc["type"].endswith("invalid-request") and "FAVOR_TORCH_THREADS" in doc["detail"]
+
+
+def test_a_command_without_torch_installed_says_what_to_install(monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+    """An install without the `torch` extra (the gateway's) answers a problem naming the extra, not a traceback;
+    a missing module of another name is a bug and still raises."""
+    import argparse
+
+    import favor.cli as cli
+
+    class Parser:  # a command whose import of ``name`` fails
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def parse_args(self, argv):  # type: ignore[no-untyped-def]
+            def run(args):  # type: ignore[no-untyped-def]
+                raise ModuleNotFoundError(f"No module named '{self.name}'", name=self.name)
+
+            return argparse.Namespace(handler=run)
+
+    monkeypatch.setattr(cli, "build_parser", lambda: Parser("torch"))
+    assert cli.main(["rearrange"]) == 2
+    problem = json.loads(capsys.readouterr().out)
+    assert problem["type"].endswith("/stage-unavailable") and "favorite-service[torch]" in problem["detail"]
+    monkeypatch.setattr(cli, "build_parser", lambda: Parser("not_a_favor_module"))
+    with pytest.raises(ModuleNotFoundError):
+        cli.main(["rearrange"])

@@ -103,6 +103,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FavorError as e:
         emit(e.problem())
         return EXIT_PROBLEM
+    except ModuleNotFoundError as e:
+        if e.name != "torch":
+            raise
+        # torch is the `torch` extra (the gateway's install has none): say what to install, not a traceback
+        detail = "this command needs PyTorch, which this install lacks: pip install 'favorite-service[torch]'"
+        emit(FavorError("stage-unavailable", f"{detail} (make setup installs it)", 503).problem())
+        return EXIT_PROBLEM
     except KeyboardInterrupt:
         progress("interrupted")
         return 130
