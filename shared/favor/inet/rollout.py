@@ -10,24 +10,34 @@ is within ``pelvis_tolerance_m``, or when, near the keyframe, a chunk barely bri
 (geodesic per joint, minimum-jerk weights), so the segment ends on it.  A rollout that runs out of
 ``max_seconds`` first appends a blend whose length follows the remaining hand distance, and says
 it did not arrive (``reached``); the motion gate decides whether that is acceptable.
+
+A G:P rollout carries its object (:class:`Carried`): the network does not see the scene, so eq. 5
+also takes the object's surface samples, bound to the grasping wrist as eq. 6 binds them (the
+wrist->object transform of the grasp frame), and moves the body so the object keeps the
+synthesizer's carry clearance (``MotionOptions.clearance_m``) off the scene and the other objects.
+The object starts on its support and ends on its target, touching them on purpose, so the wanted
+gap grows from the reading at the start pose (and at the target pose) to the clearance over the
+first ``MotionOptions.lift_m`` of the object's travel from it (the synthesizer lifts that much before
+it travels), as the synthesizer's clearance search ramps its wanted gap at a path's ends.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from favor.errors import FavorError
 from favor.geometry.sdf import PrimitiveSet
+from favor.geometry.transforms import invert_T
 from favor.inet import features as F
 from favor.inet.runtime import InetRuntime
-from favor.motion.avoidance import avoid_obstacles
+from favor.motion.avoidance import Attached, avoid_obstacles
 from favor.motion.config import MotionOptions
 from favor.motion.interpolate import PoseTrack, geodesic
-from favor.motion.kinematics import PoseKinematics
+from favor.motion.kinematics import PoseKinematics, transform_of_joint
 from favor.motion.trajectories import minimum_jerk
 
 
@@ -52,6 +62,58 @@ class RolloutConfig:
     """Eq. 5 after every chunk."""
     diverge_m: float = 1.0
     """A rollout whose pelvis ends a chunk this much farther from the goal than it started is abandoned."""
+    avoid_carried: bool = True
+    """Eq. 5 keeps the carried object (:class:`Carried`) clear too."""
+    avoid_smooth: float = 100.0
+    """Eq. 5's weight of the frame-to-frame change of its corrections in a chunk (per radian^2; the synthesizer's
+    pass over the whole motion uses ``MotionOptions.avoid_smooth``).  A chunk's wrist is free (the network chose
+    it), so without a firm tie the corrections of neighbouring frames pick different joints and the hand
+    jitters at 3-7 m/s."""
+
+
+@dataclass(frozen=True)
+class Carried:
+    """The object a G:P rollout carries from where it stands to its target."""
+
+    points: np.ndarray
+    """``(K, 3)`` surface samples in the object's own frame."""
+    T_start: np.ndarray
+    """``(4, 4)`` its pose as grasped (the rollout's last context frame grasps it there)."""
+    T_target: np.ndarray
+    """``(4, 4)`` its pose at the place keyframe."""
+
+
+class _CarriedGap:
+    """Eq. 5's attached points and wanted gap per frame for the carried object (see the module docstring)."""
+
+    def __init__(
+        self, kin: PoseKinematics, carried: Carried, joint: int, grasp_local: torch.Tensor, grasp_transl: torch.Tensor,
+        obstacles: PrimitiveSet, options: MotionOptions,
+    ) -> None:  # fmt: skip
+        with torch.no_grad():
+            T_wrist = transform_of_joint(kin.pose_rotmats(grasp_local[None], grasp_transl[None]), joint)[0]
+        T_wo = invert_T(T_wrist.double().numpy()) @ carried.T_start
+        self.T_wo = torch.as_tensor(T_wo, dtype=kin.dtype)
+        self.joint = joint
+        self.points = torch.as_tensor(carried.points @ T_wo[:3, :3].T + T_wo[:3, 3], dtype=kin.dtype)
+        self.ends = torch.as_tensor(np.stack([carried.T_start[:3, 3], carried.T_target[:3, 3]]), dtype=kin.dtype)
+        with torch.no_grad():
+            gaps = [
+                float(obstacles(torch.as_tensor(carried.points @ T[:3, :3].T + T[:3, 3], dtype=torch.float32)).min())
+                for T in (carried.T_start, carried.T_target)
+            ]
+        self.end_gaps = torch.as_tensor(gaps, dtype=kin.dtype)
+        self.clearance = options.clearance_m
+        self.rate = options.clearance_m / max(options.lift_m, 1e-3)
+
+    def attached(self, kin: PoseKinematics, local: torch.Tensor, transl: torch.Tensor) -> Attached:
+        """The attached points and their wanted gap in ``(B, 55, 3, 3)`` / ``(B, 3)`` frames."""
+        with torch.no_grad():
+            posed = kin.pose_rotmats(local, transl)
+            origin = posed.rotations[:, self.joint] @ self.T_wo[:3, 3] + posed.positions[:, self.joint]  # (B, 3)
+            travel = (origin[:, None] - self.ends[None]).norm(dim=-1)  # (B, 2) from the start and to the target
+            gap = (self.end_gaps[None] + self.rate * travel).min(dim=1).values.clamp(max=self.clearance)
+        return Attached(self.joint, self.points, gap)
 
 
 @dataclass
@@ -92,6 +154,7 @@ def rollout(
     options: MotionOptions,
     config: RolloutConfig | None = None,
     max_frames: int | None = None,
+    carried: Carried | None = None,
 ) -> Rollout:
     """Frames from the end of the context to the goal keyframe (see the module docstring).
 
@@ -102,6 +165,7 @@ def rollout(
         betas: ``(10,)`` the body shape.
         obstacles: eq. 5's primitives (the carried or grasped object excluded).
         max_frames: the most frames to generate before the closing blend (default ``config.max_seconds``).
+        carried: the object a G:P rollout carries (eq. 5 keeps it clear; the last context frame grasps it).
 
     Raises:
         FavorError: ``motion-infeasible`` when the rollout diverges (see ``RolloutConfig.diverge_m``),
@@ -122,6 +186,10 @@ def rollout(
     root = kin.bind_joints[0].to(dtype)
     max_frames = max(F.HORIZON, int(cfg.max_seconds * fps) if max_frames is None else max_frames)
     start_d = float((posed.pelvis[-1] - goal.pelvis[0]).norm())
+    avoid_options = replace(options, avoid_smooth=cfg.avoid_smooth)
+    object_gap = None
+    if carried is not None and cfg.avoid and cfg.avoid_carried and len(obstacles):
+        object_gap = _CarriedGap(kin, carried, F.WRISTS[side], L[-1], T[-1], obstacles, options)
     out_l: list[torch.Tensor] = []
     out_t: list[torch.Tensor] = []
     generated, chunks, avoided, reached = 0, 0, 0, False
@@ -145,7 +213,10 @@ def rollout(
         if cfg.avoid and len(obstacles):
             zeros = torch.zeros(F.HORIZON, 15, 3, dtype=dtype)
             track = PoseTrack(new_l, new_t, zeros, zeros.clone(), betas)
-            rep = avoid_obstacles(kin, track, np.arange(F.HORIZON), obstacles, collision_ids, {}, options)
+            att = None if object_gap is None else object_gap.attached(kin, new_l, new_t)
+            rep = avoid_obstacles(
+                kin, track, np.arange(F.HORIZON), obstacles, collision_ids, {}, avoid_options, att, open_end=True
+            )
             new_l = track.local
             avoided += rep.frames_optimized
         with torch.no_grad():

@@ -9,7 +9,8 @@ the timeline is rebuilt: kept phases are copied frame for frame, generated ones 
 same names (``reach``/``approach``; ``lift``/``carry``/``place``) so that the rest of the synthesizer -- feet,
 eq. 5 over the whole motion, eq. 6 for the carried object, the document and its metrics -- runs
 unchanged.  The finger opening and closing of the replaced phases is resampled onto the new
-lengths, and the feet of the generated frames are pinned again (no skating).
+lengths, and the feet of the generated frames are pinned again (no skating).  A G:P rollout carries
+its object (:class:`favor.inet.rollout.Carried`: eq. 5 keeps it clear of the scene after every chunk).
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ import torch
 
 from favor.errors import FavorError
 from favor.inet.features import VertexSets
-from favor.inet.rollout import RolloutConfig, rollout
+from favor.inet.rollout import Carried, RolloutConfig, rollout
 from favor.inet.runtime import InetRuntime
 from favor.motion.feet import pin_feet
 from favor.motion.interpolate import PoseTrack
+from favor.motion.kinematics import transform_of_joint
 from favor.motion.phases import Timeline
-from favor.motion.steps import StepInfo, hand_side
+from favor.motion.steps import StepInfo, hand_side, object_points, wrist_joint
 
 REPLACED = {"reach": ("reach", "approach"), "lift": ("lift", "carry", "place")}
 """First phase of a replaced run -> the synthesizer phases the rollout stands for."""
@@ -38,6 +40,8 @@ APPROACH_SHARE = 0.25
 """Share of a 0:G rollout named ``approach`` (the rest is ``reach``)."""
 GP_SHARES = (0.15, 0.15)
 """Shares of a G:P rollout named ``lift`` and ``place`` (the rest is ``carry``)."""
+CARRIED_POINTS = 128
+"""Surface samples of the carried object that eq. 5 keeps clear in a G:P rollout."""
 
 
 @dataclass
@@ -60,6 +64,7 @@ class InetHook:
         key_transl: torch.Tensor,
         regions: Any,
         options: Any,
+        objects: dict[str, Any] | None = None,
     ) -> tuple[Timeline, PoseTrack]:
         sets = VertexSets.of(kin.model)
         new = Timeline()
@@ -92,12 +97,15 @@ class InetHook:
             last = tl.span(names[-1], p.step).last
             goal = info.key_grasp if p.name == "reach" else info.key_place
             ctx_l, ctx_t = tail(5)
+            load = None
+            if p.name == "lift" and objects is not None:
+                load = Carried(object_points(objects[info.object_id], CARRIED_POINTS), info.T_start, info.T_target)
             try:
                 r = rollout(
                     self.runtime, "0g" if p.name == "reach" else "gp", kin, sets, ctx_l, ctx_t, key_local[goal],
                     key_transl[goal].to(kin.dtype), hand_side(info.side), track.betas, info.obstacles,
                     regions.collision_vertices, options, self.config,
-                    max(MIN_FRAMES, round(PLAN_FACTOR * (last + 1 - p.first))),
+                    max(MIN_FRAMES, round(PLAN_FACTOR * (last + 1 - p.first))), load,
                 )  # fmt: skip
             except FavorError as e:
                 self.chunks += int(e.extra.get("chunks", 0))
@@ -151,6 +159,15 @@ class InetHook:
             ks = steps[step].key_start
             anchor = kin.pose_rotmats(key_local[ks : ks + 1], key_transl[ks : ks + 1].to(kin.dtype))
             pin_feet(kin, out, frames, anchor, key_local[ks : ks + 1])
+            # the generated frames' own wrist path is the grasping wrist's target from here on, as a planned
+            # path is the synthesizer's: eq. 5 over the whole motion then bends the elbow and shoulder rather
+            # than flicking the hand (a free wrist turned ~0.25 rad from one frame to the next: 3-7 m/s at the
+            # fingertips), and does not move the carried object back into what the rollout cleared
+            idx = torch.as_tensor(frames)
+            with torch.no_grad():
+                T = transform_of_joint(kin.pose_rotmats(out.local[idx], out.transl[idx]), wrist_joint(steps[step].side))
+            for f, T_f in zip(frames, T.double().numpy(), strict=True):
+                new.wrist[int(f)] = T_f
         return new, out
 
 

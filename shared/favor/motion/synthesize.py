@@ -216,9 +216,9 @@ def synthesize_detailed(
 
     Args:
         inbetween: a learned in-between engine's hook (:class:`favor.motion.inet_engine.InetHook`):
-            called with the planned timeline and track after the feet are solved, it returns a new
-            timeline and track (its own frames for some phases); eq. 5, eq. 6 and the metrics then
-            run on those.
+            called with the planned timeline and track after the feet are solved (and ``objects``, the
+            scene's objects by id), it returns a new timeline and track (its own frames for some phases);
+            eq. 5, eq. 6 and the metrics then run on those.
     """
     from favor.motion.measure import measure_motion
 
@@ -381,7 +381,7 @@ def synthesize_detailed(
         lap("feet")
 
         if inbetween is not None:
-            tl, track = inbetween(tl, track, steps, kin, key_local, keys.transl, regions, options)
+            tl, track = inbetween(tl, track, steps, kin, key_local, keys.transl, regions, options, objects=objects)
             sides = np.asarray(tl.side)
             wrist = torch.as_tensor(tl.arrays().wrist, dtype=kin.dtype)
             wrist_targets = {
