@@ -254,3 +254,42 @@ def test_segments_of_a_sequence_file(record, tmp_path):  # type: ignore[no-untyp
     segs = sequence_segments([path])
     g = next(e["frame"] for e in record.events if e["type"] == "grasp")
     assert segs["0g"][0].shape == (g + 1, 22, 3) and len(segs["gp"]) == 1
+
+
+def test_carried_object_gap_ramps_from_the_rest_reading_to_the_clearance():  # type: ignore[no-untyped-def]
+    """The G:P rollout's wanted gap for the carried object: its reading on the support at the grasp, the carry
+    clearance once it has travelled ``lift_m`` from both its start and its target, in between a ramp."""
+    import math
+
+    from favor.body import standing_at
+    from favor.geometry.sdf import Primitive, PrimitiveSet
+    from favor.geometry.transforms import make_T
+    from favor.inet.rollout import Carried, _CarriedGap
+    from favor.motion.kinematics import PoseKinematics, transform_of_joint
+
+    model = get_body_model()
+    kin = PoseKinematics(model)
+    rest = standing_at(model, None, 0.0, -0.65, math.pi / 2)
+    local, transl = kin.local_rotmats(rest), rest.transl.to(kin.dtype)
+    with torch.no_grad():
+        wrist = transform_of_joint(kin.pose_rotmats(local, transl), F.WRISTS["right"])[0].double().numpy()
+    T_start = make_T(np.eye(3), wrist[:3, 3] + np.array([0.0, 0.0, -0.1]))  # the object's bottom centre
+    T_target = make_T(np.eye(3), T_start[:3, 3] + np.array([0.0, 0.6, 0.0]))
+    pts = np.stack(np.meshgrid(*[np.linspace(-0.04, 0.04, 3)] * 2, [0.0, 0.08], indexing="ij"), -1).reshape(-1, 3)
+    support = PrimitiveSet(
+        [Primitive("box", make_T(np.eye(3), T_start[:3, 3] + np.array([0.0, 0.3, -0.05])), (0.2, 1.0, 0.1), "t")]
+    )
+    options = MotionOptions()
+    g = _CarriedGap(kin, Carried(pts, T_start, T_target), F.WRISTS["right"], local[0], transl[0], support, options)
+    # the points ride with the wrist: at the grasp frame they are where the object stands
+    with torch.no_grad():
+        posed = kin.pose_rotmats(local, transl)
+    world = g.attached(kin, local, transl).world(posed.rotations, posed.positions)
+    np.testing.assert_allclose(world[0].numpy(), pts + T_start[:3, 3], atol=1e-5)
+    rise = torch.as_tensor([[0.0, 0.0, h] for h in (0.0, 0.02, 0.04, 0.5)], dtype=kin.dtype)
+    gaps = g.attached(kin, local.expand(4, -1, -1, -1), transl + rise).gap.numpy()
+    rest_reading = float(g.end_gaps[0])
+    assert abs(rest_reading) < 1e-4  # standing on the support
+    rate = options.clearance_m / options.lift_m
+    np.testing.assert_allclose(gaps[:3], rest_reading + rate * np.array([0.0, 0.02, 0.04]), atol=1e-5)
+    assert gaps[3] == pytest.approx(options.clearance_m)

@@ -11,7 +11,7 @@ import torch
 from favor.body import SMPLX_JOINT_NAMES, BodyParams, get_body_model, standing_at
 from favor.geometry.sdf import Primitive, PrimitiveSet
 from favor.geometry.transforms import make_T
-from favor.motion.avoidance import avoid_obstacles
+from favor.motion.avoidance import Attached, _roughness, avoid_obstacles
 from favor.motion.config import MotionOptions, Timing
 from favor.motion.ik import arm_chain, solve_chain
 from favor.motion.interpolate import interpolate_keys
@@ -127,6 +127,75 @@ def test_obstacle_avoidance_pushes_the_arm_out_of_a_box(kin: PoseKinematics, res
     assert report.frames_optimized == n and 0 < report.vertices_optimized < len(ids)
     assert after > before + 0.005
     assert report.depth_after_m < report.depth_before_m
+
+
+def _carried_cube(kin: PoseKinematics, rest: BodyParams) -> tuple[torch.Tensor, np.ndarray]:
+    """A 10 cm cube of points held 12 cm out to the right of the hanging right wrist and 8 cm below it: the
+    points in the wrist's frame, and the cube's world centre."""
+    with torch.no_grad():
+        posed = kin.pose(rest)
+    R, p = posed.rotations[0, WRIST].double().numpy(), posed.positions[0, WRIST].double().numpy()
+    centre = p + np.array([0.12, 0.0, -0.08])  # the body faces +y: its right is +x
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.05, 0.05, 5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    return torch.as_tensor((centre + grid - p) @ R, dtype=torch.float32), centre
+
+
+def test_obstacle_avoidance_moves_the_body_so_a_carried_object_clears(kin: PoseKinematics, rest: BodyParams) -> None:
+    """A board 2 cm into the bottom of an object the wrist carries: the body alone does not touch it, so eq. 5
+    without the attached points does nothing; with them the arm lifts the object to the wanted gap."""
+    model = get_body_model()
+    n = 6
+    ids = model.regions.collision_vertices
+    points, centre = _carried_cube(kin, rest)
+    board_centre = centre + np.array([0.0, 0.0, -0.05 - 0.05 + 0.02])  # top 2 cm above the cube's bottom
+    board = PrimitiveSet([Primitive("box", make_T(np.eye(3), board_centre), (0.12, 0.12, 0.1), "board")])
+
+    def track():  # type: ignore[no-untyped-def]
+        return interpolate_keys(kin, BodyParams.cat([rest]), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+
+    gap = torch.full((n,), 0.01)
+    alone = avoid_obstacles(kin, track(), np.arange(n), board, ids, {}, MotionOptions(avoid_iters=40))
+    assert alone.frames_optimized == 0 and alone.attached_gap_before_m is None
+    t = track()
+    report = avoid_obstacles(
+        kin, t, np.arange(n), board, ids, {}, MotionOptions(avoid_iters=60), Attached(WRIST, points, gap)
+    )
+    assert report.attached_gap_before_m is not None and report.attached_gap_after_m is not None
+    assert report.attached_gap_before_m < -0.025  # 2 cm inside, 1 cm wanted
+    assert report.frames_optimized == n
+    assert report.attached_gap_after_m > report.attached_gap_before_m + 0.02
+    with torch.no_grad():
+        posed = kin.pose_rotmats(t.local, t.transl)
+        after = board(Attached(WRIST, points, gap).world(posed.rotations, posed.positions))
+    assert float(after.min()) > -0.003  # out of the board (within the optimizer's last few millimetres)
+
+
+def test_obstacle_avoidance_culls_a_carried_object_far_from_everything(kin: PoseKinematics, rest: BodyParams) -> None:
+    """The attached points' bounding sphere is the one test per frame: far from every obstacle, nothing runs."""
+    model = get_body_model()
+    n = 4
+    points, centre = _carried_cube(kin, rest)
+    far = PrimitiveSet([Primitive("box", make_T(np.eye(3), centre + np.array([1.0, 0.0, 0.0])), (0.1, 0.1, 0.1), "f")])
+    track = interpolate_keys(kin, BodyParams.cat([rest]), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+    before = track.local.clone()
+    report = avoid_obstacles(
+        kin, track, np.arange(n), far, model.regions.collision_vertices, {}, MotionOptions(),
+        Attached(WRIST, points, torch.full((n,), 0.05)),
+    )  # fmt: skip
+    assert report.frames_optimized == 0 and report.vertices_optimized == 0
+    assert torch.equal(track.local, before)
+
+
+def test_roughness_leaves_an_open_end_free() -> None:
+    """A constant correction over a run costs its two steps from 0; with the end open only the first."""
+    delta = torch.full((5, 2, 3), 0.1)
+    closed = float(_roughness(delta, [(0, 4)]))
+    opened = float(_roughness(delta, [(0, 4)], open_end=True))
+    np.testing.assert_allclose(closed, 2 * 6 * 0.01, rtol=1e-5)
+    np.testing.assert_allclose(opened, 6 * 0.01, rtol=1e-5)
+    # only the last run is open: an earlier one still eases out before the gap between them
+    two = float(_roughness(delta, [(0, 1), (3, 4)], open_end=True))
+    np.testing.assert_allclose(two, 3 * 6 * 0.01, rtol=1e-5)
 
 
 def test_obstacle_avoidance_eases_a_correction_in_and_out_over_time(kin: PoseKinematics, rest: BodyParams) -> None:
