@@ -69,7 +69,7 @@ class InetHook:
         sets = VertexSets.of(kin.model)
         new = Timeline()
         parts: dict[str, list[torch.Tensor]] = {"local": [], "transl": [], "left": [], "right": []}
-        generated: list[tuple[int, np.ndarray]] = []  # (step, new frame indices) to re-pin
+        generated: list[tuple[int, np.ndarray, bool]] = []  # (step, new frame indices, carrying) to re-pin
         skip: set[tuple[str, int]] = set()
 
         def tail(n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -149,20 +149,23 @@ class InetHook:
             other_hand = track.left_hand if other == "left" else track.right_hand
             parts[hand_side(info.side)].append(grasping)
             parts[other].append(torch.as_tensor(_resample(other_hand[src].numpy(), n), dtype=kin.dtype))
-            generated.append((p.step, np.arange(start, start + n)))
+            generated.append((p.step, np.arange(start, start + n), p.name == "lift"))
         out = PoseTrack(
             torch.cat(parts["local"]), torch.cat(parts["transl"]), torch.cat(parts["left"]),
             torch.cat(parts["right"]), track.betas,
         )  # fmt: skip
         out.refresh_hands(kin.hand_mean)
-        for step, frames in generated:
+        for step, frames, carrying in generated:
             ks = steps[step].key_start
             anchor = kin.pose_rotmats(key_local[ks : ks + 1], key_transl[ks : ks + 1].to(kin.dtype))
             pin_feet(kin, out, frames, anchor, key_local[ks : ks + 1])
-            # the generated frames' own wrist path is the grasping wrist's target from here on, as a planned
-            # path is the synthesizer's: eq. 5 over the whole motion then bends the elbow and shoulder rather
-            # than flicking the hand (a free wrist turned ~0.25 rad from one frame to the next: 3-7 m/s at the
-            # fingertips), and does not move the carried object back into what the rollout cleared
+            # a carry's own wrist path is the grasping wrist's target from here on, as a planned path is the
+            # synthesizer's: eq. 5 over the whole motion then bends the elbow and shoulder rather than turning
+            # the hand (a free wrist turned ~0.25 rad from one frame to the next: 3-7 m/s at the fingertips),
+            # and does not move the carried object back into what the rollout cleared.  A reach keeps its wrist
+            # free: there the pass must still be able to lift a fingertip off the support it grazes
+            if not carrying:
+                continue
             idx = torch.as_tensor(frames)
             with torch.no_grad():
                 T = transform_of_joint(kin.pose_rotmats(out.local[idx], out.transl[idx]), wrist_joint(steps[step].side))
