@@ -159,18 +159,26 @@ class InetHook:
             ks = steps[step].key_start
             anchor = kin.pose_rotmats(key_local[ks : ks + 1], key_transl[ks : ks + 1].to(kin.dtype))
             pin_feet(kin, out, frames, anchor, key_local[ks : ks + 1])
-            # a carry's own wrist path is the grasping wrist's target from here on, as a planned path is the
-            # synthesizer's: eq. 5 over the whole motion then bends the elbow and shoulder rather than turning
-            # the hand (a free wrist turned ~0.25 rad from one frame to the next: 3-7 m/s at the fingertips),
-            # and does not move the carried object back into what the rollout cleared.  A reach keeps its wrist
-            # free: there the pass must still be able to lift a fingertip off the support it grazes
+            # a carry's own wrist path is the grasping wrist's target from here on where the rollout left the
+            # hand clear, as a planned path is the synthesizer's: eq. 5 over the whole motion then bends the elbow
+            # and shoulder rather than turning the hand (a free wrist turned ~0.25 rad from one frame to the next:
+            # 3-7 m/s at the fingertips), and does not move the carried object back into what the rollout
+            # cleared.  Where the hand grazes something (setting the object down) and in a reach, the wrist stays
+            # free: there the pass must still be able to lift a fingertip off the support
             if not carrying:
                 continue
+            info = steps[step]
             idx = torch.as_tensor(frames)
             with torch.no_grad():
-                T = transform_of_joint(kin.pose_rotmats(out.local[idx], out.transl[idx]), wrist_joint(steps[step].side))
-            for f, T_f in zip(frames, T.double().numpy(), strict=True):
-                new.wrist[int(f)] = T_f
+                posed = kin.pose_rotmats(out.local[idx], out.transl[idx])
+                T = transform_of_joint(posed, wrist_joint(info.side)).double().numpy()
+                hand = kin.skin(posed, regions.hand(hand_side(info.side)).vertices[::4])
+                clear = (
+                    (info.obstacles(hand).min(dim=1).values >= options.cull_m).numpy() if len(info.obstacles) else None
+                )
+            for row, (f, T_f) in enumerate(zip(frames, T, strict=True)):
+                if clear is None or bool(clear[row]):
+                    new.wrist[int(f)] = T_f
         return new, out
 
 
