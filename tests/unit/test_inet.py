@@ -293,3 +293,33 @@ def test_carried_object_gap_ramps_from_the_rest_reading_to_the_clearance():  # t
     rate = options.clearance_m / options.lift_m
     np.testing.assert_allclose(gaps[:3], rest_reading + rate * np.array([0.0, 0.02, 0.04]), atol=1e-5)
     assert gaps[3] == pytest.approx(options.clearance_m)
+
+
+def test_the_hook_holds_a_carrys_wrist_path_only_where_the_hand_is_clear(case, still_weights):  # type: ignore[no-untyped-def]
+    """After the rollouts, the whole-motion eq. 5 keeps a carry's wrist on the rollout's path where the hand is
+    clear of the scene (no finger flicks, the object stays where the rollout cleared it); a reach's wrist and a
+    hand grazing the support stay free, so that pass can still lift a fingertip."""
+    from favor.motion import synthesize_detailed
+    from favor.motion.inet_engine import InetHook
+
+    scene, grounding, doc = case
+    options = MotionOptions().fast()
+    syn = synthesize_detailed(
+        scene, grounding, doc, options, inbetween=InetHook(InetRuntime(still_weights)), measure=False
+    )
+    tl, track = syn.timeline, syn.track
+    held = ~np.isnan(tl.arrays().wrist[:, 0, 0])
+    reach, approach = tl.span("reach", 0), tl.span("approach", 0)
+    lift, place = tl.span("lift", 0), tl.span("place", 0)
+    assert not held[reach.first : approach.last + 1].any()
+    carry = np.arange(lift.first, place.last + 1)
+    assert held[carry].any()
+    # the held targets are the rollout's own wrist path: eq. 5 kept the wrist on them
+    from favor.motion.kinematics import PoseKinematics, transform_of_joint
+
+    kin = PoseKinematics(get_body_model(), track.betas)
+    rows = carry[held[carry]]
+    with torch.no_grad():
+        T = transform_of_joint(kin.pose_rotmats(track.local[rows], track.transl[rows]), F.WRISTS["right"])
+    target = tl.arrays().wrist[rows, :3, 3]
+    assert float(np.abs(T[:, :3, 3].double().numpy() - target).max()) < 0.01
