@@ -9,7 +9,8 @@ the timeline is rebuilt: kept phases are copied frame for frame, generated ones 
 same names (``reach``/``approach``; ``lift``/``carry``/``place``) so that the rest of the synthesizer -- feet,
 eq. 5 over the whole motion, eq. 6 for the carried object, the document and its metrics -- runs
 unchanged.  The finger opening and closing of the replaced phases is resampled onto the new
-lengths, and the feet of the generated frames are pinned again (no skating).
+lengths, and the feet of the generated frames are pinned again (no skating).  A G:P rollout carries
+its object (:class:`favor.inet.rollout.Carried`: eq. 5 keeps it clear of the scene after every chunk).
 """
 
 from __future__ import annotations
@@ -22,15 +23,18 @@ import torch
 
 from favor.errors import FavorError
 from favor.inet.features import VertexSets
-from favor.inet.rollout import RolloutConfig, rollout
+from favor.inet.rollout import Carried, RolloutConfig, rollout
 from favor.inet.runtime import InetRuntime
 from favor.motion.feet import pin_feet
 from favor.motion.interpolate import PoseTrack
+from favor.motion.kinematics import transform_of_joint
 from favor.motion.phases import Timeline
-from favor.motion.steps import StepInfo, hand_side
+from favor.motion.steps import StepInfo, hand_side, object_points, wrist_joint
 
 REPLACED = {"reach": ("reach", "approach"), "lift": ("lift", "carry", "place")}
 """First phase of a replaced run -> the synthesizer phases the rollout stands for."""
+CARRIED_POINTS = 128
+"""Surface samples of the carried object that eq. 5 keeps clear in a G:P rollout."""
 
 
 @dataclass
@@ -53,11 +57,12 @@ class InetHook:
         key_transl: torch.Tensor,
         regions: Any,
         options: Any,
+        objects: dict[str, Any] | None = None,
     ) -> tuple[Timeline, PoseTrack]:
         sets = VertexSets.of(kin.model)
         new = Timeline()
         parts: dict[str, list[torch.Tensor]] = {"local": [], "transl": [], "left": [], "right": []}
-        generated: list[tuple[int, np.ndarray]] = []  # (step, new frame indices) to re-pin
+        generated: list[tuple[int, np.ndarray, bool]] = []  # (step, new frame indices, carrying) to re-pin
         skip: set[tuple[str, int]] = set()
 
         def tail(n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -85,12 +90,15 @@ class InetHook:
             last = tl.span(names[-1], p.step).last
             goal = info.key_grasp if p.name == "reach" else info.key_place
             ctx_l, ctx_t = tail(5)
+            load = None
+            if p.name == "lift" and objects is not None:
+                load = Carried(object_points(objects[info.object_id], CARRIED_POINTS), info.T_start, info.T_target)
             try:
                 r = rollout(
                     self.runtime, "0g" if p.name == "reach" else "gp", kin, sets, ctx_l, ctx_t, key_local[goal],
                     key_transl[goal].to(kin.dtype), hand_side(info.side), track.betas, info.obstacles,
                     regions.collision_vertices, options, self.config,
-                    max(self.config.min_frames, round(self.config.plan_factor * (last + 1 - p.first))),
+                    max(self.config.min_frames, round(self.config.plan_factor * (last + 1 - p.first))), load,
                 )  # fmt: skip
             except FavorError as e:
                 self.chunks += int(e.extra.get("chunks", 0))
@@ -134,16 +142,36 @@ class InetHook:
             other_hand = track.left_hand if other == "left" else track.right_hand
             parts[hand_side(info.side)].append(grasping)
             parts[other].append(torch.as_tensor(_resample(other_hand[src].numpy(), n), dtype=kin.dtype))
-            generated.append((p.step, np.arange(start, start + n)))
+            generated.append((p.step, np.arange(start, start + n), p.name == "lift"))
         out = PoseTrack(
             torch.cat(parts["local"]), torch.cat(parts["transl"]), torch.cat(parts["left"]),
             torch.cat(parts["right"]), track.betas,
         )  # fmt: skip
         out.refresh_hands(kin.hand_mean)
-        for step, frames in generated:
+        for step, frames, carrying in generated:
             ks = steps[step].key_start
             anchor = kin.pose_rotmats(key_local[ks : ks + 1], key_transl[ks : ks + 1].to(kin.dtype))
             pin_feet(kin, out, frames, anchor, key_local[ks : ks + 1])
+            # a carry's own wrist path is the grasping wrist's target from here on where the rollout left the
+            # hand clear, as a planned path is the synthesizer's: eq. 5 over the whole motion then bends the elbow
+            # and shoulder rather than turning the hand (a free wrist turned ~0.25 rad from one frame to the next:
+            # 3-7 m/s at the fingertips), and does not move the carried object back into what the rollout
+            # cleared.  Where the hand grazes something (setting the object down) and in a reach, the wrist stays
+            # free: there the pass must still be able to lift a fingertip off the support
+            if not carrying:
+                continue
+            info = steps[step]
+            idx = torch.as_tensor(frames)
+            with torch.no_grad():
+                posed = kin.pose_rotmats(out.local[idx], out.transl[idx])
+                T = transform_of_joint(posed, wrist_joint(info.side)).double().numpy()
+                hand = kin.skin(posed, regions.hand(hand_side(info.side)).vertices[::4])
+                clear = (
+                    (info.obstacles(hand).min(dim=1).values >= options.cull_m).numpy() if len(info.obstacles) else None
+                )
+            for row, (f, T_f) in enumerate(zip(frames, T, strict=True)):
+                if clear is None or bool(clear[row]):
+                    new.wrist[int(f)] = T_f
         return new, out
 
 
