@@ -36,7 +36,9 @@ class Settings(BaseSettings):
         "synth", description="in-between engine when a request does not name one (FAVOR_INBETWEEN_ENGINE)"
     )
     keyframe_engine: Literal["knet", "optimize"] = Field(
-        "optimize", description="keyframe engine when a request names none (favor.keyframes.engines)"
+        "knet",
+        description="keyframe engine when a request names none (favor.keyframes.engines; docs/keyframes.md: knet "
+        "meets every bound of the 200-configuration benchmark at ~1/6 of the optimizer's time)",
     )
     knet_samples: int = Field(8, ge=1, le=64, description="knet engine: latent samples decoded per keyframe")
     knet_weights: Path | None = Field(None, description="KNET weights folder (knet.onnx, knet.json); shipped when None")

@@ -105,10 +105,10 @@ def test_settings_and_request_choose_the_engine(monkeypatch) -> None:  # type: i
 
     get_settings.cache_clear()
     try:
-        assert get_settings().keyframe_engine == "optimize"
-        monkeypatch.setenv("FAVOR_KEYFRAME_ENGINE", "knet")
+        assert get_settings().keyframe_engine == "knet"  # the default: the better engine of the benchmark
+        monkeypatch.setenv("FAVOR_KEYFRAME_ENGINE", "optimize")
         get_settings.cache_clear()
-        assert get_settings().keyframe_engine == "knet"
+        assert get_settings().keyframe_engine == "optimize"
         monkeypatch.setenv("FAVOR_KEYFRAME_ENGINE", "magic")
         get_settings.cache_clear()
         with pytest.raises(ValueError, match="knet"):
@@ -146,13 +146,13 @@ def test_stage_passes_the_engine_through(monkeypatch) -> None:  # type: ignore[n
     get_settings.cache_clear()
     try:
         stage.keyframe_stage(StageInput(scene, "x", Options(), previous=previous))
-        monkeypatch.setenv("FAVOR_KEYFRAME_ENGINE", "knet")
+        monkeypatch.setenv("FAVOR_KEYFRAME_ENGINE", "optimize")
         get_settings.cache_clear()
         stage.keyframe_stage(StageInput(scene, "x", Options(), previous=previous))
-        stage.keyframe_stage(StageInput(scene, "x", Options(keyframe_engine="optimize"), previous=previous))
+        stage.keyframe_stage(StageInput(scene, "x", Options(keyframe_engine="knet"), previous=previous))
     finally:
         get_settings.cache_clear()
-    assert seen == ["knet", "optimize", "knet", "optimize"]
+    assert seen == ["knet", "knet", "optimize", "knet"]
 
 
 def test_cli_and_batch_lines_take_the_engine(tmp_path, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
