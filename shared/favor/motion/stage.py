@@ -64,12 +64,16 @@ def _synthesize(inp: StageInput, options: MotionOptions) -> Motion:
 
 def _with_provenance(inp: StageInput, motion: Motion, inbetween: InbetweenProvenance) -> Motion:
     """``motion`` with ``generator.inbetween``, keeping the keyframe stage's ``generator.keyframes``."""
+    return motion.model_copy(update={"generator": Generator(keyframes=_keyframe_provenance(inp), inbetween=inbetween)})
+
+
+def _keyframe_provenance(inp: StageInput) -> list[KeyframeProvenance]:
+    """The keyframe stage's ``generator.keyframes`` (its document a ``Motion`` or a dict), empty without one."""
     kf = inp.previous.get("keyframe", {}).get("motion")
     previous = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
-    keyframes: list[KeyframeProvenance] = []
-    if previous is not None:
-        keyframes = Generator.model_validate(previous).keyframes if isinstance(previous, dict) else previous.keyframes
-    return motion.model_copy(update={"generator": Generator(keyframes=keyframes, inbetween=inbetween)})
+    if previous is None:
+        return []
+    return Generator.model_validate(previous).keyframes if isinstance(previous, dict) else previous.keyframes
 
 
 @register_inbetween_engine("synth")
@@ -138,12 +142,7 @@ def _inet(inp: StageInput, enforce: bool = True) -> Motion:
 
 def _learned_keyframes(inp: StageInput) -> str | None:
     """The learned keyframe engine whose keyframes (none of them a fallback) the stage got, else None."""
-    kf = inp.previous.get("keyframe", {}).get("motion")
-    generator = kf.generator if isinstance(kf, Motion) else (kf.get("generator") if isinstance(kf, dict) else None)
-    if generator is None:
-        return None
-    keys = Generator.model_validate(generator).keyframes if isinstance(generator, dict) else generator.keyframes
-    learned = {k.engine for k in keys if k.engine != "optimize"}
+    learned = {k.engine for k in _keyframe_provenance(inp) if k.engine != "optimize"}
     return next(iter(sorted(learned))) if learned else None
 
 
