@@ -276,6 +276,112 @@ def test_ease_jumps_spreads_an_elbow_flip_over_frames_and_leaves_smooth_motion_a
     assert none == 0 and torch.allclose(smooth, roma.rotvec_to_rotmat(rv[:15]))
 
 
+def test_ease_branch_flips_keeps_the_hand_on_its_target_rotation(kin: PoseKinematics) -> None:
+    """A shoulder and an elbow flipping together under a hand that holds its rotation: each joint eased on its
+    own geodesic turns the hand by their composition in the window (the held object spun with it); with the
+    target rotations the hand holds them through the window."""
+    import roma
+
+    from favor.motion.ik import ease_branch_flips
+
+    n = 30
+    chain = arm_chain("right")
+    shoulder, elbow = SMPLX_JOINT_NAMES.index("right_shoulder"), SMPLX_JOINT_NAMES.index("right_elbow")
+    rv = torch.zeros(n, 55, 3, dtype=torch.float64)
+    rv[15:, shoulder] = torch.tensor([2.0, 0.0, 0.0], dtype=torch.float64)  # the other branch from frame 15 on
+    rv[15:, elbow] = torch.tensor([0.0, 0.0, 2.2], dtype=torch.float64)
+    local = roma.rotvec_to_rotmat(rv)
+    undo = roma.rotvec_to_rotmat(rv[15:, shoulder]) @ roma.rotvec_to_rotmat(rv[15:, elbow])
+    local[15:, WRIST] = undo.transpose(-1, -2)  # the wrist gives the hand the same world rotation on both branches
+    transl = torch.zeros(n, 3, dtype=torch.float64)
+    target = kin.pose_rotmats(local, transl).rotations[:, WRIST]
+    assert float(roma.rotmat_geodesic_distance(target[1:], target[:-1]).max()) < 1e-6
+    active = torch.ones(n, dtype=torch.bool)
+    options = MotionOptions()
+    plain, count = ease_branch_flips(local, chain, active, options)
+    held, again = ease_branch_flips(local, chain, active, options, kin=kin, transl=transl, target_rot=target)
+    assert count == again == 1
+    spun = roma.rotmat_geodesic_distance(kin.pose_rotmats(plain, transl).rotations[:, WRIST], target)
+    kept = roma.rotmat_geodesic_distance(kin.pose_rotmats(held, transl).rotations[:, WRIST], target)
+    assert float(spun.max()) > 0.3  # per-joint geodesics turn the hand in the window
+    assert float(kept.max()) < 1e-5  # the hand keeps its target rotation
+    joints = list(chain.joints[:-1])
+    assert torch.allclose(held[:, joints], plain[:, joints])  # the chain above the wrist eases as before
+    step = options.ik_max_joint_step_rad_s / options.fps
+    assert float(roma.rotmat_geodesic_distance(held[1:, joints], held[:-1, joints]).max()) <= step + 1e-6
+
+
+def test_ease_jumps_widens_the_window_of_a_large_flip() -> None:
+    import roma
+
+    from favor.motion.ik import ease_jumps
+
+    n, elbow = 40, SMPLX_JOINT_NAMES.index("right_elbow")
+    rv = torch.zeros(n, 55, 3, dtype=torch.float64)
+    rv[20:, elbow, 1] = 2.8  # nearly a half turn at once
+    windows: list[tuple[int, int]] = []
+    eased, count = ease_jumps(roma.rotvec_to_rotmat(rv), [elbow], torch.ones(n, dtype=torch.bool),
+                              max_step_rad=0.25, radius=4, windows=windows)  # fmt: skip
+    assert count == 1 and len(windows) == 1
+    assert windows[0][1] - windows[0][0] > 9  # wider than 2 radius + 1
+    assert float(roma.rotmat_geodesic_distance(eased[1:, elbow], eased[:-1, elbow]).max()) <= 0.25 + 1e-9
+
+
+def _shelf() -> PrimitiveSet:
+    """A shelf open towards -y: sides, back, the bottom board (top at 0.768 m) and the one above (bottom at 0.991 m)."""
+    boxes = [
+        ([0.011, 0.26, 1.0], (0.018, 0.25, 0.5)), ([-0.571, 0.26, 1.0], (0.018, 0.25, 0.5)),
+        ([-0.28, 0.381, 1.0], (0.6, 0.008, 0.5)), ([-0.28, 0.26, 0.759], (0.6, 0.25, 0.018)),
+        ([-0.28, 0.26, 1.0], (0.6, 0.25, 0.018)), ([-0.28, 0.26, 1.241], (0.6, 0.25, 0.018)),
+    ]  # fmt: skip
+    return PrimitiveSet([Primitive("box", make_T(np.eye(3), c), d, "shelf") for c, d in boxes])
+
+
+def _mug_and_hand(rng: np.random.Generator) -> np.ndarray:
+    """Samples of a mug (radius 4 cm, 9.5 cm tall, origin at its base) and of the hand holding it from above."""
+    ang = rng.uniform(0, 2 * np.pi, 300)
+    mug = np.stack([0.04 * np.cos(ang), 0.04 * np.sin(ang), rng.uniform(0.0, 0.095, 300)], axis=1)
+    hand = np.column_stack([rng.uniform(-0.05, 0.05, 100), rng.uniform(-0.04, 0.04, 100), rng.uniform(0.1, 0.16, 100)])
+    return np.concatenate([mug, hand])
+
+
+def test_headroom_stops_under_the_board_above_and_not_beside_a_neighbour() -> None:
+    from favor.motion.trajectories import headroom
+
+    pts = _mug_and_hand(np.random.default_rng(0))
+    inside = make_T(np.eye(3), [-0.28, 0.26, 0.768])  # on the bottom board: 6.3 cm from the hand to the board above
+    rise = headroom(_shelf(), inside, pts, 0.08, 0.02)
+    assert 0.03 <= rise <= 0.05
+    world = torch.as_tensor(pts + inside[:3, 3] + [0.0, 0.0, rise], dtype=torch.float32)
+    assert float(_shelf()(world).min()) >= 0.02 - 0.01  # stopped about the margin below the board
+    beside = PrimitiveSet([Primitive("box", make_T(np.eye(3), [0.0, 0.065, 0.9]), (0.1, 0.01, 0.3), "box")])
+    on_table = make_T(np.eye(3), [0.0, 0.0, 0.75])
+    assert headroom(beside, on_table, pts, 0.08, 0.02) == pytest.approx(0.08)  # 1 cm beside it, nothing above
+    assert headroom(None, on_table, pts, 0.08, 0.02) == pytest.approx(0.08)
+
+
+def test_via_path_slides_a_mug_into_a_shelf_compartment_that_no_bulge_enters() -> None:
+    from favor.motion.trajectories import via_path
+
+    wall = Primitive("box", make_T(np.eye(3), [0.12, 0.0, 0.85]), (0.1, 1.2, 0.2), "caddy")  # to pass over first
+    shelf = PrimitiveSet([*_shelf().primitives, wall])
+    pts = _mug_and_hand(np.random.default_rng(1))
+    a = make_T(np.eye(3), [0.42, -0.22, 0.83])  # lifted off the table beside the shelf
+    b = make_T(np.eye(3), [-0.28, 0.26, 0.808])  # 4 cm above its place on the bottom board
+    body = np.array([0.0, -0.59])  # the avatar stands in front of the shelf
+    direct = clearance_path(shelf, a, b, pts, 0.05, 0.45, body_xy=body)
+    assert direct.gap < 0.0  # one bulge cuts through the board's front edge
+    via = via_path(shelf, a, b, pts, 0.05, 0.45, body)
+    assert via is not None and via.gap >= 0.0
+    assert via.waypoint[2, 3] == pytest.approx(b[2, 3]) and via.waypoint[1, 3] < b[1, 3] - 0.05  # level, in front
+    poses = via.poses(a, b, minimum_jerk(np.linspace(0.0, 1.0, 121)))
+    assert np.allclose(poses[0], a) and np.allclose(poses[-1], b)
+    world = torch.as_tensor(poses[:, None, :3, 3] + pts[None], dtype=torch.float32)
+    assert float(shelf(world).min()) > 0.0  # never inside the shelf, between the search's samples too
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    assert float(steps.max()) < 0.05  # no jump at the waypoint
+
+
 def test_walk_plan_bows_out_without_sliding_a_planted_foot() -> None:
     from favor.motion.config import Gait
     from favor.motion.walk import plan_walk

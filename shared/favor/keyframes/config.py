@@ -238,6 +238,9 @@ class KeyframeOptions:
     """The place rotation misfit inside the joint limits (degrees) above which ``regrasp`` tries other grasps."""
     spot_attempts: int = 2
     """Standing spots a step may be solved from: another is tried when the place cannot hold the object."""
+    carry_attempts: int = 1
+    """When no single standing spot's keyframes hold the object at its target, this many (grasp spot, place
+    spot) pairs are tried, the avatar carrying the object between them (:func:`favor.keyframes.solve.carry_spots`)."""
     palm_candidates: int = 4
     """Palm poses on the object surface tried at once in the reach phase; the best is refined."""
     rank_iters: int = 30

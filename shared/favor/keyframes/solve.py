@@ -459,7 +459,8 @@ def solve_step(
     the cheapest standing spot; when its grasp is not in contact or its place cannot hold the object
     there (the wrist ends more than ``options.solve.place_miss_mm`` from its held pose inside the joint limits and
     out of the static objects), from the next of :func:`~favor.keyframes.standing.ranked_standing_spots`, up to
-    ``options.spot_attempts`` spots; the best result is kept.
+    ``options.spot_attempts`` spots, then (when none of them held it) grasping from one spot and placing from
+    another (:func:`carry_spots`, up to ``options.carry_attempts`` pairs); the best result is kept.
 
     The object is placed at the target pose turned about its own vertical axis by the symmetry of its
     shape that turns it least from its start (:func:`favor.geometry.symmetry.least_turn`): a glass
@@ -469,12 +470,26 @@ def solve_step(
     obj, scene, _T_start, T_target = step_problem(scene, step)
     best: StepKeyframes | None = None
     ranked = step_spots(scene, obj, T_target, options, previous_spot)
-    for spot, hand, place_spot in ranked[: max(options.spot_attempts, 1)]:
+    tries = ranked[: max(options.spot_attempts, 1)]
+    k = 0
+    while k < len(tries):
+        spot, hand, place_spot = tries[k]
+        k += 1
         result = _solve_at(model, scene, step, obj, spot, hand, betas, options, T_target, place_spot)
         if best is None or _place_key(result, options) < _place_key(best, options):
             best = result
         if not any(_place_key(result, options)[:3]):
             break
+        if k == len(tries) and all(p is None for _, _, p in tries) and options.carry_attempts > 0:
+            # no spot that reaches both holds the object at its target (the target at the edge of the reach
+            # model's range: the arm ends short): grasp there and place from a spot beside the target
+            try:
+                tries += [(a, h, b) for a, b, h in carry_spots(scene, obj, T_target, options, previous_spot)][
+                    : options.carry_attempts
+                ]
+            except FavorError as e:
+                if e.type != "unreachable":
+                    raise
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")
     return best

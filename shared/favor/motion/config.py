@@ -135,6 +135,10 @@ class MotionOptions:
     """Extra height of the pre-grasp point above the grasp, metres."""
     lift_m: Metres = 0.08
     """Height the object is lifted above its support before it travels, metres."""
+    headroom_margin_m: Metres = 0.02
+    """The lift off the support and the descent onto the target stop this far below what is above (a shelf's
+    board): the object and the hand then leave or enter level, through the front
+    (:func:`favor.motion.trajectories.headroom`)."""
     clearance_m: Metres = 0.05
     """Wanted gap between the moving hand (and carried object) and obstacles along a path, metres."""
     max_arc_m: Metres = 0.45

@@ -11,6 +11,7 @@ iterations bring a starting pose interpolated on SO(3) onto the target within a 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -147,7 +148,13 @@ def solve_chain(
 
 @torch.no_grad()
 def ease_jumps(
-    local: torch.Tensor, joints: Sequence[int], active: torch.Tensor, *, max_step_rad: float, radius: int
+    local: torch.Tensor,
+    joints: Sequence[int],
+    active: torch.Tensor,
+    *,
+    max_step_rad: float,
+    radius: int,
+    windows: list[tuple[int, int]] | None = None,
 ) -> tuple[torch.Tensor, int]:
     """Spread any sudden change of ``joints`` between consecutive ``active`` frames over a few frames.
 
@@ -157,6 +164,10 @@ def ease_jumps(
     ``radius`` either side (within the run of active frames) are replaced by the geodesic
     between the rotations just outside that window: the branch change takes ``2 radius + 1``
     frames instead of one, and the effector leaves its path only there.
+
+    A jump larger than ``2 radius`` steps of ``max_step_rad`` gets a window wide enough to keep every
+    joint's turn per frame within ``max_step_rad`` (where the run of active frames allows).
+    ``windows``: when given, each eased ``(first, last)`` frame range is appended to it.
 
     Returns:
         The eased ``(B, 55, 3, 3)`` rotations and the number of jumps eased.
@@ -175,27 +186,57 @@ def ease_jumps(
             t += 1
             continue
         first, last = t - 1, t
-        while first > 0 and act[first - 1] and t - first <= radius:
+        wide = max(radius, math.ceil(0.5 * float(step) / max_step_rad))
+        while first > 0 and act[first - 1] and t - first <= wide:
             first -= 1
-        while last < len(out) - 1 and act[last + 1] and last - t < radius:
+        while last < len(out) - 1 and act[last + 1] and last - t < wide:
             last += 1
         a, b = out[first, idx], out[last, idx]
         w = torch.linspace(0.0, 1.0, last - first + 1, dtype=out.dtype)[:, None].expand(-1, len(idx))
         rel = rotations.rotmat_to_rotvec(a.transpose(-1, -2) @ b)  # (J, 3)
         out[first : last + 1, idx] = a[None] @ rotations.rotvec_to_rotmat(rel[None] * w[..., None])
+        if windows is not None:
+            windows.append((first, last))
         count += 1
         t = last + 1
     return out, count
 
 
 def ease_branch_flips(
-    local: torch.Tensor, chain: Chain, active: torch.Tensor, options: MotionOptions
+    local: torch.Tensor,
+    chain: Chain,
+    active: torch.Tensor,
+    options: MotionOptions,
+    *,
+    kin: PoseKinematics | None = None,
+    transl: torch.Tensor | None = None,
+    target_rot: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, int]:
     """:func:`ease_jumps` on an IK'd chain at ``options.fps`` with the arm's branch-flip limits
-    (``options.ik_max_joint_step_rad_s``, ``options.ik_ease_s``)."""
+    (``options.ik_max_joint_step_rad_s``, ``options.ik_ease_s``).
+
+    With ``kin``, ``transl`` ``(B, 3)`` and the effector's world rotations ``target_rot`` ``(B, 3, 3)``, the
+    effector keeps its target rotation through each eased window: easing every joint on its own geodesic
+    turns the effector by the composition of all of them, and a shoulder, elbow and wrist flipping
+    together (the arm swapping branch under a hand that turns with its object) make a whole turn of
+    the hand in a few frames — the held object spun with it.  Its local rotation is then the one that
+    gives the target under its eased parent; the wrist position leaves its path in the window only.
+    """
     fps = options.fps
     step = options.ik_max_joint_step_rad_s / fps
-    return ease_jumps(local, chain.joints, active, max_step_rad=step, radius=round(options.ik_ease_s * fps))
+    windows: list[tuple[int, int]] = []
+    out, count = ease_jumps(
+        local, chain.joints, active, max_step_rad=step, radius=round(options.ik_ease_s * fps), windows=windows
+    )
+    if kin is None or transl is None or target_rot is None or not windows:
+        return out, count
+    parent = SMPLX_PARENTS[chain.effector]
+    with torch.no_grad():
+        for first, last in windows:
+            rows = slice(first, last + 1)
+            R_parent = kin.pose_rotmats(out[rows], transl[rows]).rotations[:, parent]
+            out[rows, chain.effector] = R_parent.transpose(-1, -2) @ target_rot[rows].to(out)
+    return out, count
 
 
 def rotmats_to_pose(local: torch.Tensor, hand_mean: torch.Tensor) -> dict[str, torch.Tensor]:

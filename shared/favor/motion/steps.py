@@ -30,11 +30,14 @@ from favor.motion.trajectories import (
     clearance_path,
     detour_positions,
     frames_for,
+    headroom,
     horizontal_unit,
     minimum_jerk,
     move_seconds,
+    path_gap,
     phase_taus,
     slerp_rotmats,
+    via_path,
 )
 from favor.schemas.motion import Grounding, Motion
 from favor.schemas.scene import Scene, SceneObject
@@ -219,20 +222,31 @@ def plan_step(
         obst: Any,
         bend: float | None = None,
         body: np.ndarray | None = None,
+        through: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Wrist path; ``bend`` caps the detour's rise and swerve (metres; the options' when None); ``body``: the
-        pelvis's floor point the swerve keeps to (``body_xy`` when None)."""
+        pelvis's floor point the swerve keeps to (``body_xy`` when None); ``through``: when no one bulge keeps the
+        points out of ``obst`` along the path, a path through a waypoint may (:func:`via_path`: a carry into or
+        out of a shelf's compartment)."""
         at = body_xy if body is None else body
         n = frames_for(seconds, fps)
         s = minimum_jerk(phase_taus(n))
         rise = options.max_arc_m if bend is None else min(bend, options.max_arc_m)
         swerve = options.max_swerve_m if bend is None else min(bend, options.max_swerve_m)
+        search = {"max_offset": swerve, "search_margin_m": options.clearance_search_m}
         detour = clearance_path(
-            obst, Ta, Tb, points, options.clearance_m, rise,
-            back=towards_body(at, Ta[:3, 3], Tb[:3, 3]), body_xy=at, max_offset=swerve,
-            search_margin_m=options.clearance_search_m,
+            obst, Ta, Tb, points, options.clearance_m, rise, back=towards_body(at, Ta[:3, 3], Tb[:3, 3]), body_xy=at,
+            **search,
         )  # fmt: skip
-        return s, _wrist_path(Ta, Tb, s, detour)
+        path = _wrist_path(Ta, Tb, s, detour)
+        if through and obst is not None and min(detour.gap, path_gap(obst, path, points)) < 0.0:
+            # no one bulge keeps it out: through a waypoint in front of an end
+            via = via_path(obst, Ta, Tb, points, options.clearance_m, rise, at, **search)
+            if via is not None:
+                routed = via.poses(Ta, Tb, s)
+                if path_gap(obst, routed, points) > path_gap(obst, path, points):
+                    return s, routed
+        return s, path
 
     # reach and approach: rest -> pre-grasp (arc) -> grasp (straight)
     d = float(np.linalg.norm(T_pre[:3, 3] - T_rest[:3, 3]))
@@ -254,13 +268,15 @@ def plan_step(
     tl.add("grasp", step, kg, kg, np.zeros(n), wrist=hold(T_grasp, n), fingers=lerp(f_open, f_grasp, s), side=side)
 
     # lift, carry, place: the object's path; the wrist follows through the binding
-    up = options.lift_m * UP
-    O_lift, O_above = (
-        _with_position(info.T_start, info.T_start[:3, 3] + up),
-        _with_position(info.T_target, info.T_target[:3, 3] + up),
-    )
     hand_in_object = (T_ow[:3, :3] @ hand_local.T).T + T_ow[:3, 3]
     carried_points = np.concatenate([object_local, hand_in_object])
+    # straight up off the support and down onto the target: as far as the space above lets the object and the
+    # hand go (a shelf's lower board: a few centimetres, then out or in through the front)
+    margin = options.headroom_margin_m
+    O_lift, O_above = (
+        _with_position(T, T[:3, 3] + UP * headroom(carry_sdf, T, carried_points, options.lift_m, margin))
+        for T in (info.T_start, info.T_target)
+    )  # fmt: skip
     shares = (0.15, 0.85)
     if carry is not None and info.key_stand is not None:
         _carry_walk(tl, info, carry, O_lift, O_above, T_ow, f_grasp, carried_points, object_local, hand_local,
@@ -275,7 +291,7 @@ def plan_step(
         ):
             if seconds is None:
                 seconds = move_seconds(float(np.linalg.norm(Ob[:3, 3] - Oa[:3, 3])), timing, carrying=True)
-            s, obj_path = move(Oa, Ob, seconds, carried_points, obst)
+            s, obj_path = move(Oa, Ob, seconds, carried_points, obst, through=name == "carry")
             tl.add(
                 name, step, kg, kp, s0 + (s1 - s0) * s, wrist=obj_path @ T_ow, fingers=hold(f_grasp, len(s)),
                 side=side, carried=info.object_id, object_pose=obj_path,
@@ -346,7 +362,7 @@ def _carry_walk(
         carried=info.object_id, object_pose=path,
     )  # fmt: skip
     d = float(np.linalg.norm(O_hold[:3, 3] - O_lift[:3, 3]))
-    s, path = move(O_lift, O_hold, move_seconds(d, timing, carrying=True), carried_points, carry_sdf)
+    s, path = move(O_lift, O_hold, move_seconds(d, timing, carrying=True), carried_points, carry_sdf, through=True)
     tl.add(
         "stow", step, kg, ks, 0.15 + 0.85 * s, wrist=path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
         carried=info.object_id, object_pose=path,
@@ -367,7 +383,7 @@ def _carry_walk(
         ("carry", O_hold_b, O_above, move_seconds(d, timing, carrying=True), 0.0, 0.85, carry_sdf),
         ("place", O_above, info.T_target, timing.lift_s, 0.85, 1.0, None),
     ):
-        s, path = move(Oa, Ob, seconds, carried_points, obst, body=H_b[:2, 3])
+        s, path = move(Oa, Ob, seconds, carried_points, obst, body=H_b[:2, 3], through=name == "carry")
         tl.add(
             name, step, kst, kp, s0 + (s1 - s0) * s, wrist=path @ T_ow, fingers=hold(f_grasp, len(s)), side=side,
             carried=info.object_id, object_pose=path, pin_key=kst,

@@ -348,7 +348,10 @@ def synthesize_detailed(
                 torch.nan_to_num(target[:, :3, :3]), iters=options.ik_iters, damping=options.ik_damping_m2,
                 active=torch.as_tensor(mask),
             )  # fmt: skip
-            track.local, _ = ease_branch_flips(result.local, arm_chain(side), torch.as_tensor(mask), options)
+            track.local, _ = ease_branch_flips(
+                result.local, arm_chain(side), torch.as_tensor(mask), options, kin=kin, transl=track.transl,
+                target_rot=target[:, :3, :3],
+            )  # fmt: skip
         lap("ik")
 
         for info in steps:

@@ -245,6 +245,130 @@ def clearance_path(
     return _detour(vecs[order[best_row]], best[1])
 
 
+@dataclass(frozen=True)
+class Via:
+    """A path through a waypoint: two detoured legs travelled as one (no stop at the waypoint)."""
+
+    waypoint: np.ndarray
+    """``(4, 4)`` pose at the waypoint (its rotation the slerp at its share of the straight length)."""
+    legs: tuple[Detour, Detour]
+    share: float
+    """Share of the straight length before the waypoint."""
+
+    @property
+    def gap(self) -> float:
+        return min(self.legs[0].gap, self.legs[1].gap)
+
+    def poses(self, T_a: np.ndarray, T_b: np.ndarray, s: np.ndarray, dense: int = 400) -> np.ndarray:
+        """``(N, 4, 4)`` poses at progress ``s`` ``(N,)``: positions by arc length along both legs, the rotation
+        slerped from ``T_a``'s to ``T_b``'s over the whole path."""
+        u = np.linspace(0.0, 1.0, dense)
+        w = self.waypoint[:3, 3]
+        pts = np.concatenate([
+            detour_positions(T_a[:3, 3], w, u, self.legs[0]), detour_positions(w, T_b[:3, 3], u, self.legs[1])[1:]
+        ])  # fmt: skip
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        at = np.asarray(s, dtype=np.float64) * arc[-1]
+        out = np.tile(np.eye(4), (len(at), 1, 1))
+        out[:, :3, 3] = np.stack([np.interp(at, arc, pts[:, k]) for k in range(3)], axis=1)
+        out[:, :3, :3] = slerp_rotmats(T_a[:3, :3], T_b[:3, :3], np.asarray(s, dtype=np.float64))
+        return out
+
+
+def via_path(
+    sdf: SdfFn,
+    T_a: np.ndarray,
+    T_b: np.ndarray,
+    points_local: np.ndarray,
+    clearance: float,
+    max_height: float,
+    body_xy: np.ndarray,
+    *,
+    reach_m: tuple[float, ...] = (0.1, 0.15, 0.2, 0.25, 0.3),
+    **search: object,
+) -> Via | None:
+    """The shortest path through a waypoint in front of either end that keeps the clearance (at the searches'
+    samples, and outside everything along the whole path), else the one closest to outside; None when neither
+    end has a front (the body stands over it).
+
+    One bulge cannot enter a shelf's compartment under the board above it: rising clears the front edge
+    on the way up and cuts through the board on the way down.  A hand puts a mug in such a place by
+    bringing it level in front of the opening first and sliding it in.  The waypoints lie level with an
+    end, ``reach_m`` from it towards the body (``body_xy``: the side it stands on, the open one); each leg
+    is a :func:`clearance_path` of its own (``search``: its keyword arguments).
+    """
+    a, b = T_a[:3, 3], T_b[:3, 3]
+    straight = float(np.linalg.norm(b - a))
+    tried: list[tuple[float, Via]] = []
+    for end in (b, a):
+        front = horizontal_unit(np.array([*(np.asarray(body_xy) - end[:2]), 0.0]))
+        if front is None:
+            continue
+        for r in reach_m:
+            w = end + r * front
+            d_a, d_b = float(np.linalg.norm(w - a)), float(np.linalg.norm(b - w))
+            share = d_a / max(d_a + d_b, 1e-9)
+            T_w = np.eye(4)
+            T_w[:3, :3] = slerp_rotmats(T_a[:3, :3], T_b[:3, :3], np.array([share]))[0]
+            T_w[:3, 3] = w
+            legs = tuple(
+                clearance_path(
+                    sdf, P, Q, points_local, clearance, max_height, body_xy=body_xy,
+                    back=horizontal_unit(np.array([*(np.asarray(body_xy) - (P[:2, 3] + Q[:2, 3]) / 2), 0.0])),
+                    **search,  # type: ignore[arg-type]
+                )
+                for P, Q in ((T_a, T_w), (T_w, T_b))
+            )  # fmt: skip
+            tried.append((d_a + d_b - straight, Via(T_w, (legs[0], legs[1]), share)))
+    if not tried:
+        return None
+    # the legs' searches look at samples; a leg ending at its waypoint may cut a board's edge between the last
+    # sample and the waypoint (the wanted gap ramps down at a leg's ends): each is checked along its whole path
+    best: tuple[float, Via] | None = None
+    for _, via in sorted(tried, key=lambda t: (t[1].gap < 0.0, t[0])):
+        dense = path_gap(sdf, via.poses(T_a, T_b, np.linspace(0.0, 1.0, 61)[1:-1]), points_local)
+        if via.gap >= 0.0 and dense > 0.0:
+            return via
+        if best is None or dense > best[0]:
+            best = (dense, via)
+    assert best is not None
+    return best[1]
+
+
+def path_gap(sdf: SdfFn, poses: np.ndarray, points_local: np.ndarray) -> float:
+    """Smallest SDF value of the rigid points over the poses ``(N, 4, 4)`` (metres; negative: inside)."""
+    local = torch.as_tensor(np.asarray(points_local), dtype=torch.float64)
+    return float(_gap(sdf, poses[:, :3, :3], poses[:, :3, 3], local).min()) if len(poses) else math.inf
+
+
+def headroom(
+    sdf: SdfFn | None, T: np.ndarray, points_local: np.ndarray, up_to: float, margin: float, step: float = 0.01
+) -> float:
+    """How far (metres, at most ``up_to``) the rigid points at ``T`` ``(4, 4)`` rise straight up before they close in
+    on something above within ``margin``.
+
+    An object on the lower board of a shelf (and the hand holding it from above) has a few centimetres
+    under the board above, not the lift a table gives it; lifting it the full height would put the hand
+    into that board, and a path that then leaves level can only go out through the front.
+    """
+    if sdf is None or len(points_local) == 0 or up_to <= 0.0:
+        return max(up_to, 0.0)
+    rises = np.arange(1, math.floor(up_to / step + 1e-9) + 1) * step
+    if len(rises) == 0 or rises[-1] < up_to - 1e-9:
+        rises = np.append(rises, up_to)
+    local = torch.as_tensor(np.asarray(points_local), dtype=torch.float64)
+    rises = np.concatenate([[0.0], rises])
+    gaps = _gap(sdf, np.repeat(T[None, :3, :3], len(rises), axis=0), T[:3, 3] + rises[:, None] * UP, local)
+    # blocked where the gap closes in below the margin: something above (a neighbour beside the target keeps
+    # its gap as the points rise, and the support's falls behind them)
+    closing = np.diff(gaps) < -1e-4
+    blocked = np.flatnonzero(closing & (gaps[1:] < margin))
+    rises = rises[1:]
+    if len(blocked) == 0:
+        return float(up_to)
+    return float(rises[blocked[0] - 1]) if blocked[0] > 0 else 0.0
+
+
 def _detour(vec: np.ndarray, gap: float) -> Detour:
     return Detour(float(vec[2]), np.array([vec[0], vec[1], 0.0]), gap)
 
