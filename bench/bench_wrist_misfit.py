@@ -1,6 +1,6 @@
 """The place wrist's misfit over the grounding cases whose target turns the object (issue 16 item 4).
 
-    .venv/bin/python bench/bench_wrist_misfit.py [--limit N] [--modes plain,regrasp] [--min-turn 10]
+    .venv/bin/python bench/bench_wrist_misfit.py [--limit N] [--modes plain,regrasp,turn] [--min-turn 10]
 
 Grounds every feasible case of ``tests/data/grounding_cases.json`` (visual check off), keeps the
 first step of each whose target turns the moved object by more than ``--min-turn`` degrees about
@@ -9,8 +9,10 @@ target), and solves its keyframes with the ``optimize`` engine once per mode:
 
 - ``plain``: ``KeyframeOptions(regrasp=False)``, the grasp chosen for the grasp keyframe (with the
   approach turned by half of the carry's turn, ``split_turn``);
-- ``regrasp``: the default, a grasp whose place leaves the wrist's range is solved again with the
-  approach turned by the whole carry turn, and the better place kept.
+- ``regrasp``: a grasp whose place leaves the wrist's range is solved again with the approach turned by
+  the whole carry turn, and the better place kept (the target turned one way only);
+- ``turn``: the default, the regrasp and, when the place still leaves the wrist's range and the object
+  rests the same half turned, the step solved again turned the other way (``SolveConfig.other_turn``).
 
 Prints one JSON line per mode: the distributions (p50 / p90 / max) of ``follow_deg``,
 ``out_of_range_deg`` and ``position_mm`` (:mod:`favor.keyframes.wrist_misfit`), the keyframe
@@ -26,11 +28,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from favor.body import get_body_model
 from favor.errors import FavorError
 from favor.grounding import GroundingOptions, ground_detailed
 from favor.grounding.evaluate import load_cases
-from favor.keyframes.config import KeyframeOptions
+from favor.keyframes.config import KeyframeOptions, SolveConfig
 from favor.keyframes.solve import solve_step
 from favor.keyframes.wrist_misfit import distribution, measure_step, yaw_turn_deg
 from favor.schemas.scene import Scene
@@ -69,13 +73,28 @@ def turned_steps(min_turn: float, limit: int | None) -> list[tuple[str, Scene, o
     return out
 
 
+def least(scene: Scene, step: object) -> np.ndarray:
+    """The step's target turned least by its object's symmetry (what ``solve_step`` places at by default)."""
+    from favor.geometry.symmetry import least_turn
+    from favor.geometry.transforms import T_from_pose
+
+    start = T_from_pose(step.start_pose.position, step.start_pose.rotation)  # type: ignore[attr-defined]
+    target = T_from_pose(step.target_pose.position, step.target_pose.rotation)  # type: ignore[attr-defined]
+    return least_turn(scene.object(step.object).shape, start, target)  # type: ignore[attr-defined]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--limit", type=int, default=None)
-    ap.add_argument("--modes", default="plain,regrasp")
+    ap.add_argument("--modes", default="plain,regrasp,turn")
     ap.add_argument("--min-turn", type=float, default=10.0)
     args = ap.parse_args()
-    modes = {"plain": KeyframeOptions(regrasp=False), "regrasp": KeyframeOptions()}
+    one_way = replace(SolveConfig(), other_turn=False)
+    modes = {
+        "plain": KeyframeOptions(regrasp=False, solve=one_way),
+        "regrasp": KeyframeOptions(solve=one_way),
+        "turn": KeyframeOptions(),
+    }
     chosen = [m for m in args.modes.split(",") if m]
     model = get_body_model()
     steps = turned_steps(args.min_turn, args.limit)
@@ -97,6 +116,7 @@ def main() -> None:
                 "regrasps": w.regrasps,
                 "twist_fraction": solved.place_solution.terms.get("grasp_twist_fraction"),
                 "contact": bool(solved.metrics.contact),
+                "other_turn": bool(not np.allclose(solved.T_world_object_target, least(scene, step), atol=1e-6)),
             }
         print(json.dumps(row), flush=True)
     for m in chosen:

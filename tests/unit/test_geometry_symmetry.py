@@ -73,3 +73,21 @@ def test_same_rest_needs_the_same_position_and_a_symmetry_turn() -> None:
     assert not same_rest(glass, _T(0.0), tilted)
     box = BoxShape(type="box", size=[0.1, 0.2, 0.05])
     assert same_rest(box, _T(0.2), _T(0.2 + math.pi)) and not same_rest(box, _T(0.2), _T(0.2 + math.pi / 2))
+
+
+def test_other_half_turn_offers_the_opposite_quarter_turn_of_a_box_only() -> None:
+    from favor.geometry.symmetry import other_half_turn
+
+    book = BoxShape(type="box", size=[0.15, 0.22, 0.03])
+    start, target = _T(0.0), _T(math.pi / 2)  # a quarter turn to the left ...
+    other = other_half_turn(book, start, target)
+    assert other is not None
+    yaw = math.degrees(math.atan2(other[1, 0], other[0, 0]))
+    assert yaw == pytest.approx(-90.0, abs=1e-6)  # ... or a quarter turn to the right: the same rest
+    assert same_rest(book, target, other)
+    np.testing.assert_allclose(other[:3, 3], target[:3, 3])
+    assert other_half_turn(book, start, _T(math.radians(20.0))) is None  # 20° one way, 160° the other
+    mug = CylinderShape(type="cylinder", radius=0.04, height=0.1)
+    assert other_half_turn(mug, start, target) is None  # no half-turn symmetry to offer (continuous)
+    wedge = MeshShape(type="mesh", uri="wedge.obj", format="obj")
+    assert other_half_turn(wedge, start, target) is None  # a mesh file: the identity only

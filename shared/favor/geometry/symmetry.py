@@ -83,6 +83,28 @@ def least_turn(shape: Shape, T_start: np.ndarray, T_target: np.ndarray) -> np.nd
     return out
 
 
+def other_half_turn(
+    shape: Shape, T_start: np.ndarray, T_target: np.ndarray, within_deg: float = 30.0
+) -> np.ndarray | None:
+    """``T_target @ Rz(π)`` when ``shape`` rests the same half turned and that turns it (about the vertical, from
+    ``T_start``) by about as much the other way — within ``within_deg`` of the same magnitude — else None.
+
+    A book or a phone turned by 90° rests the same turned by -90°: the carrying hand may turn either way,
+    and one of them may keep its wrist in range where the other cannot.
+    """
+    turns = z_turns(shape)
+    if turns is CONTINUOUS or not any(abs(math.remainder(a - math.pi, 2 * math.pi)) < 1e-9 for a in turns):
+        return None
+    other = np.array(T_target, dtype=np.float64)
+    other[:3, :3] = other[:3, :3] @ _rz(math.pi)
+
+    def yaw_deg(T: np.ndarray) -> float:
+        R = np.asarray(T, dtype=np.float64)[:3, :3] @ np.asarray(T_start, dtype=np.float64)[:3, :3].T
+        return abs(math.degrees(math.atan2(R[1, 0], R[0, 0])))
+
+    return other if abs(yaw_deg(other) - yaw_deg(T_target)) <= within_deg else None
+
+
 def same_rest(shape: Shape, T_a: np.ndarray, T_b: np.ndarray, tol_m: float = 1e-3, tol_rad: float = 1e-3) -> bool:
     """Whether the poses ``T_a`` and ``T_b`` put ``shape`` in the same place: the same position (within
     ``tol_m``) and rotations that differ by one of its :func:`z_turns` (within ``tol_rad``)."""

@@ -182,6 +182,10 @@ class SolveConfig:
     place_miss_mm: Millimetres = 2.0
     """A place whose wrist ends farther than this from its held pose is tried from another spot (and fails
     the knet engine's gate)."""
+    other_turn: bool = True
+    """When the place leaves the wrist's range (``KeyframeOptions.regrasp_deg``) and the object rests the same
+    half turned, the step is solved again turned the other way (+90° for -90°) and the better kept
+    (:func:`favor.geometry.symmetry.other_half_turn`)."""
 
 
 @dataclass(frozen=True)

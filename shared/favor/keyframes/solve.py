@@ -23,7 +23,7 @@ from favor.geometry import rotations
 from favor.geometry.assets import asset_spec
 from favor.geometry.primitives import shape_local_aabb, world_aabb, world_mesh
 from favor.geometry.sdf import MeshSDF, PrimitiveSet, object_primitives
-from favor.geometry.symmetry import least_turn
+from favor.geometry.symmetry import least_turn, other_half_turn
 from favor.geometry.transforms import T_from_pose, invert_T, pose_from_T
 from favor.keyframes.config import KeyframeOptions, SolveConfig
 from favor.keyframes.evaluate_metrics import KeyframeMetrics, measure
@@ -492,7 +492,24 @@ def solve_step(
                     raise
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")
+    if options.solve.other_turn and best.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg:
+        # the place leaves the wrist's range: a shape that rests the same half turned may be turned the other way
+        other = other_half_turn(obj.shape, _T_start, T_target)
+        if other is not None:
+            turned = _solve_at(model, scene, step, obj, best.spot, best.hand, betas, options, other, best.place_spot)
+            if _turn_key(turned, options) < _turn_key(best, options):
+                turned.grasp_solution.seconds += best.grasp_solution.seconds
+                turned.place_solution.seconds += best.place_solution.seconds
+                best = turned
+            else:
+                best.grasp_solution.seconds += turned.grasp_solution.seconds
+                best.place_solution.seconds += turned.place_solution.seconds
     return best
+
+
+def _turn_key(step: StepKeyframes, options: KeyframeOptions) -> tuple[bool, bool, bool, float]:
+    """Order of a step's results turned either way: as :func:`_place_key`, then the wrist's rotation misfit."""
+    return (*_place_key(step, options)[:3], step.place_solution.terms.get("place_rotation_deg", 0.0))
 
 
 def grasp_keyframes(
