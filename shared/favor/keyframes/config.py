@@ -186,6 +186,9 @@ class SolveConfig:
     """When the place leaves the wrist's range (``KeyframeOptions.regrasp_deg``) and the object rests the same
     half turned, the step is solved again turned the other way (+90° for -90°) and the better kept
     (:func:`favor.geometry.symmetry.other_half_turn`)."""
+    other_hand: bool = True
+    """When the place still leaves the wrist's range and the hand is the solver's choice (``hand`` auto), the
+    step is solved again with the other hand from the same spot and the better kept."""
 
 
 @dataclass(frozen=True)

@@ -492,18 +492,30 @@ def solve_step(
                     raise
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")
-    if options.solve.other_turn and best.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg:
+
+    def misfit(result: StepKeyframes) -> bool:
+        return result.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg
+
+    def better(a: StepKeyframes, b: StepKeyframes) -> StepKeyframes:
+        """The better of two results, charged with both's time."""
+        kept, dropped = (b, a) if _turn_key(b, options) < _turn_key(a, options) else (a, b)
+        kept.grasp_solution.seconds += dropped.grasp_solution.seconds
+        kept.place_solution.seconds += dropped.place_solution.seconds
+        return kept
+
+    if options.solve.other_turn and misfit(best):
         # the place leaves the wrist's range: a shape that rests the same half turned may be turned the other way
         other = other_half_turn(obj.shape, _T_start, T_target)
         if other is not None:
             turned = _solve_at(model, scene, step, obj, best.spot, best.hand, betas, options, other, best.place_spot)
-            if _turn_key(turned, options) < _turn_key(best, options):
-                turned.grasp_solution.seconds += best.grasp_solution.seconds
-                turned.place_solution.seconds += best.place_solution.seconds
-                best = turned
-            else:
-                best.grasp_solution.seconds += turned.grasp_solution.seconds
-                best.place_solution.seconds += turned.place_solution.seconds
+            best = better(best, turned)
+    if options.solve.other_hand and options.hand == "auto" and misfit(best):
+        # still past the range (an object without the half-turn symmetry: a stapler): the other hand turns it
+        # the other way round its own wrist, as the mirror image of the opposite turn
+        hand = "left" if best.hand == "right" else "right"
+        mirrored = _solve_at(model, scene, step, obj, best.spot, hand, betas, options, best.T_world_object_target,
+                             best.place_spot)  # fmt: skip
+        best = better(best, mirrored)
     return best
 
 

@@ -331,6 +331,23 @@ class KnetEngine(KeyframeEngine):
             kept.place_solution.seconds += dropped.place_solution.seconds
             kept.extra["knet_other_turn"] = float(kept is turned)
             result = kept
+        if (
+            options.solve.other_hand
+            and options.hand == "auto"
+            and (result.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg)
+        ):
+            # still past the range (no half-turn symmetry): the other hand, as the optimizer does
+            other_hand = "left" if hand == "right" else "right"
+            mirrored = self._solve(
+                runtime, model, posed_scene, step, obj, spot, other_hand, betas, options, T_start,
+                result.T_world_object_target, place_spot,
+            )  # fmt: skip
+            better = _turn_key(mirrored, options) < _turn_key(result, options)
+            kept, dropped = (mirrored, result) if better else (result, mirrored)
+            kept.grasp_solution.seconds += dropped.grasp_solution.seconds
+            kept.place_solution.seconds += dropped.place_solution.seconds
+            kept.extra["knet_other_hand"] = float(better)
+            result = kept
         failures = gate_failures(result.metrics, result.place_solution, options)
         if not failures or not options.knet.fallback:
             return result
