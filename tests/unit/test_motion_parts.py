@@ -276,6 +276,42 @@ def test_ease_jumps_spreads_an_elbow_flip_over_frames_and_leaves_smooth_motion_a
     assert none == 0 and torch.allclose(smooth, roma.rotvec_to_rotmat(rv[:15]))
 
 
+def test_finger_opening_keeps_out_of_the_table_whatever_it_holds_deep(kin: PoseKinematics, rest) -> None:
+    """The curled hand deep in the object it holds (a pen's box) does not license an opening as deep into the
+    table under it: each primitive allows what the curl itself reaches into it (g2-069: 17 mm into the table)."""
+    from favor.motion.config import FingerLimit
+    from favor.motion.fingers import limit_opening
+
+    model = get_body_model()
+    ids = model.regions.right_hand.vertices
+    n = 9
+    track = interpolate_keys(kin, BodyParams.cat([rest]), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+    curl = 1.2 * kin.hand_mean[15:].clone()
+    flat = -kin.hand_mean[15:].clone()
+    track.right_hand[:] = curl + torch.linspace(0, 1, n)[:, None, None] * (flat - curl)
+    track.refresh_hands(kin.hand_mean)
+    with torch.no_grad():
+        open_low = float(kin.vertices_local(track.local[-1:], track.transl[-1:], ids)[..., 2].min())
+        curled = kin.vertices_local(track.local[:1], track.transl[:1], ids)[0].double().numpy()
+    top = open_low + 0.01
+    held = curled.mean(axis=0)  # a box around the curled hand: it is centimetres inside it
+    table = Primitive("box", make_T(np.eye(3), [0.0, -0.65, top - 0.25]), (3.0, 3.0, 0.5), "table")
+    pen = Primitive("box", make_T(np.eye(3), held + np.array([0.0, 0.0, 0.01])), (0.06, 0.06, 0.06), "pen")
+    both = PrimitiveSet([table, pen])
+    with torch.no_grad():
+        opened = kin.vertices_local(track.local[-1:], track.transl[-1:], ids)[0]
+        pen_curl = float(-PrimitiveSet([pen])(torch.as_tensor(curled, dtype=torch.float32)).min())
+        pen_open = float(-PrimitiveSet([pen])(opened).min())
+        table_open = float(-PrimitiveSet([table])(opened).min())
+    # the premise: the curl is deeper in the held box than the open hand is in it or in the table, so one
+    # allowance over both (the deepest the curl reaches into anything) would let the hand open into the table
+    assert pen_curl > max(pen_open, table_open) and table_open > 0.008
+    limit_opening(kin, track, np.arange(n), "right", curl, both, ids)
+    with torch.no_grad():
+        d = PrimitiveSet([table])(kin.vertices_local(track.local, track.transl, ids)).min(dim=1).values
+    assert float(-d.min()) <= FingerLimit().margin_m + 1e-4  # out of the table in every frame
+
+
 def test_ease_branch_flips_keeps_the_hand_on_its_target_rotation(kin: PoseKinematics) -> None:
     """A shoulder and an elbow flipping together under a hand that holds its rotation: each joint eased on its
     own geodesic turns the hand by their composition in the window (the held object spun with it); with the

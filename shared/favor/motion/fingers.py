@@ -63,28 +63,58 @@ def limit_opening(
     finger_slice = slice(25, 40) if side == "left" else slice(40, 55)
     mean = kin.hand_mean[:15] if side == "left" else kin.hand_mean[15:]
 
+    P = len(obstacles)
+
     def depth_of(rows: torch.Tensor, shares: torch.Tensor) -> torch.Tensor:
-        """``(R, S)`` deepest hand vertex inside the obstacles, for ``shares`` ``(S,)`` of the opening."""
-        r, k = len(rows), len(shares)
-        cand = g[:, None] + shares[None, :, None, None] * (planned[rows] - g)[:, None]  # (R, S, 15, 3)
+        """``(R, S, P)`` deepest hand vertex inside each obstacle primitive, for ``shares`` ``(S,)`` of the opening
+        (or ``(R, S)``: each row its own)."""
+        r, k = len(rows), shares.shape[-1]
+        per_row = shares if shares.ndim == 2 else shares[None].expand(r, k)
+        cand = g[:, None] + per_row[:, :, None, None] * (planned[rows] - g)[:, None]  # (R, S, 15, 3)
         local = track.local[idx[rows]][:, None].expand(r, k, 55, 3, 3).clone()
         local[:, :, finger_slice] = rotations.rotvec_to_rotmat(cand + mean.to(cand))
         transl = track.transl[idx[rows]][:, None].expand(r, k, 3)
         with torch.no_grad():
             verts = kin.vertices_local(local.reshape(r * k, 55, 3, 3), transl.reshape(r * k, 3), hand_ids)
-            return (-obstacles(verts).min(dim=1).values).clamp(min=0.0).reshape(r, k)
+            per = obstacles.per_primitive(verts)  # (R * S, N, P)
+            return (-per.min(dim=1).values).clamp(min=0.0).reshape(r, k, P).to(planned.dtype)
 
-    # the planned opening first: only the frames where it enters something try the other levels
-    depth = torch.zeros(F, L, dtype=planned.dtype)
+    # the planned opening first: only the frames where it enters something try the other levels.  Each
+    # primitive allows what the grasp curl itself reaches into it (or the margin): fingers wrapped 17 mm into
+    # a pen's box do not license an opening 17 mm into the table under it (g2-069)
+    depth = torch.zeros(F, L, P, dtype=planned.dtype)
     depth[:, 0] = depth_of(torch.arange(F), levels[:1])[:, 0]
-    deep = torch.nonzero(depth[:, 0] > config.margin_m).flatten()
+    deep = torch.nonzero(depth[:, 0].amax(dim=1) > config.margin_m).flatten()
     if len(deep):
-        depth[deep, 1:] = depth_of(deep, levels[1:])
-    allowed = torch.maximum(depth[:, -1], torch.as_tensor(config.margin_m, dtype=depth.dtype))
-    ok = depth <= allowed[:, None] + 1e-6  # the last level (the grasp curl) is always ok
-    first_ok = ok.to(torch.int64).argmax(dim=1)
+        # the frames beside the deep ones too: the smoothing lowers them, and a lower share can be deeper
+        near = np.flatnonzero(
+            np.abs(np.arange(F)[:, None] - deep.numpy()[None]).min(axis=1) <= 2 * config.smooth_frames
+        )
+        rows = torch.as_tensor(near)
+        depth[rows, 1:] = depth_of(rows, levels[1:])
+    allowed = torch.maximum(depth[:, -1], torch.as_tensor(config.margin_m, dtype=depth.dtype))  # (F, P)
+    ok = (depth <= allowed[:, None] + 1e-6).all(dim=2)  # the last level (the grasp curl) is always ok
+    # a frame's share is the largest level from which every smaller level down to the curl is ok too, so
+    # whatever the smoothing lowers it to stays ok (at the levels; a finer share is checked below)
+    tail_ok = torch.flip(torch.cumprod(torch.flip(ok.to(torch.int64), dims=[1]), dim=1), dims=[1]).bool()
+    first_ok = tail_ok.to(torch.int64).argmax(dim=1)
+    depth = depth.amax(dim=2)
     alpha = levels[first_ok].double().numpy()
     alpha = _smooth_below(alpha, config.smooth_frames)
+    # the smoothing puts shares between the levels (and lowers frames whose planned opening was clear): the
+    # fingers sweep through a table as they close, so a share between two clear ones can be inside it.  Every
+    # lowered frame is checked at its own share and stepped down to the next level until it keeps the allowance
+    # (the grasp curl, share 0, always does).
+    order = torch.sort(levels, descending=True).values.double().numpy()
+    for _ in range(len(order)):
+        rows = np.flatnonzero(alpha < 1.0 - 1e-9)
+        if len(rows) == 0:
+            break
+        at = depth_of(torch.as_tensor(rows), torch.as_tensor(alpha[rows], dtype=planned.dtype)[:, None])[:, 0]
+        bad = rows[(at > allowed[torch.as_tensor(rows)] + 1e-6).any(dim=1).numpy()]
+        if len(bad) == 0:
+            break
+        alpha[bad] = [float(order[order < a - 1e-9].max()) if (order < a - 1e-9).any() else 0.0 for a in alpha[bad]]
     limited = int((alpha < 1.0 - 1e-9).sum())
     if limited == 0:
         return FingerReport(F, 0, float(depth[:, 0].max()), float(depth[:, 0].max()))
