@@ -284,14 +284,22 @@ def test_a_place_past_the_wrist_range_is_regrasped_and_never_worse() -> None:
     step = ground_detailed(
         scene, "put the hardcover to the right of the cup", GroundingOptions(base_dir=EXAMPLES, visual="off")
     ).grounding.steps[0]
+    from favor.keyframes.config import SolveConfig
+
     model = get_body_model()
-    plain = measure_step(model, solve_step(model, scene, step, KeyframeOptions(regrasp=False)), 90.0)
-    regrasped_step = solve_step(model, scene, step, KeyframeOptions())
+    one_way = SolveConfig(other_turn=False, other_hand=False)  # the regrasp alone, the target turned as given
+    plain = measure_step(model, solve_step(model, scene, step, KeyframeOptions(regrasp=False, solve=one_way)), 90.0)
+    regrasped_step = solve_step(model, scene, step, KeyframeOptions(solve=one_way))
     regrasped = measure_step(model, regrasped_step, 90.0)
     assert plain.regrasps == 0 and plain.follow_deg > KeyframeOptions().regrasp_deg
     assert regrasped.regrasps >= 1
     assert regrasped.follow_deg <= plain.follow_deg + 1e-6
     assert regrasped_step.metrics.contact
+    # the default also turns the book the other way (it rests the same half turned): its wrist stays in range
+    turned_step = solve_step(model, scene, step, KeyframeOptions())
+    turned = measure_step(model, turned_step, 90.0)
+    assert turned.follow_deg <= min(regrasped.follow_deg, KeyframeOptions().regrasp_deg) + 1e-6
+    assert turned_step.metrics.contact
 
 
 def test_leans_needed_is_the_first_bend_whose_shoulder_reaches_each_point() -> None:
