@@ -107,11 +107,11 @@ def limit_opening(
     # (the grasp curl, share 0, always does).
     order = torch.sort(levels, descending=True).values.double().numpy()
     for _ in range(len(order)):
-        rows = np.flatnonzero(alpha < 1.0 - 1e-9)
-        if len(rows) == 0:
+        lowered = np.flatnonzero(alpha < 1.0 - 1e-9)
+        if len(lowered) == 0:
             break
-        at = depth_of(torch.as_tensor(rows), torch.as_tensor(alpha[rows], dtype=planned.dtype)[:, None])[:, 0]
-        bad = rows[(at > allowed[torch.as_tensor(rows)] + 1e-6).any(dim=1).numpy()]
+        at = depth_of(torch.as_tensor(lowered), torch.as_tensor(alpha[lowered], dtype=planned.dtype)[:, None])[:, 0]
+        bad = lowered[(at > allowed[torch.as_tensor(lowered)] + 1e-6).any(dim=1).numpy()]
         if len(bad) == 0:
             break
         alpha[bad] = [float(order[order < a - 1e-9].max()) if (order < a - 1e-9).any() else 0.0 for a in alpha[bad]]

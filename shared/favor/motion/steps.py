@@ -233,15 +233,17 @@ def plan_step(
         s = minimum_jerk(phase_taus(n))
         rise = options.max_arc_m if bend is None else min(bend, options.max_arc_m)
         swerve = options.max_swerve_m if bend is None else min(bend, options.max_swerve_m)
-        search = {"max_offset": swerve, "search_margin_m": options.clearance_search_m}
+        margin = options.clearance_search_m
         detour = clearance_path(
             obst, Ta, Tb, points, options.clearance_m, rise, back=towards_body(at, Ta[:3, 3], Tb[:3, 3]), body_xy=at,
-            **search,
+            max_offset=swerve, search_margin_m=margin,
         )  # fmt: skip
         path = _wrist_path(Ta, Tb, s, detour)
         if through and obst is not None and min(detour.gap, path_gap(obst, path, points)) < 0.0:
             # no one bulge keeps it out: through a waypoint in front of an end
-            via = via_path(obst, Ta, Tb, points, options.clearance_m, rise, at, **search)
+            via = via_path(
+                obst, Ta, Tb, points, options.clearance_m, rise, at, max_offset=swerve, search_margin_m=margin
+            )
             if via is not None:
                 routed = via.poses(Ta, Tb, s)
                 if path_gap(obst, routed, points) > path_gap(obst, path, points):

@@ -285,7 +285,8 @@ def via_path(
     body_xy: np.ndarray,
     *,
     reach_m: tuple[float, ...] = (0.1, 0.15, 0.2, 0.25, 0.3),
-    **search: object,
+    max_offset: float = 0.4,
+    search_margin_m: float = MotionOptions.clearance_search_m,
 ) -> Via | None:
     """The shortest path through a waypoint in front of either end that keeps the clearance (at the searches'
     samples, and outside everything along the whole path), else the one closest to outside; None when neither
@@ -295,7 +296,7 @@ def via_path(
     on the way up and cuts through the board on the way down.  A hand puts a mug in such a place by
     bringing it level in front of the opening first and sliding it in.  The waypoints lie level with an
     end, ``reach_m`` from it towards the body (``body_xy``: the side it stands on, the open one); each leg
-    is a :func:`clearance_path` of its own (``search``: its keyword arguments).
+    is a :func:`clearance_path` of its own (with ``max_offset`` and ``search_margin_m``).
     """
     a, b = T_a[:3, 3], T_b[:3, 3]
     straight = float(np.linalg.norm(b - a))
@@ -315,7 +316,7 @@ def via_path(
                 clearance_path(
                     sdf, P, Q, points_local, clearance, max_height, body_xy=body_xy,
                     back=horizontal_unit(np.array([*(np.asarray(body_xy) - (P[:2, 3] + Q[:2, 3]) / 2), 0.0])),
-                    **search,  # type: ignore[arg-type]
+                    max_offset=max_offset, search_margin_m=search_margin_m,
                 )
                 for P, Q in ((T_a, T_w), (T_w, T_b))
             )  # fmt: skip
