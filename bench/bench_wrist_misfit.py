@@ -35,7 +35,7 @@ from favor.errors import FavorError
 from favor.grounding import GroundingOptions, ground_detailed
 from favor.grounding.evaluate import load_cases
 from favor.keyframes.config import KeyframeOptions, SolveConfig
-from favor.keyframes.solve import solve_step
+from favor.keyframes.solve import solve_step, step_problem
 from favor.keyframes.wrist_misfit import distribution, measure_step, yaw_turn_deg
 from favor.schemas.scene import Scene
 
@@ -73,16 +73,6 @@ def turned_steps(min_turn: float, limit: int | None) -> list[tuple[str, Scene, o
     return out
 
 
-def least(scene: Scene, step: object) -> np.ndarray:
-    """The step's target turned least by its object's symmetry (what ``solve_step`` places at by default)."""
-    from favor.geometry.symmetry import least_turn
-    from favor.geometry.transforms import T_from_pose
-
-    start = T_from_pose(step.start_pose.position, step.start_pose.rotation)  # type: ignore[attr-defined]
-    target = T_from_pose(step.target_pose.position, step.target_pose.rotation)  # type: ignore[attr-defined]
-    return least_turn(scene.object(step.object).shape, start, target)  # type: ignore[attr-defined]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--limit", type=int, default=None)
@@ -106,6 +96,7 @@ def main() -> None:
         for m in chosen:
             t0 = time.perf_counter()
             solved = solve_step(model, scene, step, replace(modes[m]))
+            least = step_problem(scene, step)[3]  # the target turned least, where the step places by default
             seconds[m].append(time.perf_counter() - t0)
             w = measure_step(model, solved, turn)
             results[m].append(w)
@@ -116,7 +107,7 @@ def main() -> None:
                 "regrasps": w.regrasps,
                 "twist_fraction": solved.place_solution.terms.get("grasp_twist_fraction"),
                 "contact": bool(solved.metrics.contact),
-                "other_turn": bool(not np.allclose(solved.T_world_object_target, least(scene, step), atol=1e-6)),
+                "other_turn": not np.allclose(solved.T_world_object_target, least, atol=1e-6),
             }
         print(json.dumps(row), flush=True)
     for m in chosen:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -493,30 +494,51 @@ def solve_step(
     if best is None:  # ranked_standing_spots raises rather than returning none
         raise unreachable("no standing spot reaches the object")
 
+    spot, place_spot = best.spot, best.place_spot
+    best, _ = within_wrist_range(
+        best, obj, _T_start, T_target, options,
+        lambda hand, T: _solve_at(model, scene, step, obj, spot, hand, betas, options, T, place_spot),
+    )  # fmt: skip
+    return best
+
+
+def within_wrist_range(
+    best: StepKeyframes,
+    obj: SceneObject,
+    T_start: np.ndarray,
+    T_target: np.ndarray,
+    options: KeyframeOptions,
+    solve: Callable[[str, np.ndarray], StepKeyframes],
+) -> tuple[StepKeyframes, dict[str, float]]:
+    """``best`` or, when its place leaves the wrist's range (``options.regrasp_deg``), the better of it and the step
+    solved again by ``solve(hand, T_target)`` from the same spot: turned the other way when the object rests the
+    same half turned (``options.solve.other_turn``), then, still past the range, with the other hand when the
+    request left the hand to the solver (``options.solve.other_hand``).  The result kept is charged with the time
+    of every solve.  Returns it and, per alternative tried (``other_turn``, ``other_hand``), 1.0 when it was kept.
+    """
+    tried: dict[str, float] = {}
+
     def misfit(result: StepKeyframes) -> bool:
         return result.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg
 
-    def better(a: StepKeyframes, b: StepKeyframes) -> StepKeyframes:
-        """The better of two results, charged with both's time."""
+    def better(a: StepKeyframes, b: StepKeyframes, name: str) -> StepKeyframes:
         kept, dropped = (b, a) if _turn_key(b, options) < _turn_key(a, options) else (a, b)
         kept.grasp_solution.seconds += dropped.grasp_solution.seconds
         kept.place_solution.seconds += dropped.place_solution.seconds
+        tried[name] = float(kept is b)
         return kept
 
     if options.solve.other_turn and misfit(best):
         # the place leaves the wrist's range: a shape that rests the same half turned may be turned the other way
-        other = other_half_turn(obj.shape, _T_start, T_target)
+        other = other_half_turn(obj.shape, T_start, T_target)
         if other is not None:
-            turned = _solve_at(model, scene, step, obj, best.spot, best.hand, betas, options, other, best.place_spot)
-            best = better(best, turned)
+            best = better(best, solve(best.hand, other), "other_turn")
     if options.solve.other_hand and options.hand == "auto" and misfit(best):
         # still past the range (an object without the half-turn symmetry: a stapler): the other hand turns it
         # the other way round its own wrist, as the mirror image of the opposite turn
         hand = "left" if best.hand == "right" else "right"
-        mirrored = _solve_at(model, scene, step, obj, best.spot, hand, betas, options, best.T_world_object_target,
-                             best.place_spot)  # fmt: skip
-        best = better(best, mirrored)
-    return best
+        best = better(best, solve(hand, best.T_world_object_target), "other_hand")
+    return best, tried
 
 
 def _turn_key(step: StepKeyframes, options: KeyframeOptions) -> tuple[bool, bool, bool, float]:

@@ -239,14 +239,17 @@ def plan_step(
             max_offset=swerve, search_margin_m=margin,
         )  # fmt: skip
         path = _wrist_path(Ta, Tb, s, detour)
-        if through and obst is not None and min(detour.gap, path_gap(obst, path, points)) < 0.0:
+        if not through or obst is None:
+            return s, path
+        gap = path_gap(obst, path, points)
+        if min(detour.gap, gap) < 0.0:
             # no one bulge keeps it out: through a waypoint in front of an end
             via = via_path(
                 obst, Ta, Tb, points, options.clearance_m, rise, at, max_offset=swerve, search_margin_m=margin
             )
             if via is not None:
                 routed = via.poses(Ta, Tb, s)
-                if path_gap(obst, routed, points) > path_gap(obst, path, points):
+                if path_gap(obst, routed, points) > gap:
                     return s, routed
         return s, path
 

@@ -40,7 +40,6 @@ from favor.body import BodyModel, BodyOutput, BodyParams
 from favor.body.limits import absolute_full_pose
 from favor.geometry.primitives import world_mesh
 from favor.geometry.sdf import PrimitiveSet
-from favor.geometry.symmetry import other_half_turn
 from favor.geometry.transforms import T_from_pose, invert_T
 from favor.keyframes.config import KeyframeOptions, KnetOptions
 from favor.keyframes.engines import KeyframeEngine, register_engine
@@ -63,12 +62,12 @@ from favor.keyframes.solve import (
     _centre,
     _contact_targets,
     _posed,
-    _turn_key,
     moved_to,
     object_sdf,
     solve_step,
     step_problem,
     step_spots,
+    within_wrist_range,
 )
 from favor.keyframes.standing import StandingSpot, unreachable
 
@@ -317,37 +316,13 @@ class KnetEngine(KeyframeEngine):
         result = self._solve(
             runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, T_target, place_spot
         )
-        rotation = result.place_solution.terms.get("place_rotation_deg", 0.0)
-        other = other_half_turn(obj.shape, T_start, T_target) if options.solve.other_turn else None
-        if other is not None and rotation > options.regrasp_deg:
-            # the place leaves the wrist's range: the object rests the same turned the other way (as the optimizer)
-            turned = self._solve(
-                runtime, model, posed_scene, step, obj, spot, hand, betas, options, T_start, other, place_spot
-            )
-            kept, dropped = (
-                (turned, result) if _turn_key(turned, options) < _turn_key(result, options) else (result, turned)
-            )
-            kept.grasp_solution.seconds += dropped.grasp_solution.seconds
-            kept.place_solution.seconds += dropped.place_solution.seconds
-            kept.extra["knet_other_turn"] = float(kept is turned)
-            result = kept
-        if (
-            options.solve.other_hand
-            and options.hand == "auto"
-            and (result.place_solution.terms.get("place_rotation_deg", 0.0) > options.regrasp_deg)
-        ):
-            # still past the range (no half-turn symmetry): the other hand, as the optimizer does
-            other_hand = "left" if hand == "right" else "right"
-            mirrored = self._solve(
-                runtime, model, posed_scene, step, obj, spot, other_hand, betas, options, T_start,
-                result.T_world_object_target, place_spot,
-            )  # fmt: skip
-            better = _turn_key(mirrored, options) < _turn_key(result, options)
-            kept, dropped = (mirrored, result) if better else (result, mirrored)
-            kept.grasp_solution.seconds += dropped.grasp_solution.seconds
-            kept.place_solution.seconds += dropped.place_solution.seconds
-            kept.extra["knet_other_hand"] = float(better)
-            result = kept
+        # a place past the wrist's range: turned the other way, then the other hand, as the optimizer does
+        result, tried = within_wrist_range(
+            result, obj, T_start, T_target, options,
+            lambda h, T: self._solve(runtime, model, posed_scene, step, obj, spot, h, betas, options, T_start, T,
+                                     place_spot),
+        )  # fmt: skip
+        result.extra |= {f"knet_{k}": v for k, v in tried.items()}
         failures = gate_failures(result.metrics, result.place_solution, options)
         if not failures or not options.knet.fallback:
             return result
