@@ -53,6 +53,9 @@ def test_the_synthesizer_on_its_own_keyframes_is_the_float32_reference(tmp_path:
     assert floor["0g"]["gt_to_pred"] == pytest.approx(0.0, abs=1e-9)  # the reference is these very motions
     stored = synth["pskl_j"]["0g"]
     assert stored["n_pred"] == stored["n_ref"] == 1 and stored["gt_to_pred"] > 0.0  # float16 storage is not
+    # the upper-body columns read the same two sets over the 13 upper joints only
+    assert synth["pskl_j_resynth_upper"]["gp"]["gt_to_pred"] == pytest.approx(0.0, abs=1e-9)
+    assert synth["pskl_j_upper"]["0g"]["gt_to_pred"] != stored["gt_to_pred"]
 
 
 SHORT = ROOT / "data" / "synth-f16" / "shard-0001" / "synth-s0-000131.npz"

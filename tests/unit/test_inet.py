@@ -13,7 +13,7 @@ from favor.inet import features as F
 from favor.inet.export import export, load_checkpoint
 from favor.inet.model import MNet, NetConfig
 from favor.inet.runtime import InetRuntime, get_runtime
-from favor.inet.train import TrainConfig, train_model
+from favor.inet.train import CHECKPOINT_VERSION, TrainConfig, train_model
 from favor.inet.windows import segments, sequence_windows
 from favor.motion import MotionOptions, synthesize_motion
 from favor.motion.examples import make_case
@@ -140,6 +140,21 @@ def test_export_parity_and_runtime(trained, tmp_path):  # type: ignore[no-untype
     assert e.value.type == "model-unavailable"
 
 
+def test_runtime_refuses_weights_of_another_feature_layout(trained, tmp_path):  # type: ignore[no-untyped-def]
+    """Same sizes, other inputs (a part renamed): the weights would read the features wrongly, so they are refused."""
+    import json
+
+    folder, _ = trained
+    export(folder, tmp_path)
+    meta = json.loads((tmp_path / "inet.json").read_text())
+    parts = dict(meta["input_parts"])
+    parts["elsewhere"] = parts.pop("side")
+    (tmp_path / "inet.json").write_text(json.dumps({**meta, "input_parts": parts}))
+    with pytest.raises(FavorError) as e:
+        InetRuntime(tmp_path)
+    assert e.value.type == "model-unavailable" and "elsewhere" in e.value.detail
+
+
 def test_runtime_without_weights_is_model_unavailable(tmp_path):  # type: ignore[no-untyped-def]
     with pytest.raises(FavorError) as e:
         get_runtime(tmp_path / "nothing")
@@ -157,7 +172,8 @@ def _weights(tmp_path_factory, still: bool):  # type: ignore[no-untyped-def]
             net.out.weight.zero_()
             net.out.bias.zero_()
     state = {
-        "version": 1, "kind": "0g", "model": net.state_dict(), "optimizer": {}, "step": 0, "elapsed_s": 0.0,
+        "version": CHECKPOINT_VERSION, "kind": "0g", "model": net.state_dict(), "optimizer": {}, "step": 0,
+        "elapsed_s": 0.0,
         "history": [], "net": net.config.dict(), "train": {}, "windows": {}, "parameters": net.num_parameters(),
     }  # fmt: skip
     torch.save(state, ckpt / "0g.pt")
@@ -323,3 +339,24 @@ def test_the_hook_holds_a_carrys_wrist_path_only_where_the_hand_is_clear(case, s
         T = transform_of_joint(kin.pose_rotmats(track.local[rows], track.transl[rows]), F.WRISTS["right"])
     target = tl.arrays().wrist[rows, :3, 3]
     assert float(np.abs(T[:, :3, 3].double().numpy() - target).max()) < 0.01
+
+
+def test_skipping_the_replaced_phases_work_leaves_the_motion_as_it_was(case, still_weights):  # type: ignore[no-untyped-def]
+    """The synthesizer plans the phases INET makes itself straight and gives them no arm IK and no feet: the
+    rollouts replace those frames, so the motion is the one the full plan gives (to float rounding)."""
+    from dataclasses import replace as dc_replace
+
+    from favor.motion import synthesize_detailed
+    from favor.motion.inet_engine import InetHook
+
+    scene, grounding, doc = case
+    options = MotionOptions().fast()
+    hook = InetHook(InetRuntime(still_weights))
+    assert {"reach", "approach", "lift", "carry", "place"} <= hook.replaces
+    lean = synthesize_detailed(scene, grounding, doc, options, inbetween=hook, measure=False).motion
+    full_hook = dc_replace(InetHook(InetRuntime(still_weights)), replaces=frozenset())
+    full = synthesize_detailed(scene, grounding, doc, options, inbetween=full_hook, measure=False).motion
+    assert lean.num_frames == full.num_frames
+    for name in ("global_orient", "body_pose", "transl", "right_hand_pose"):
+        a, b = np.asarray(getattr(lean.frames, name)), np.asarray(getattr(full.frames, name))
+        np.testing.assert_allclose(a, b, atol=1e-4, err_msg=name)

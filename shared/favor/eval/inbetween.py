@@ -352,4 +352,7 @@ def _sequence_entry(
         "fallback_rate": fallbacks / n if n else None, "failures": failures,
         "inbetween_ms": {"p50": float(np.median(ms)) if ms else None, "max": float(max(ms)) if ms else None},
         "pskl_j": pskl_sets(pred, ref, 30.0), "pskl_j_resynth": pskl_sets(pred, floor, 30.0),
+        # the 13 joints that move in a standing carry: the hips, knees and feet of both engines hold still there,
+        # and a still joint's spectrum is its rounding noise's, which PSKL-J normalises to weigh as much
+        "pskl_j_upper": pskl_sets(pred, ref, 30.0, UPPER), "pskl_j_resynth_upper": pskl_sets(pred, floor, 30.0, UPPER),
     }  # fmt: skip

@@ -42,11 +42,14 @@ class InetRuntime:
                 "model-unavailable", f"INET weights are missing or unreadable at {meta_path} ({e}); "
                 "run `make train-inet export-inet` or set FAVOR_INBETWEEN_ENGINE=synth", 503,
             ) from e  # fmt: skip
-        if (self.meta.get("input_dim"), self.meta.get("output_dim")) != (F.INPUT_DIM, F.OUTPUT_DIM):
+        if (self.meta.get("input_dim"), self.meta.get("output_dim")) != (F.INPUT_DIM, F.OUTPUT_DIM) or self.meta.get(
+            "input_parts", F.INPUT_PARTS
+        ) != F.INPUT_PARTS:
             raise FavorError(
                 "model-unavailable",
                 f"{meta_path}: the weights are for {self.meta.get('input_dim')}->{self.meta.get('output_dim')} "
-                f"features, this build needs {F.INPUT_DIM}->{F.OUTPUT_DIM}",
+                f"features ({', '.join(self.meta.get('input_parts') or {})}), this build needs "
+                f"{F.INPUT_DIM}->{F.OUTPUT_DIM} ({', '.join(F.INPUT_PARTS)}); retrain: `make train-inet export-inet`",
                 503,
             )
         self._sessions: dict[str, Any] = {}

@@ -30,7 +30,7 @@ from favor.geometry import rotations
 from favor.geometry.sdf import PrimitiveSet
 from favor.motion.config import MotionOptions
 from favor.motion.interpolate import PoseTrack
-from favor.motion.kinematics import PoseKinematics
+from favor.motion.kinematics import Posed, PoseKinematics
 from favor.optim import Adam
 
 UPPER_BODY = tuple(
@@ -118,17 +118,14 @@ def avoid_obstacles(
         if len(cand) == 0 or (len(ids) == 0 and attached is None):
             return AvoidanceReport(len(frames), 0, 0, 0.0, 0.0)
         vertex_ids = ids.numpy()
-        if len(vertex_ids):
-            d = obstacles(kin.vertices_local(track.local[cand], track.transl[cand], vertex_ids))  # (F', N)
-        else:
-            d = torch.zeros(len(cand), 0)
+        cand_posed = Posed(posed.rotations[cand_rows], posed.positions[cand_rows])
+        d = obstacles(kin.skin(cand_posed, vertex_ids)) if len(vertex_ids) else torch.zeros(len(cand), 0)  # (F', N)
         depth_before = float((-d.min()).clamp(min=0.0)) if d.numel() else 0.0
         near = d < options.cull_m
         frame_sel = near.any(dim=1)
         penetrating_body = d < options.avoid_margin_m
         gap_before = None
         if attached is not None:
-            cand_posed = kin.pose_rotmats(track.local[cand], track.transl[cand])
             da = obstacles(attached.world(cand_posed.rotations, cand_posed.positions)) - attached.gap[cand_rows, None]
             gap_before = float(da.min())
             near_a = da < options.cull_m

@@ -43,6 +43,8 @@ class InetHook:
 
     runtime: InetRuntime
     config: RolloutConfig = field(default_factory=RolloutConfig)
+    replaces: frozenset[str] = frozenset(n for names in REPLACED.values() for n in names)
+    """The synthesizer phases whose frames the rollouts make: the synthesizer leaves their arm IK and feet alone."""
     chunks: int = 0
     reached: list[bool] = field(default_factory=list)
     avoided_frames: int = 0

@@ -9,7 +9,7 @@ grasp binding), the fingers opening, retreat and return to rest (see :mod:`favor
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -18,7 +18,7 @@ import torch
 
 from favor.body import SMPLX_JOINT_NAMES, BodyParams
 from favor.errors import FavorError
-from favor.geometry.primitives import world_mesh
+from favor.geometry.primitives import shape_mesh
 from favor.geometry.sdf import PrimitiveSet
 from favor.geometry.symmetry import same_rest
 from favor.geometry.transforms import T_from_pose, invert_T, rotmat_to_quat_wxyz
@@ -140,9 +140,18 @@ def wrist_joint(side: str) -> int:
 
 
 def object_points(obj: SceneObject, count: int = 200) -> np.ndarray:
-    """``(count, 3)`` surface samples of the object in its own frame."""
-    at_origin = obj.model_copy(update={"position": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]})
-    return np.asarray(world_mesh(at_origin).sample(count, seed=0), dtype=np.float64)
+    """``(count, 3)`` surface samples of the object in its own frame (a new array).  The samples of a shape are
+    made once per process (a motion asks for them several times a step; a mesh costs ~5 ms to build)."""
+    key = (obj.shape.model_dump_json(), count)
+    points = _POINTS.get(key)
+    if points is None:
+        if len(_POINTS) >= 256:
+            _POINTS.clear()
+        points = _POINTS[key] = np.asarray(shape_mesh(obj.shape).sample(count, seed=0), dtype=np.float64)
+    return points.copy()
+
+
+_POINTS: dict[tuple[str, int], np.ndarray] = {}
 
 
 def _with_position(T: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -189,9 +198,12 @@ def plan_step(
     body_xy: np.ndarray,
     options: MotionOptions,
     carry: CarryWalk | None = None,
+    straight: Collection[str] = (),
 ) -> None:
     """Append the phases of one step to ``tl`` (see :mod:`favor.motion.phases`); ``carry`` when the step walks
-    its object from the grasp spot to the place spot (``info.key_stand``)."""
+    its object from the grasp spot to the place spot (``info.key_stand``).  The phases named in ``straight`` get
+    their straight minimum-jerk paths, without the clearance search (a learned engine makes their frames; their
+    lengths do not depend on the search)."""
     side, fps, timing = info.side, options.fps, options.timing
     share = options.reach_share  # of the rest->grasp joint interpolation done by the end of the reach
     Tw = key_wrist[side]
@@ -255,7 +267,7 @@ def plan_step(
 
     # reach and approach: rest -> pre-grasp (arc) -> grasp (straight)
     d = float(np.linalg.norm(T_pre[:3, 3] - T_rest[:3, 3]))
-    s, wrist = move(T_rest, T_pre, move_seconds(d, timing), hand_local, sdf)
+    s, wrist = move(T_rest, T_pre, move_seconds(d, timing), hand_local, None if "reach" in straight else sdf)
     tl.add("reach", step, ks, kg, share * s, wrist=wrist, fingers=lerp(f_start, f_open, s), side=side)
     s, wrist = move(T_pre, T_grasp, timing.approach_s, hand_local, None)
     tl.add(
@@ -296,7 +308,9 @@ def plan_step(
         ):
             if seconds is None:
                 seconds = move_seconds(float(np.linalg.norm(Ob[:3, 3] - Oa[:3, 3])), timing, carrying=True)
-            s, obj_path = move(Oa, Ob, seconds, carried_points, obst, through=name == "carry")
+            s, obj_path = move(
+                Oa, Ob, seconds, carried_points, None if name in straight else obst, through=name == "carry"
+            )
             tl.add(
                 name, step, kg, kp, s0 + (s1 - s0) * s, wrist=obj_path @ T_ow, fingers=hold(f_grasp, len(s)),
                 side=side, carried=info.object_id, object_pose=obj_path,

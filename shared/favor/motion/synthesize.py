@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -213,7 +213,9 @@ def synthesize_detailed(
         inbetween: a learned in-between engine's hook (:class:`favor.motion.inet_engine.InetHook`):
             called with the planned timeline and track after the feet are solved (and ``objects``, the
             scene's objects by id), it returns a new timeline and track (its own frames for some phases);
-            eq. 5, eq. 6 and the metrics then run on those.
+            eq. 5, eq. 6 and the metrics then run on those.  The phases named in its ``replaces`` (if it has
+            one) are planned straight (no clearance search) and get no arm IK and no feet here: the hook makes their
+            frames.
     """
     from favor.motion.measure import measure_motion
 
@@ -263,6 +265,8 @@ def synthesize_detailed(
         pelvis_T = transform_of_joint(key_posed, 0).double().numpy()
         headings = key_headings(kin, keys) if any(s.key_stand is not None for s in steps) else np.zeros((0, 4, 4))
 
+        # the phases a learned in-between engine makes itself: planned straight, no arm IK, no feet here
+        replaces: Collection[str] = getattr(inbetween, "replaces", ()) if inbetween is not None else ()
         tl = Timeline()
         around: dict[int, tuple[PrimitiveSet, PrimitiveSet]] = {}
         walks: list[Walk] = []
@@ -302,7 +306,7 @@ def synthesize_detailed(
             plan_step(
                 tl, replace(info, key_end=info.key_rest) if walk_after else info, key_wrist, keys, kin,
                 np.asarray(regions.hand(hand_side(info.side)).palm_normal), hand_local, object_points(obj), reach, back,
-                pelvis_T[info.key_start, :2, 3], options, carry,
+                pelvis_T[info.key_start, :2, 3], options, carry, straight=replaces,
             )  # fmt: skip
             if walk_after:  # back to rest where it stands, then over to the next step's spot
                 f_rest = _fingers(keys, info.side, info.key_start)
@@ -334,10 +338,11 @@ def synthesize_detailed(
         track.refresh_hands(kin.hand_mean)
         lap("interpolate")
 
+        replaced = _replaced_rows(tl, replaces)
         wrist_targets: dict[str, torch.Tensor] = {}
         has_target = ~np.isnan(arrays.wrist[:, 0, 0])
         for side in ("left", "right"):
-            mask = has_target & (sides == side)
+            mask = has_target & (sides == side) & ~replaced
             target = torch.as_tensor(arrays.wrist, dtype=kin.dtype)
             pos = torch.where(torch.as_tensor(mask)[:, None], target[:, :3, 3], torch.nan)
             wrist_targets[side] = pos
@@ -358,7 +363,7 @@ def synthesize_detailed(
             for key, pin in ((info.key_start, -1), (info.key_stand, info.key_stand)):
                 if key is None:
                     continue
-                frames = np.flatnonzero((arrays.pinned_step == info.index) & (arrays.pin_key == pin))
+                frames = np.flatnonzero((arrays.pinned_step == info.index) & (arrays.pin_key == pin) & ~replaced)
                 anchor = kin.pose_rotmats(key_local[key : key + 1], keys.transl[key : key + 1])
                 pin_feet(kin, track, frames, anchor, key_local[key : key + 1])
         for walk in walks:
@@ -450,6 +455,15 @@ def _limit_fingers(
 def _fingers(keys: BodyParams, side: str, key: int) -> np.ndarray:
     hand = keys.right_hand_pose if side == "right" else keys.left_hand_pose
     return hand[key].detach().double().numpy()
+
+
+def _replaced_rows(tl: Timeline, names: Collection[str]) -> np.ndarray:
+    """``(T,)`` bool: the frames of the phases named ``names`` (those a learned in-between engine replaces)."""
+    rows = np.zeros(tl.num_frames, dtype=bool)
+    for p in tl.phases:
+        if p.name in names:
+            rows[p.first : p.last + 1] = True
+    return rows
 
 
 def _free_wrists(targets: dict[str, torch.Tensor], tl: Timeline, phases: tuple[str, ...]) -> dict[str, torch.Tensor]:
