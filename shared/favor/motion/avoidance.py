@@ -182,12 +182,12 @@ def avoid_obstacles(
         local[:, joints] = base[:, joints] @ rotations.rotvec_to_rotmat(delta)
         track.local[opt_frames] = local
         depth_after = 0.0
+        cand_posed = kin.pose_rotmats(track.local[cand], track.transl[cand])
         if len(vertex_ids):
-            after = obstacles(kin.vertices_local(track.local[cand], track.transl[cand], vertex_ids))
+            after = obstacles(kin.skin(cand_posed, vertex_ids))
             depth_after = float((-after.min()).clamp(min=0.0))
         gap_after = None
         if attached is not None:
-            cand_posed = kin.pose_rotmats(track.local[cand], track.transl[cand])
             pts = attached.world(cand_posed.rotations, cand_posed.positions)
             gap_after = float((obstacles(pts) - attached.gap[cand_rows, None]).min())
     return AvoidanceReport(

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
 import torch
+from pydantic import TypeAdapter
 
 from favor.body import SMPLX_JOINT_NAMES, BodyParams
 from favor.errors import FavorError
@@ -40,7 +42,7 @@ from favor.motion.trajectories import (
     via_path,
 )
 from favor.schemas.motion import Grounding, Motion
-from favor.schemas.scene import Scene, SceneObject
+from favor.schemas.scene import Scene, SceneObject, Shape
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -142,16 +144,13 @@ def wrist_joint(side: str) -> int:
 def object_points(obj: SceneObject, count: int = 200) -> np.ndarray:
     """``(count, 3)`` surface samples of the object in its own frame (a new array).  The samples of a shape are
     made once per process (a motion asks for them several times a step; a mesh costs ~5 ms to build)."""
-    key = (obj.shape.model_dump_json(), count)
-    points = _POINTS.get(key)
-    if points is None:
-        if len(_POINTS) >= 256:
-            _POINTS.clear()
-        points = _POINTS[key] = np.asarray(shape_mesh(obj.shape).sample(count, seed=0), dtype=np.float64)
-    return points.copy()
+    return _shape_points(obj.shape.model_dump_json(), count).copy()
 
 
-_POINTS: dict[tuple[str, int], np.ndarray] = {}
+@lru_cache(maxsize=256)
+def _shape_points(shape_json: str, count: int) -> np.ndarray:
+    shape = TypeAdapter(Shape).validate_json(shape_json)
+    return np.asarray(shape_mesh(shape).sample(count, seed=0), dtype=np.float64)
 
 
 def _with_position(T: np.ndarray, p: np.ndarray) -> np.ndarray:
